@@ -1,0 +1,56 @@
+# ArtiStream defaults (SPEC §3): the ArtiPoint paper's §4 values and the authors' released configuration.
+# Override any key on the command line: `artistream run SEQ hands.window=12 tracking.step=4`.
+hands:
+  detector: auto        # auto | oracle (ground-truth masks) | skin (classical, CPU)
+  window: 6             # w_h
+  threshold: 0.5        # tau_h
+  dilate_kernel: 5
+  min_area: 0.002
+segments:
+  min_frames: 30        # T_min
+  max_frames: 90        # T_max
+queries:
+  mask_source: depth    # depth | mobilesam
+  dist_thresh: 0.2      # m
+  max_feat_points: 30
+  max_queries: 1500
+  keyframe_stride: 2
+  prompt_points: 25     # 5x5 grid
+tracking:
+  backend: lk           # lk | cotracker3
+  window: 16
+  step: 8
+  backward: true
+  checkpoint: ""
+filter:
+  sigma_reliable: 0.5
+  static_method: variance2d   # variance2d (paper) | metric
+  static_percentile: 80
+  static_min_motion: 0.02
+  lambda_vel: 0.5
+  lambda_jerk: 5.0
+  dbscan_eps: 0.1
+  dbscan_min_samples: 5
+depth:
+  min: 0.25
+  max: 3.0
+graph:
+  pose_sigma: 0.1
+  point_sigma: 0.1
+  twist_sigma: 0.1
+  theta_prior_sigma_deg: 25.0
+  huber_k: 1.345
+viz:
+  image_every: 1
+  depth_every: 5
+  points_every: 5
+  points_stride: 8
+  jpeg_quality: 75
+  trail: 10
+odometry:
+  voxel_size: 0.02
+  max_range: 4.0
+  min_range: 0.25
+  initial_threshold: 0.05
+  min_motion_th: 0.002
+  pixel_stride: 4

@@ -1,0 +1,10 @@
+"""ArtiStream's estimator: ArtiPoint's stages as online computation (no files, no Rerun).
+
+hands → segments → queries → tracking → lifting → filtering → factor graph → joint
+"""
+
+from estimator.config import EstimatorConfig
+from estimator.frame import Frame
+from estimator.types import ArticulationResult, JointEstimate, StepOutput, WorldTracks
+
+__all__ = ["ArticulationResult", "EstimatorConfig", "Frame", "JointEstimate", "StepOutput", "WorldTracks"]

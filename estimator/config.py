@@ -1,0 +1,86 @@
+"""Typed configuration of the estimator (SPEC §3). Defaults are the paper's and the authors' release.
+
+Each section is a dataclass; `field(metadata=...)` carries the validation rules (`choices`, `min`,
+`max`) that `streamer.config` enforces when it reads YAML files and `key=value` overrides.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+def _f(default, help="", **rules):  # noqa: A002 - `help` as in argparse
+    """A config field: its default, a one-line help and validation rules (choices, min, max)."""
+    return field(default=default, metadata={"help": help, **rules})
+
+
+@dataclass
+class HandsConfig:
+    detector: str = _f("auto", choices=("auto", "oracle", "skin"), help="hand detector backend")
+    window: int = _f(6, min=1, help="w_h: moving-average window of the binary hand signal d_t")
+    threshold: float = _f(0.5, min=0.0, max=1.0, help="tau_h: a segment is open while avg(d_t) >= tau_h")
+    dilate_kernel: int = _f(5, min=1, help="dilation of the hand mask (px) before excluding hand pixels")
+    min_area: float = _f(0.002, min=0.0, max=1.0, help="fraction of the image a mask must cover for d_t=1")
+
+
+@dataclass
+class SegmentsConfig:
+    min_frames: int = _f(30, min=1, help="T_min: shorter segments are discarded")
+    max_frames: int = _f(90, min=2, help="T_max: longer segments are discarded")
+
+
+@dataclass
+class QueriesConfig:
+    mask_source: str = _f("depth", choices=("depth", "mobilesam"), help="object masks near the hand")
+    dist_thresh: float = _f(0.2, min=0.0, help="m: object pixels within this depth of the hand")
+    max_feat_points: int = _f(30, min=1, help="GFTT corners per object mask and keyframe")
+    max_queries: int = _f(1500, min=1, help="queries per segment")
+    keyframe_stride: int = _f(2, min=1, help="frames between query keyframes")
+    prompt_points: int = _f(25, min=1, help="prompt grid around the hand (a square number)")
+
+
+@dataclass
+class TrackingConfig:
+    backend: str = _f("lk", choices=("lk", "cotracker3"), help="point tracker")
+    window: int = _f(16, min=2, help="frames per online chunk window")
+    step: int = _f(8, min=1, help="frames between chunk updates")
+    backward: bool = _f(True, help="track late queries backwards to the segment start")
+    checkpoint: str = _f("", help="CoTracker3 online checkpoint (.pth); empty: backend unavailable")
+
+
+@dataclass
+class FilterConfig:
+    sigma_reliable: float = _f(0.5, min=0.0, max=1.0, help="max fraction of frames a track may be occluded")
+    static_method: str = _f("variance2d", choices=("variance2d", "metric"), help="static-track test")
+    static_percentile: float = _f(80.0, min=0.0, max=100.0, help="percentile of the 2-D variance")
+    static_min_motion: float = _f(0.02, min=0.0, help="m: metric test, min world displacement")
+    lambda_vel: float = _f(0.5, min=0.0, help="smoothing: velocity weight")
+    lambda_jerk: float = _f(5.0, min=0.0, help="smoothing: jerk weight")
+    dbscan_eps: float = _f(0.1, min=0.0, help="m: DBSCAN neighbourhood radius")
+    dbscan_min_samples: int = _f(5, min=1, help="DBSCAN core-point size")
+
+
+@dataclass
+class DepthConfig:
+    min: float = _f(0.25, min=0.0, help="m: nearer depth is invalid")
+    max: float = _f(3.0, min=0.0, help="m: farther depth is invalid")
+
+
+@dataclass
+class GraphConfig:
+    pose_sigma: float = _f(0.1, min=0.0, help="relative part-pose noise")
+    point_sigma: float = _f(0.1, min=0.0, help="m: point factor noise")
+    twist_sigma: float = _f(0.1, min=0.0, help="twist prior noise")
+    theta_prior_sigma_deg: float = _f(25.0, min=0.0, help="deg: prior on each theta_m")
+    huber_k: float = _f(1.345, min=0.0, help="Huber threshold of the robust point factors")
+
+
+@dataclass
+class EstimatorConfig:
+    hands: HandsConfig = field(default_factory=HandsConfig)
+    segments: SegmentsConfig = field(default_factory=SegmentsConfig)
+    queries: QueriesConfig = field(default_factory=QueriesConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    depth: DepthConfig = field(default_factory=DepthConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)

@@ -1,0 +1,110 @@
+"""Data passed between the estimator's stages and out to the sinks (all numpy, no I/O)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+REVOLUTE, PRISMATIC = "revolute", "prismatic"
+
+
+@dataclass
+class SegmentEvent:
+    """An interaction segment opened, closed or was discarded (frame indices, inclusive)."""
+
+    kind: str  # "opened" | "closed" | "discarded"
+    segment_id: int
+    start: int
+    end: int | None = None
+    reason: str = ""
+
+
+@dataclass
+class WorldTracks:
+    """The 3-D evidence of one segment so far: T frames (segment order) × N tracks.
+
+    Arrays only grow while the segment is open: new frames append rows, new queries append columns
+    (their earlier rows filled by backward tracking where possible). `dynamic` is the current
+    static/outlier/reliability verdict per track; a sink colours by it, the back-end uses only those.
+    """
+
+    segment_id: int
+    frames: np.ndarray  # (T,) int frame indices
+    p_w: np.ndarray  # (T, N, 3) float64 points in the world frame
+    visible: np.ndarray  # (T, N) bool: tracked, not occluded and with valid depth
+    track_ids: np.ndarray  # (N,) int, stable within the segment
+    dynamic: np.ndarray  # (N,) bool
+
+
+@dataclass
+class JointEstimate:
+    """A 1-DoF joint: twist ξ = (ω, v) with the gauge fixed (‖ω‖ = 1 revolute, ω = 0 and ‖v‖ = 1
+    prismatic), the configuration θ per frame, axis and a point on it in the world frame."""
+
+    type: str  # REVOLUTE | PRISMATIC
+    axis: np.ndarray  # (3,) unit
+    origin: np.ndarray  # (3,) point on the axis (revolute: ω×v/‖ω‖², closest to the anchor)
+    twist: np.ndarray  # (6,) (ω, v)
+    thetas: np.ndarray  # (M,) rad or m, θ per frame relative to the anchor frame
+    axis_sigma_deg: float = float("nan")  # 1-σ of the axis direction from the marginal covariance
+    num_tracks: int = 0
+    frame: int = -1  # the stream frame at which this estimate was made
+
+    @property
+    def theta_range(self) -> tuple[float, float]:
+        return (float(np.min(self.thetas)), float(np.max(self.thetas))) if len(self.thetas) else (0.0, 0.0)
+
+
+@dataclass
+class ArticulationResult:
+    """The SPEC §6 record of one segment."""
+
+    id: int
+    segment: tuple[int, int]
+    joint: JointEstimate | None
+    status: str = "ok"  # "ok" | "failed: <reason>"
+    object_id: int = -1
+    num_tracks: int = 0
+    first_estimate_frame: int = -1
+
+    def to_json(self) -> dict:
+        j = self.joint
+        nan3 = [float("nan")] * 3
+        return {
+            "id": self.id,
+            "object_id": self.object_id,
+            "segment": [int(self.segment[0]), int(self.segment[1])],
+            "type": j.type if j else None,
+            "axis": j.axis.tolist() if j else nan3,
+            "origin": j.origin.tolist() if j else nan3,
+            "twist": j.twist.tolist() if j else [float("nan")] * 6,
+            "theta_range": list(j.theta_range) if j else [0.0, 0.0],
+            "num_tracks": int(self.num_tracks),
+            "axis_sigma_deg": float(j.axis_sigma_deg) if j else float("nan"),
+            "first_estimate_frame": int(self.first_estimate_frame),
+            "status": self.status,
+        }
+
+
+@dataclass
+class StepOutput:
+    """Everything the estimator knows after one frame; what a sink shows."""
+
+    frame: int
+    timestamp: float
+    hand_mask: np.ndarray | None = None  # (H, W) bool
+    hand_raw: float = 0.0  # d_t
+    hand_avg: float = 0.0  # moving average over w_h
+    hand_threshold: float = 0.5
+    segment_id: int | None = None  # the open segment, if any
+    events: list[SegmentEvent] = field(default_factory=list)
+    tracks_uv: np.ndarray | None = None  # (N, 2) pixels in this frame, for the open segment
+    tracks_visible: np.ndarray | None = None  # (N,) bool
+    tracks_dynamic: np.ndarray | None = None  # (N,) bool
+    track_ids: np.ndarray | None = None  # (N,)
+    world: WorldTracks | None = None  # set on chunk updates
+    estimate: JointEstimate | None = None  # live estimate of the open segment, set when it changes
+    results: list[ArticulationResult] = field(default_factory=list)  # segments finished this frame
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    used_for_estimation: bool = True  # False when the frame had no pose

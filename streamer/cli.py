@@ -1,0 +1,67 @@
+"""`artistream` command line (SPEC §4). Each command lives in `streamer/commands/<name>.py` and
+exposes `add_arguments(parser)` and `main(args) -> int`; imports are lazy so `--help` is instant."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import sys
+
+COMMANDS = {
+    "demo": "generate a synthetic sequence, run the estimator on it, save a .rrd, print the errors",
+    "synth": "write a synthetic sequence in the Arti4D raw layout with ground truth",
+    "run": "the streaming estimator on one sequence",
+    "odometry": "estimated camera trajectory (TUM format); ATE when ground truth exists",
+    "fit-poses": "the articulation back-end alone on a pose trajectory; prints a JSON joint",
+    "evaluate": "run every sequence under ROOT and write the Arti4D-protocol metrics",
+    "bench": "throughput, latency, memory and incremental-vs-batch figures",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="artistream",
+        description="Online articulated-object estimation from a moving RGB-D camera (ArtiPoint, streamed).",
+    )
+    parser.add_argument("--quiet", "-q", action="store_true", help="no progress bar, warnings only")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, help_text in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.add_argument("--quiet", "-q", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+        module = importlib.import_module(f"streamer.commands.{name.replace('-', '_')}")
+        module.add_arguments(p)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def add_config_arguments(p: argparse.ArgumentParser) -> None:
+    """`--config FILE` overlays and trailing dotted `key=value` overrides, for every command."""
+    p.add_argument("--config", action="append", default=[], metavar="FILE", help="YAML overlay (repeatable)")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. hands.window=12")
+
+
+def main(argv: list[str] | None = None) -> int:
+    from streamer.config import ConfigError
+    from streamer.errors import InputError
+
+    os.environ.setdefault("RERUN_ANALYTICS", "0")
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING if args.quiet else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        return int(args._module.main(args) or 0)
+    except (ConfigError, InputError) as e:
+        print(f"artistream {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"artistream {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

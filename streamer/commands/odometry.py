@@ -1,0 +1,13 @@
+"""`artistream odometry`: not implemented yet."""
+
+from __future__ import annotations
+
+from streamer.cli import add_config_arguments
+
+
+def add_arguments(p) -> None:
+    add_config_arguments(p)
+
+
+def main(args) -> int:
+    raise NotImplementedError("artistream odometry is not implemented yet")

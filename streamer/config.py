@@ -1,0 +1,179 @@
+"""Configuration loading: `configs/default.yaml`, `--config FILE` overlays and dotted `key=value`
+overrides (as Hydra users expect), validated against the typed schema before any data is read."""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from estimator.config import EstimatorConfig, _f
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.yaml"
+
+
+@dataclass
+class VizConfig:
+    image_every: int = _f(1, min=1, help="log the RGB image every N frames")
+    depth_every: int = _f(5, min=1, help="log the depth image every N frames (0: never)")
+    points_every: int = _f(5, min=1, help="log the coloured point cloud every N frames")
+    points_stride: int = _f(8, min=1, help="pixel stride of the logged point cloud")
+    jpeg_quality: int = _f(75, min=1, max=100, help="RGB compression")
+    trail: int = _f(10, min=0, help="frames of 2-D/3-D track trails")
+
+
+@dataclass
+class OdometryConfig:
+    voxel_size: float = _f(0.02, min=0.0, help="m: KISS-ICP map voxel")
+    max_range: float = _f(4.0, min=0.0, help="m: KISS-ICP max range")
+    min_range: float = _f(0.25, min=0.0, help="m: KISS-ICP min range")
+    initial_threshold: float = _f(0.05, min=0.0, help="m: KISS-ICP adaptive threshold start")
+    min_motion_th: float = _f(0.002, min=0.0, help="m: KISS-ICP minimum motion")
+    pixel_stride: int = _f(4, min=1, help="depth subsampling for odometry")
+
+
+@dataclass
+class Config(EstimatorConfig):
+    viz: VizConfig = field(default_factory=VizConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+
+
+class ConfigError(ValueError):
+    """A bad configuration: the message names the file or key and what is valid."""
+
+
+def _sections(obj) -> dict[str, Any]:
+    return {f.name: f for f in dataclasses.fields(obj)}
+
+
+def all_keys(cfg: Any = None, prefix: str = "") -> list[str]:
+    cfg = cfg if cfg is not None else Config()
+    keys = []
+    for name, f in _sections(cfg).items():
+        value = getattr(cfg, name)
+        if dataclasses.is_dataclass(value):
+            keys += all_keys(value, f"{prefix}{name}.")
+        else:
+            keys.append(prefix + name)
+    return keys
+
+
+def _unknown(key: str, valid: list[str], where: str) -> ConfigError:
+    near = difflib.get_close_matches(key, valid, n=3, cutoff=0.6)
+    hint = f"; did you mean {' or '.join(repr(n) for n in near)}?" if near else ""
+    return ConfigError(f"{where}unknown config key '{key}'{hint}")
+
+
+def _coerce(key: str, value: Any, typ: type, meta: dict, where: str) -> Any:
+    """Convert `value` (YAML-typed or a command-line string) to `typ` and check the field's rules."""
+    bad = f"{where}{key}: "
+    if typ is bool:
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
+            value = value.lower() in ("true", "1", "yes")
+        if not isinstance(value, bool):
+            raise ConfigError(f"{bad}expected true or false, got {value!r}")
+    elif typ in (int, float):
+        try:
+            if isinstance(value, bool):
+                raise ValueError
+            number = typ(value) if not isinstance(value, str) else typ(float(value) if typ is float else value)
+            if typ is int and isinstance(value, float) and not value.is_integer():
+                raise ValueError
+        except (TypeError, ValueError):
+            raise ConfigError(f"{bad}expected {'an integer' if typ is int else 'a number'}, got {value!r}") from None
+        if number != number:  # NaN
+            raise ConfigError(f"{bad}expected a number, got NaN")
+        value = number
+        if "min" in meta and value < meta["min"]:
+            raise ConfigError(f"{bad}{value} is below the minimum {meta['min']}")
+        if "max" in meta and value > meta["max"]:
+            raise ConfigError(f"{bad}{value} is above the maximum {meta['max']}")
+    elif typ is str:
+        value = "" if value is None else str(value)
+    if "choices" in meta and value not in meta["choices"]:
+        raise ConfigError(f"{bad}{value!r} is not one of {', '.join(meta['choices'])}")
+    return value
+
+
+def _set(cfg: Any, key: str, value: Any, where: str) -> None:
+    *path, leaf = key.split(".")
+    node = cfg
+    for part in path:
+        if part not in _sections(node) or not dataclasses.is_dataclass(getattr(node, part)):
+            raise _unknown(key, all_keys(), where)
+        node = getattr(node, part)
+    fields = _sections(node)
+    if leaf not in fields or dataclasses.is_dataclass(getattr(node, leaf)):
+        raise _unknown(key, all_keys(), where)
+    typ = typing.get_type_hints(type(node))[leaf]
+    setattr(node, leaf, _coerce(key, value, typ, dict(fields[leaf].metadata), where))
+
+
+def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(tree, dict):
+        return {prefix.rstrip("."): tree}
+    out = {}
+    for k, v in tree.items():
+        out.update(_flatten(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def _check(cfg: Config) -> None:
+    """Rules that tie two keys together."""
+    if cfg.segments.max_frames < cfg.segments.min_frames:
+        raise ConfigError("segments.max_frames must be >= segments.min_frames")
+    if cfg.tracking.step > cfg.tracking.window:
+        raise ConfigError("tracking.step must be <= tracking.window")
+    if cfg.depth.max <= cfg.depth.min:
+        raise ConfigError("depth.max must be > depth.min")
+
+
+def load_config(files: list[str | Path] = (), overrides: list[str] = ()) -> Config:
+    """Defaults, then each YAML file in order, then `key=value` overrides; raises ConfigError."""
+    cfg = Config()
+    for path in [DEFAULT_CONFIG, *files]:
+        path = Path(path)
+        try:
+            tree = yaml.safe_load(path.read_text()) or {}
+        except OSError as e:
+            raise ConfigError(f"{path}: cannot read config file ({e.strerror})") from None
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{path}: not valid YAML ({e})") from None
+        if not isinstance(tree, dict):
+            raise ConfigError(f"{path}: expected a mapping of sections, got {type(tree).__name__}")
+        for key, value in _flatten(tree).items():
+            _set(cfg, key, value, f"{path}: ")
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"override '{item}': expected key=value, e.g. hands.window=12")
+        _set(cfg, key.strip(), yaml.safe_load(value) if value.strip() else "", "")
+    _check(cfg)
+    return cfg
+
+
+def to_dict(cfg: Any) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def describe() -> str:
+    """Every key with its default, rules and help: the reference `artistream run --help-config` prints."""
+    lines = []
+
+    def walk(node, prefix):
+        for name, f in _sections(node).items():
+            value = getattr(node, name)
+            if dataclasses.is_dataclass(value):
+                walk(value, f"{prefix}{name}.")
+                continue
+            rules = {k: v for k, v in f.metadata.items() if k != "help"}
+            extra = f" {rules}" if rules else ""
+            lines.append(f"{prefix}{name} = {value!r}{extra}  # {f.metadata.get('help', '')}")
+
+    walk(Config(), "")
+    return "\n".join(lines)
