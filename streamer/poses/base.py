@@ -1,0 +1,25 @@
+"""Pose providers: where T_wc comes from, one frame at a time (ground truth, a file, odometry)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from estimator.frame import Frame
+
+
+@dataclass
+class PoseEstimate:
+    T_wc: np.ndarray | None  # (4, 4) camera-to-world, None when unknown
+    reason: str = ""  # why unknown
+
+
+class PoseProvider(Protocol):
+    name: str
+
+    def __call__(self, frame: Frame, exclude: np.ndarray | None = None) -> PoseEstimate:
+        """The pose of `frame`. `exclude` (H, W) bool marks pixels not to trust (the hand and the
+        currently moving part), which odometry must ignore."""
+        ...
