@@ -104,6 +104,7 @@ class StepOutput:
     tracks_dynamic: np.ndarray | None = None  # (N,) bool
     track_ids: np.ndarray | None = None  # (N,)
     world: WorldTracks | None = None  # set on chunk updates
+    closed_tracks: WorldTracks | None = None  # final filtered + smoothed tracks of a segment closed now
     estimate: JointEstimate | None = None  # live estimate of the open segment, set when it changes
     results: list[ArticulationResult] = field(default_factory=list)  # segments finished this frame
     timings_ms: dict[str, float] = field(default_factory=dict)
