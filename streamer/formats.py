@@ -1,0 +1,327 @@
+"""Trajectory and calibration file formats (SPEC §5): TUM, Arti4D odometry CSV, DROID-SLAM CSV,
+ROS CameraInfo dumps and the Azure calibration JSON. Poses are 4x4 homogeneous matrices."""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from streamer.errors import InputError
+
+log = logging.getLogger(__name__)
+
+NS = 1e-9
+
+
+# --- quaternions and poses -----------------------------------------------------------------------
+
+def pose_from_xyz_quat(xyz, q_xyzw, where: str = "") -> np.ndarray:
+    """T from a translation and a scalar-last quaternion; rejects NaN and (near) zero-norm quaternions."""
+    xyz, q = np.asarray(xyz, float), np.asarray(q_xyzw, float)
+    if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(q))):
+        raise InputError(f"{where}pose has a non-finite value")
+    norm = np.linalg.norm(q)
+    if norm < 1e-6:
+        raise InputError(f"{where}quaternion has zero norm")
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(q / norm).as_matrix()
+    T[:3, 3] = xyz
+    return T
+
+
+def xyz_quat_from_pose(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(xyz, scalar-last quaternion) with qw >= 0."""
+    q = Rotation.from_matrix(T[:3, :3]).as_quat()
+    return T[:3, 3].copy(), q if q[3] >= 0 else -q
+
+
+def rot_z_180() -> np.ndarray:
+    """Rz(180°): Arti4D stores its images rotated by 180° (`flipped: true`)."""
+    return np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+# --- trajectories --------------------------------------------------------------------------------
+
+@dataclass
+class Trajectory:
+    """Timestamped poses, sorted by time. `T[i]` is the pose at `timestamps[i]` (seconds)."""
+
+    timestamps: np.ndarray  # (N,)
+    T: np.ndarray  # (N, 4, 4)
+    source: str = ""
+
+    def __len__(self) -> int:
+        return len(self.timestamps)
+
+    def nearest(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Index of the pose nearest in time to each t, and the absolute time difference."""
+        t = np.atleast_1d(np.asarray(t, float))
+        if len(self) == 0:
+            return np.full(t.shape, -1), np.full(t.shape, np.inf)
+        hi = np.clip(np.searchsorted(self.timestamps, t), 1, len(self) - 1) if len(self) > 1 else np.zeros(t.shape, int)
+        lo = np.maximum(hi - 1, 0)
+        pick = np.where(np.abs(self.timestamps[lo] - t) <= np.abs(self.timestamps[hi] - t), lo, hi)
+        return pick, np.abs(self.timestamps[pick] - t)
+
+    def associate(self, t: np.ndarray, tolerance: float, what: str = "frame") -> np.ndarray:
+        """Poses for times t, (N,4,4) with NaN where the nearest pose is further than `tolerance` s."""
+        idx, dt = self.nearest(t)
+        out = np.full((len(idx), 4, 4), np.nan)
+        ok = dt <= tolerance
+        out[ok] = self.T[idx[ok]]
+        if (~ok).any():
+            log.warning("%s: %d of %d %ss have no pose within %.0f ms (largest gap %.3f s); they are "
+                        "shown but not used for estimation", self.source, (~ok).sum(), len(t), what,
+                        tolerance * 1e3, dt.max())
+        return out
+
+
+def _clean(timestamps: list[float], poses: list[np.ndarray], source: str) -> Trajectory:
+    """Sort by time and drop duplicates (keeping the first); warn when the file was not monotonic."""
+    t = np.asarray(timestamps, float)
+    T = np.asarray(poses, float).reshape(-1, 4, 4)
+    if len(t) and np.any(np.diff(t) < 0):
+        log.warning("%s: timestamps are not monotonic; sorting them", source)
+    order = np.argsort(t, kind="stable")
+    t, T = t[order], T[order]
+    keep = np.concatenate([[True], np.diff(t) > 0]) if len(t) else np.zeros(0, bool)
+    if (~keep).any():
+        log.warning("%s: %d duplicate timestamps dropped", source, (~keep).sum())
+    return Trajectory(t[keep], T[keep], source)
+
+
+def _rows(path: Path) -> list[tuple[int, list[str]]]:
+    try:
+        text = Path(path).read_text()
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+    return [(n, line.replace(",", " ").split()) for n, line in enumerate(text.splitlines(), 1)
+            if line.strip() and not line.lstrip().startswith("#")]
+
+
+def _parse_pose_rows(path: Path, rows, parse) -> Trajectory:
+    """Apply `parse(fields) -> (t, T)` to each row; a row with a NaN or a zero quaternion is dropped
+    with a warning (a gap), a row that is not numbers stops with the file and line."""
+    ts, Ts, bad = [], [], 0
+    for n, fields in rows:
+        try:
+            t, T = parse([float(x) for x in fields])
+        except ValueError:
+            raise InputError(f"{path}:{n}: expected numbers, got {' '.join(fields)!r}") from None
+        except InputError as e:
+            bad += 1
+            if bad <= 3:
+                log.warning("%s:%d: %s; pose dropped", path, n, e)
+            continue
+        ts.append(t)
+        Ts.append(T)
+    if not ts:
+        raise InputError(f"{path}: no valid pose")
+    return _clean(ts, Ts, str(path))
+
+
+def read_tum(path: str | Path) -> Trajectory:
+    """TUM RGB-D trajectory: `timestamp tx ty tz qx qy qz qw` per line, '#' comments."""
+    path = Path(path)
+
+    def parse(v):
+        if len(v) != 8:
+            raise ValueError
+        return v[0], pose_from_xyz_quat(v[1:4], v[4:8])
+
+    return _parse_pose_rows(path, _rows(path), parse)
+
+
+def write_tum(path: str | Path, timestamps: np.ndarray, T: np.ndarray) -> None:
+    lines = ["# timestamp tx ty tz qx qy qz qw"]
+    for t, pose in zip(timestamps, T, strict=True):
+        if not np.all(np.isfinite(pose)):
+            continue
+        xyz, q = xyz_quat_from_pose(pose)
+        lines.append(f"{t:.9f} " + " ".join(f"{x:.6f}" for x in xyz) + " " + " ".join(f"{x:.9f}" for x in q))
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def _seconds(t: float) -> float:
+    """Arti4D writes nanoseconds; accept seconds too."""
+    return t * NS if t > 1e12 else t
+
+
+def _csv_rows(path: Path, columns: list[str]) -> list[tuple[int, list[str]]]:
+    try:
+        with open(path, newline="") as f:
+            reader = csv.reader(f)
+            header = [h.strip().lstrip("#").strip() for h in next(reader, [])]
+            missing = [c for c in columns if c not in header]
+            if missing:
+                raise InputError(f"{path}: header lacks column(s) {', '.join(missing)} "
+                                 f"(expected {','.join(columns)})")
+            cols = [header.index(c) for c in columns]
+            return [(n, [row[c] for c in cols]) for n, row in enumerate(reader, 2)
+                    if row and len(row) >= len(header)]
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+
+
+ODOM_COLUMNS = ["timestamp", "x", "y", "z", "qx", "qy", "qz", "qw"]
+
+
+def read_odom_csv(path: str | Path) -> Trajectory:
+    """Arti4D `odom/<SEQUENCE>.csv`: `timestamp,x,y,z,qx,qy,qz,qw` (the tracker base in the world)."""
+    path = Path(path)
+    return _parse_pose_rows(path, _csv_rows(path, ODOM_COLUMNS),
+                            lambda v: (_seconds(v[0]), pose_from_xyz_quat(v[1:4], v[4:8])))
+
+
+def read_droid_csv(path: str | Path, registration: str | Path | np.ndarray | None = None) -> Trajectory:
+    """DROID-SLAM `cam_trajectory.csv`. Its quaternion columns are scalar-FIRST (w, x, y, z) despite a
+    header that says qx,qy,qz,qw; `registration_matrix.json` (4x4) maps its map frame to the world,
+    applied on the left."""
+    path = Path(path)
+
+    def parse(v):
+        w, x, y, z = v[4:8]
+        return _seconds(v[0]), pose_from_xyz_quat(v[1:4], [x, y, z, w])
+
+    traj = _parse_pose_rows(path, _csv_rows(path, ODOM_COLUMNS), parse)
+    if registration is not None:
+        M = registration if isinstance(registration, np.ndarray) else read_registration(registration)
+        traj.T = M @ traj.T
+    return traj
+
+
+def read_registration(path: str | Path) -> np.ndarray:
+    path = Path(path)
+    data = _json(path)
+    try:
+        M = np.asarray(data["transformation_matrix"], float).reshape(4, 4)
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{path}: 'transformation_matrix' must hold 16 numbers") from None
+    if not np.all(np.isfinite(M)) or not np.allclose(M[3], [0, 0, 0, 1]):
+        raise InputError(f"{path}: 'transformation_matrix' is not a homogeneous transform")
+    return M
+
+
+def read_trajectory(path: str | Path) -> Trajectory:
+    """A trajectory file of any supported format, by content: Arti4D CSV, DROID-SLAM CSV (a file named
+    cam_trajectory.csv; its registration_matrix.json beside it is applied) or TUM text."""
+    path = Path(path)
+    if path.suffix == ".csv":
+        if path.name == "cam_trajectory.csv":
+            reg = path.with_name("registration_matrix.json")
+            return read_droid_csv(path, reg if reg.exists() else None)
+        return read_odom_csv(path)
+    return read_tum(path)
+
+
+# --- calibration ---------------------------------------------------------------------------------
+
+def _json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+
+
+@dataclass
+class CameraInfo:
+    width: int
+    height: int
+    K: np.ndarray  # (3, 3)
+    D: np.ndarray  # distortion coefficients
+    P: np.ndarray | None = None  # (3, 4)
+
+
+_NUMBERS = re.compile(r"^\(?\[?(.*?)\]?\)?$")
+
+
+def read_camera_info(path: str | Path) -> CameraInfo:
+    """A ROS CameraInfo dump: `key: value` lines; K, D, R, P as `(a, b, ...)`; width, height integers."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+    fields: dict[str, str] = {}
+    for line in text.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() and not line.startswith((" ", "\t")):
+            fields[key.strip()] = value.strip()
+
+    def numbers(key: str, count: int | None) -> np.ndarray:
+        if key not in fields:
+            raise InputError(f"{path}: missing field '{key}'")
+        inner = _NUMBERS.match(fields[key]).group(1)
+        try:
+            values = np.array([float(x) for x in inner.split(",") if x.strip()])
+        except ValueError:
+            raise InputError(f"{path}: field '{key}' must be comma-separated numbers, got {fields[key]!r}") from None
+        if count is not None and values.size != count:
+            raise InputError(f"{path}: field '{key}' must have {count} numbers, got {values.size}")
+        if not np.all(np.isfinite(values)):
+            raise InputError(f"{path}: field '{key}' has a non-finite number")
+        return values
+
+    def integer(key: str) -> int:
+        try:
+            value = int(fields[key])
+        except KeyError:
+            raise InputError(f"{path}: missing field '{key}'") from None
+        except ValueError:
+            raise InputError(f"{path}: field '{key}' must be an integer, got {fields[key]!r}") from None
+        if value <= 0:
+            raise InputError(f"{path}: field '{key}' must be positive, got {value}")
+        return value
+
+    K = numbers("K", 9).reshape(3, 3)
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] != 1.0:
+        raise InputError(f"{path}: field 'K' is not a pinhole matrix (fx, fy > 0, K[2,2] = 1)")
+    D = numbers("D", None) if "D" in fields else np.zeros(5)
+    P = numbers("P", 12).reshape(3, 4) if "P" in fields else None
+    return CameraInfo(integer("width"), integer("height"), K, D, P)
+
+
+def _transform(data: dict, key: str, path: Path) -> np.ndarray:
+    try:
+        r, t = data[key]["rotation"], data[key]["translation"]
+        xyz = [float(t[a]) for a in "xyz"]
+        q = [float(r[a]) for a in "xyzw"]
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{path}: '{key}' must be {{rotation: {{x,y,z,w}}, translation: {{x,y,z}}}}") from None
+    return pose_from_xyz_quat(xyz, q, where=f"{path}: '{key}': ")
+
+
+@dataclass
+class Calibration:
+    base_T_depth: np.ndarray
+    depth_T_rgb: np.ndarray
+    flipped: bool = True
+
+    @property
+    def base_T_cam(self) -> np.ndarray:
+        """Tracker base → colour camera as used for the images: base_T_depth · depth_T_rgb, then
+        Rz(180°) when the images are stored flipped (Arti4D)."""
+        T = self.base_T_depth @ self.depth_T_rgb
+        return T @ rot_z_180() if self.flipped else T
+
+
+def read_calibration(path: str | Path) -> Calibration:
+    """`azure_tf.json`: `depth_T_rgb`, `base_T_depth`; `flipped` (missing = true, the Arti4D convention)."""
+    path = Path(path)
+    data = _json(path)
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a JSON object")
+    flipped = data.get("flipped", True)
+    if not isinstance(flipped, bool):
+        raise InputError(f"{path}: 'flipped' must be true or false")
+    return Calibration(_transform(data, "base_T_depth", path), _transform(data, "depth_T_rgb", path), flipped)
