@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import json
 import logging
-import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -113,9 +112,11 @@ def _parse_pose_rows(path: Path, rows, parse) -> Trajectory:
     ts, Ts, bad = [], [], 0
     for n, fields in rows:
         try:
-            t, T = parse([float(x) for x in fields])
+            values = [float(x) for x in fields]
         except ValueError:
             raise InputError(f"{path}:{n}: expected numbers, got {' '.join(fields)!r}") from None
+        try:
+            t, T = parse(values)
         except InputError as e:
             bad += 1
             if bad <= 3:
@@ -132,12 +133,11 @@ def read_tum(path: str | Path) -> Trajectory:
     """TUM RGB-D trajectory: `timestamp tx ty tz qx qy qz qw` per line, '#' comments."""
     path = Path(path)
 
-    def parse(v):
-        if len(v) != 8:
-            raise ValueError
-        return v[0], pose_from_xyz_quat(v[1:4], v[4:8])
-
-    return _parse_pose_rows(path, _rows(path), parse)
+    rows = _rows(path)
+    for n, fields in rows:
+        if len(fields) != 8:
+            raise InputError(f"{path}:{n}: expected 8 values 'timestamp tx ty tz qx qy qz qw', got {len(fields)}")
+    return _parse_pose_rows(path, rows, lambda v: (v[0], pose_from_xyz_quat(v[1:4], v[4:8])))
 
 
 def write_tum(path: str | Path, timestamps: np.ndarray, T: np.ndarray) -> None:

@@ -1,0 +1,128 @@
+"""Live-like playback of a recorded source.
+
+`fast`: every frame, as fast as the consumer goes. `realtime[:SPEED]`: frames are released at their
+timestamps (divided by SPEED), like a camera: a consumer that falls behind gets the newest frame and
+the ones it missed are counted as dropped. Decoding runs in a background thread with a bounded queue.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+from estimator.frame import Frame
+from streamer.errors import FrameError, InputError
+from streamer.sources.base import Source
+
+
+@dataclass
+class Skipped:
+    """A frame that could not be decoded (SPEC §9: skipped with a warning and counted)."""
+
+    index: int
+    error: FrameError
+
+
+_END = object()
+
+
+def parse_playback(spec: str) -> tuple[bool, float]:
+    """'fast' → (False, 1); 'realtime' → (True, 1); 'realtime:2' → (True, 2)."""
+    mode, _, speed = spec.partition(":")
+    if mode == "fast" and not speed:
+        return False, 1.0
+    if mode == "realtime":
+        try:
+            value = float(speed) if speed else 1.0
+        except ValueError:
+            value = -1.0
+        if value > 0:
+            return True, value
+    raise InputError(f"--playback: expected fast, realtime or realtime:SPEED (SPEED > 0), got {spec!r}")
+
+
+class Playback:
+    def __init__(self, source: Source, realtime: bool = False, speed: float = 1.0, prefetch: int = 8,
+                 start: int = 0, stop: int | None = None):
+        self.source, self.realtime, self.speed = source, realtime, speed
+        self.indices = range(start, len(source) if stop is None else min(stop, len(source)))
+        self.prefetch = prefetch
+        self.dropped = 0  # realtime only: released frames the consumer never got
+        self._stop = threading.Event()
+
+    def _decode(self, i: int) -> Frame | Skipped:
+        try:
+            return self.source[i]
+        except FrameError as e:
+            return Skipped(i, e)
+
+    def _fast(self, out: queue.Queue) -> None:
+        for i in self.indices:
+            item = self._decode(i)
+            while not self._stop.is_set():
+                try:
+                    out.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if self._stop.is_set():
+                return
+        out.put(_END)
+
+    def _camera(self, latest: list, ready: threading.Condition) -> None:
+        """Release frame i at t0 + (ts_i − ts_0) / speed into a one-slot buffer; an unread frame that
+        is overwritten is dropped, and a frame whose successor is already due is not even decoded."""
+        ts = self.source.timestamps
+        t0, ts0 = time.perf_counter(), ts[self.indices[0]] if len(self.indices) else 0.0
+        due = lambda k: t0 + (ts[k] - ts0) / self.speed  # noqa: E731
+        for n, i in enumerate(self.indices):
+            if self._stop.is_set():
+                return
+            delay = due(i) - time.perf_counter()
+            if delay > 0:
+                self._stop.wait(delay)
+            nxt = self.indices[n + 1] if n + 1 < len(self.indices) else None
+            if nxt is not None and time.perf_counter() > due(nxt):
+                with ready:
+                    self.dropped += 1
+                continue
+            item = self._decode(i)
+            with ready:
+                if latest[0] is not None:
+                    self.dropped += 1
+                latest[0] = item
+                ready.notify()
+        with ready:
+            latest[1] = True
+            ready.notify()
+
+    def __iter__(self) -> Iterator[Frame | Skipped]:
+        self._stop.clear()
+        if not self.realtime:
+            q: queue.Queue = queue.Queue(maxsize=self.prefetch)
+            worker = threading.Thread(target=self._fast, args=(q,), daemon=True, name="decode")
+            worker.start()
+            try:
+                while (item := q.get()) is not _END:
+                    yield item
+            finally:
+                self._stop.set()
+            return
+        latest: list = [None, False]  # [newest unread frame, finished]
+        ready = threading.Condition()
+        worker = threading.Thread(target=self._camera, args=(latest, ready), daemon=True, name="camera")
+        worker.start()
+        try:
+            while True:
+                with ready:
+                    while latest[0] is None and not latest[1]:
+                        ready.wait()
+                    item, latest[0] = latest[0], None
+                    if item is None:
+                        return
+                yield item
+        finally:
+            self._stop.set()

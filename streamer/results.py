@@ -1,0 +1,45 @@
+"""The results file of `artistream run --results PATH` (SPEC §6), written atomically."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def _finite(x):
+    """JSON has no NaN: unknown numbers are written as null."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def write_json_atomic(path: str | Path, data: dict) -> None:
+    """Temp file in the same folder, fsync, rename: a reader never sees a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(_finite(data), f, indent=2)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def stage_stats(samples: dict[str, list[float]]) -> dict[str, dict[str, float]]:
+    return {stage: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95))}
+            for stage, v in samples.items() if v}
