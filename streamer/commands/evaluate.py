@@ -1,13 +1,79 @@
-"""`artistream evaluate`: not implemented yet."""
+"""`artistream evaluate ROOT`: run every sequence under ROOT, score it with the Arti4D protocol (SPEC §7)."""
 
 from __future__ import annotations
 
+import argparse
+import json
+import logging
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
 from streamer.cli import add_config_arguments
+from streamer.errors import InputError
+from streamer.results import write_json_atomic
+
+log = logging.getLogger("artistream.evaluate")
 
 
 def add_arguments(p) -> None:
+    p.add_argument("root", metavar="ROOT", help="a folder of sequences (any depth)")
+    p.add_argument("--out", default="out/evaluate", help="per-sequence results and metrics.json go here")
+    p.add_argument("--workers", type=int, default=1, help="sequences run in parallel")
+    p.add_argument("--poses", default="gt", help="gt | kiss-icp | open3d (as for run)")
+    p.add_argument("--hands", choices=("auto", "oracle", "skin"))
+    p.add_argument("--tracker", choices=("lk", "cotracker3"))
     add_config_arguments(p)
 
 
+def find_sequences(root: Path) -> list[Path]:
+    """Folders in the Arti4D raw layout (rgb/ and depth/) or the TUM layout (rgb.txt), sorted."""
+    found = {p.parent for p in root.rglob("rgb") if p.is_dir() and (p.parent / "depth").is_dir()}
+    found |= {p.parent for p in root.rglob("rgb.txt")}
+    return sorted(found)
+
+
+def _run_one(seq: Path, args: argparse.Namespace, out: Path):
+    from streamer.commands.run import run_sequence
+
+    one = argparse.Namespace(**{**vars(args), "seq": str(seq), "playback": "fast", "rerun": "none",
+                                "results": str(out / f"{seq.name}.json"), "start": 0, "frames": None,
+                                "strict": False, "quiet": True})
+    return run_sequence(one)
+
+
 def main(args) -> int:
-    raise NotImplementedError("artistream evaluate is not implemented yet")
+    from streamer.commands.run import config_from_args
+    from streamer.evaluation import align_world, format_summary, score_sequence, summarize
+    from streamer.sources import open_source
+
+    config_from_args(args)  # validate before any work
+    root, out = Path(args.root), Path(args.out)
+    seqs = find_sequences(root)
+    if not seqs:
+        raise InputError(f"{root}: no sequence found (expected rgb/ and depth/ folders, or rgb.txt)")
+    out.mkdir(parents=True, exist_ok=True)
+    if args.workers > 1:
+        with ProcessPoolExecutor(args.workers) as pool:
+            all_results = list(pool.map(_run_one, seqs, [args] * len(seqs), [out] * len(seqs)))
+    else:
+        all_results = [_run_one(s, args, out) for s in seqs]
+    matches, counts = [], []
+    for seq, run in zip(seqs, all_results, strict=True):
+        source, results = open_source(seq), run.results
+        align = None
+        if args.poses != "gt" and source.gt.T_wc is not None:
+            align = align_world(run.T_wc, source.gt.T_wc[run.frames])
+        m, c = score_sequence(results, source.gt, scene=seq.parent.name, world_align=align)
+        matches += m
+        counts.append(c)
+        log.info("%s: %d matched of %d predicted / %d true segments", seq.name, c["matched"], c["predicted"],
+                 c["ground_truth"])
+    summary = summarize(matches, counts)
+    summary["sequences"] = [str(s) for s in seqs]
+    summary["poses"] = args.poses
+    write_json_atomic(out / "metrics.json", summary)
+    print(format_summary(summary))
+    print(f"metrics: {out / 'metrics.json'}")
+    if not args.quiet:
+        print(json.dumps(summary["by_difficulty"], indent=1)[:2000])
+    return 0

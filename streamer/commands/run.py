@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from streamer.cli import add_config_arguments
@@ -42,8 +44,15 @@ def config_from_args(args):
     return load_config(args.config, [*extra, *args.overrides])
 
 
-def run_sequence(args, cfg=None, sink=None) -> dict:
-    """Run the estimator on `args.seq`; returns the results dict (and writes it when asked)."""
+@dataclass
+class RunOutput:
+    results: dict  # SPEC §6
+    frames: np.ndarray  # (N,) indices of the processed frames
+    T_wc: np.ndarray  # (N, 4, 4) the poses used for them (NaN where unknown)
+
+
+def run_sequence(args, cfg=None, sink=None) -> RunOutput:
+    """Run the estimator on `args.seq`; returns the results (and writes them when asked)."""
     cfg = cfg or config_from_args(args)  # validated before any data is read
     realtime, speed = parse_playback(args.playback)
 
@@ -62,6 +71,7 @@ def run_sequence(args, cfg=None, sink=None) -> dict:
     stages: dict[str, list[float]] = {}
     frames = skipped = no_pose = 0
     frame = None
+    used_frames, used_T_wc = [], []
     interrupted = False
     sink.start(source)
     t_start = time.perf_counter()
@@ -80,6 +90,8 @@ def run_sequence(args, cfg=None, sink=None) -> dict:
             pose = poses(item, exclude=estimator.exclusion_mask())
             stages.setdefault("pose", []).append((time.perf_counter() - t0) * 1e3)
             frame = item.with_pose(pose.T_wc)
+            used_frames.append(frame.index)
+            used_T_wc.append(pose.T_wc if pose.T_wc is not None else np.full((4, 4), np.nan))
             if pose.T_wc is None:
                 no_pose += 1
                 if no_pose <= 3 or no_pose % 100 == 0:
@@ -119,11 +131,11 @@ def run_sequence(args, cfg=None, sink=None) -> dict:
         write_json_atomic(Path(args.results), results)
     if interrupted:
         raise KeyboardInterrupt
-    return results
+    return RunOutput(results, np.asarray(used_frames, int), np.asarray(used_T_wc).reshape(-1, 4, 4))
 
 
 def main(args) -> int:
-    results = run_sequence(args)
+    results = run_sequence(args).results
     n_ok = sum(a["status"] == "ok" for a in results["articulations"])
     print(f"{results['sequence']}: {results['frames']} frames at {results['timing']['fps']:.1f} fps, "
           f"{len(results['articulations'])} segments ({n_ok} estimated), {results['skipped_frames']} skipped, "

@@ -1,0 +1,85 @@
+"""ArtiStream: ArtiPoint's stages as one streaming estimator, one call per frame.
+
+    front-end (hands → segments → queries → tracking → lifting → filtering)
+        → every chunk: incremental iSAM2 update of the open segment's joint (live estimate)
+        → at segment close: batch refinement on the smoothed tracks → result → per-object fusion
+"""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+
+from estimator.backend import ObjectFusion, SegmentEstimator
+from estimator.config import EstimatorConfig
+from estimator.frame import Frame
+from estimator.frontend import FrontEnd
+from estimator.hands import make_hand_detector
+from estimator.tracking import make_tracker
+from estimator.types import ArticulationResult, StepOutput
+
+
+class ArtiStream:
+    def __init__(self, cfg: EstimatorConfig, frontend: FrontEnd):
+        self.cfg = cfg
+        self.frontend = frontend
+        self.fusion = ObjectFusion()
+        self.results: list[ArticulationResult] = []
+        self._live: dict[int, SegmentEstimator] = {}
+        self._exclude: np.ndarray | None = None
+
+    @classmethod
+    def from_config(cls, cfg: EstimatorConfig, has_hand_masks: bool = False) -> ArtiStream:
+        hands = make_hand_detector(cfg.hands.detector, has_hand_masks)
+        return cls(cfg, FrontEnd(cfg, hands, make_tracker(cfg.tracking)))
+
+    def step(self, frame: Frame) -> StepOutput:
+        out = self.frontend.step(frame)
+        self._update_backend(out)
+        self._exclude = self._exclusion(out)
+        return out
+
+    def finish(self) -> list[StepOutput]:
+        """End of stream: a segment still open is closed (and kept if it is long enough)."""
+        outs = self.frontend.finish()
+        for out in outs:
+            self._update_backend(out)
+        return outs
+
+    def exclusion_mask(self) -> np.ndarray | None:
+        """Pixels odometry must not trust in the next frame: the hand and the moving part, as seen in
+        the last frame (dilated, since both move between frames)."""
+        return self._exclude
+
+    def _update_backend(self, out: StepOutput) -> None:
+        t0 = time.perf_counter()
+        for event in out.events:
+            if event.kind == "discarded":
+                self._live.pop(event.segment_id, None)
+        if out.world is not None:
+            sid = out.world.segment_id
+            estimator = self._live.setdefault(sid, SegmentEstimator(self.cfg.graph, sid))
+            out.estimate = estimator.update(out.world, out.frame)
+        if out.closed_tracks is not None:
+            sid = out.closed_tracks.segment_id
+            estimator = self._live.pop(sid, None) or SegmentEstimator(self.cfg.graph, sid)
+            result = estimator.finalize(out.closed_tracks)
+            if result.status == "ok":
+                self.fusion.add(result)
+            self.results.append(result)
+            out.results.append(result)
+        out.timings_ms["backend"] = (time.perf_counter() - t0) * 1e3
+
+    def _exclusion(self, out: StepOutput) -> np.ndarray | None:
+        if out.hand_mask is None:
+            return None
+        mask = out.hand_mask.copy()
+        if out.tracks_uv is not None and out.tracks_dynamic is not None:
+            uv = out.tracks_uv[out.tracks_dynamic & np.isfinite(out.tracks_uv).all(1)]
+            if len(uv) >= 3:  # the moving part: the hull of its tracked points
+                hull = cv2.convexHull(uv.astype(np.float32)).astype(np.int32)
+                cv2.fillConvexPoly(mask.view(np.uint8), hull, 1)
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (31, 31))
+        return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
