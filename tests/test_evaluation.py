@@ -1,0 +1,65 @@
+"""The Arti4D evaluation protocol: segment matching by IoU and the per-type summary."""
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from streamer.evaluation import align_world, iou_1d, match_segments, score_sequence, summarize
+from streamer.sources.base import GroundTruth, GtAxis, GtSegment
+
+
+def test_iou_inclusive_frames():
+    assert iou_1d((0, 9), (0, 9)) == 1.0
+    assert iou_1d((0, 9), (5, 14)) == pytest.approx(5 / 15)
+    assert iou_1d((0, 4), (10, 14)) == 0.0
+
+
+intervals = st.tuples(st.integers(0, 500), st.integers(1, 120)).map(lambda x: (x[0], x[0] + x[1]))
+
+
+@given(st.lists(intervals, max_size=8), st.lists(intervals, max_size=8))
+def test_matching_is_one_to_one_above_half(pred, gt):
+    m = match_segments(pred, gt)
+    assert len({i for i, _, _ in m}) == len(m) == len({j for _, j, _ in m})
+    assert all(iou > 0.5 and iou == iou_1d(pred[i], gt[j]) for i, j, iou in m)
+
+
+def _art(seg, kind, axis, origin, status="ok"):
+    return {"segment": list(seg), "type": kind, "axis": axis, "origin": origin, "status": status}
+
+
+def test_score_and_summary_against_hand_computed_errors():
+    gt = GroundTruth(
+        axes={"door": GtAxis("door", np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), "revolute", "EASY"),
+              "drawer": GtAxis("drawer", np.zeros(3), np.array([1.0, 0, 0]), "prismatic", "HARD")},
+        segments=[GtSegment(10, 50, "door"), GtSegment(100, 150, "drawer"), GtSegment(300, 340, "door")])
+    tilt = np.radians(10)
+    results = {"sequence": "s", "articulations": [
+        _art((12, 52), "revolute", [np.sin(tilt), 0, np.cos(tilt)], [1.0, 0.05, 0.0]),  # 10°, d = 5 cm
+        _art((100, 148), "revolute", [0, 1.0, 0], [0, 0, 0]),  # 90° and the wrong type
+        _art((200, 240), "prismatic", [1, 0, 0], [0, 0, 0]),  # matches nothing: a false positive
+    ]}
+    matches, counts = score_sequence(results, gt, scene="lab")
+    assert counts == {"predicted": 3, "ground_truth": 3, "matched": 2}
+    door, drawer = matches
+    assert door.theta_err_deg == pytest.approx(10.0) and door.d_m == pytest.approx(0.05)
+    assert drawer.theta_err_deg == pytest.approx(90.0) and np.isnan(drawer.d_m)
+    s = summarize(matches, [counts])
+    assert s["overall"]["revolute"]["type_accuracy"] == 1.0
+    assert s["overall"]["prismatic"]["type_accuracy"] == 0.0
+    assert s["by_difficulty"]["EASY"]["revolute"]["n"] == 1 and s["by_scene"]["lab"]["prismatic"]["n"] == 1
+    assert s["detection"]["precision"] == pytest.approx(2 / 3) and s["detection"]["recall"] == pytest.approx(2 / 3)
+
+
+def test_world_alignment_recovers_the_frame_change():
+    rng = np.random.default_rng(0)
+    T_gt = np.repeat(np.eye(4)[None], 30, 0)
+    T_gt[:, :3, 3] = rng.normal(size=(30, 3))
+    M = np.eye(4)
+    c, s = np.cos(0.7), np.sin(0.7)
+    M[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    M[:3, 3] = [1, 2, 3]
+    T_est = np.linalg.inv(M) @ T_gt
+    T_est[4] = np.nan  # a frame without an estimated pose
+    np.testing.assert_allclose(align_world(T_est, T_gt), M, atol=1e-9)
