@@ -1,0 +1,139 @@
+"""Track filters (paper §3.3, SPEC §2.6): reliability, static tracks, DBSCAN outliers.
+
+Applied in that order, each on the survivors of the previous one:
+1. reliability: a track occluded (not visible in 3-D) in more than σ_reliable of the segment's frames
+   is dropped — its trajectory is too fragmentary to constrain a part pose.
+2. static: two tests, `filter.static_method`:
+   - "variance2d" (the paper's release): the variance of the track's image positions; tracks below the
+     `static_percentile`-th percentile are static. Relative by construction: it always drops that
+     fraction, whether or not the segment has static tracks, and camera motion moves static points in
+     the image too.
+   - "metric": in the world frame, where static points do not move whatever the camera does: the
+     track's extent, the 90th percentile of ‖p_t − median_t p_t‖, must reach `static_min_motion`
+     metres. An absolute test, so a segment whose tracks all lie on the moving part keeps them all.
+3. outliers: DBSCAN (eps = `dbscan_eps` m, `dbscan_min_samples`) on the tracks' median world positions;
+   tracks labelled noise are dropped and, of the clusters, the largest is kept (the part in the hand).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from estimator.config import FilterConfig
+
+
+def dbscan(X: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+    """DBSCAN labels (N,) for points X (N, D): −1 noise, clusters 0, 1, … (sklearn's conventions: a
+    point's neighbourhood includes itself; border points join the first cluster that reaches them)."""
+    X = np.asarray(X, dtype=float)
+    N = len(X)
+    labels = np.full(N, -1, dtype=int)
+    if N == 0:
+        return labels
+    tree = cKDTree(X)
+    nbrs = tree.query_ball_point(X, r=eps)
+    core = np.array([len(n) >= min_samples for n in nbrs], dtype=bool)
+    cluster = 0
+    for i in range(N):
+        if labels[i] != -1 or not core[i]:
+            continue
+        labels[i] = cluster
+        stack = [i]
+        while stack:
+            j = stack.pop()
+            if not core[j]:
+                continue
+            for k in nbrs[j]:
+                if labels[k] == -1:
+                    labels[k] = cluster
+                    if core[k]:
+                        stack.append(k)
+        cluster += 1
+    return labels
+
+
+def reliable_tracks(visible: np.ndarray, sigma_reliable: float) -> np.ndarray:
+    """(N,) True where the occluded fraction of the T frames is at most σ_reliable."""
+    visible = np.asarray(visible, dtype=bool)
+    if visible.shape[0] == 0:
+        return np.zeros(visible.shape[1], dtype=bool)
+    occluded = 1.0 - visible.mean(axis=0)
+    return (occluded <= sigma_reliable) & visible.any(axis=0)
+
+
+def variance_2d(uv: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """Per-track variance of the image positions over visible frames, var(u) + var(v), (N,)."""
+    m = np.asarray(visible, dtype=bool)[..., None]
+    n = np.maximum(m.sum(axis=0), 1)
+    x = np.where(m, np.nan_to_num(uv), 0.0)
+    mean = x.sum(axis=0) / n
+    var = (np.where(m, (x - mean) ** 2, 0.0)).sum(axis=0) / n
+    return var.sum(axis=1)
+
+
+def world_motion(p_w: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """Per-track extent in the world: 90th percentile of ‖p_t − median_t p_t‖ over visible frames (N,)."""
+    vis = np.asarray(visible, dtype=bool)
+    P = np.where(vis[..., None], p_w, np.nan)
+    with warnings.catch_warnings():  # all-NaN columns (never-visible tracks) are expected
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(P, axis=0)
+        dist = np.linalg.norm(P - med[None], axis=2)
+        out = np.nanpercentile(dist, 90, axis=0)
+    return np.where(vis.any(axis=0), out, 0.0)
+
+
+def median_positions(p_w: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    P = np.where(np.asarray(visible, dtype=bool)[..., None], p_w, np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(P, axis=0)
+
+
+@dataclass
+class FilterResult:
+    reliable: np.ndarray  # (N,) passed the reliability test
+    moving: np.ndarray  # (N,) passed the static test (among reliable tracks)
+    inlier: np.ndarray  # (N,) passed DBSCAN (among reliable, moving tracks)
+
+    @property
+    def keep(self) -> np.ndarray:
+        return self.reliable & self.moving & self.inlier
+
+
+def filter_tracks(
+    p_w: np.ndarray, visible: np.ndarray, uv: np.ndarray | None, cfg: FilterConfig
+) -> FilterResult:
+    """The three filters on one segment's tracks: p_w (T, N, 3), visible (T, N), uv (T, N, 2)."""
+    visible = np.asarray(visible, dtype=bool)
+    N = visible.shape[1]
+    reliable = reliable_tracks(visible, cfg.sigma_reliable)
+    moving = np.zeros(N, dtype=bool)
+    inlier = np.zeros(N, dtype=bool)
+    idx = np.flatnonzero(reliable)
+    if len(idx) == 0:
+        return FilterResult(reliable, moving, inlier)
+    if cfg.static_method == "variance2d":
+        if uv is None:
+            raise ValueError("filter.static_method=variance2d needs the 2-D tracks")
+        var = variance_2d(uv[:, idx], visible[:, idx])
+        thr = np.percentile(var, cfg.static_percentile)
+        # Strictly above the percentile, except that a single track (or all-equal variances) survives.
+        mov = var > thr if np.ptp(var) > 0 else np.ones(len(idx), dtype=bool)
+    elif cfg.static_method == "metric":
+        mov = world_motion(p_w[:, idx], visible[:, idx]) >= cfg.static_min_motion
+    else:
+        raise ValueError(f"filter.static_method: unknown {cfg.static_method!r} (variance2d | metric)")
+    moving[idx[mov]] = True
+    idx = idx[mov]
+    if len(idx) == 0:
+        return FilterResult(reliable, moving, inlier)
+    labels = dbscan(median_positions(p_w[:, idx], visible[:, idx]), cfg.dbscan_eps, cfg.dbscan_min_samples)
+    if np.any(labels >= 0):
+        largest = np.bincount(labels[labels >= 0]).argmax()
+        inlier[idx[labels == largest]] = True
+    return FilterResult(reliable, moving, inlier)
