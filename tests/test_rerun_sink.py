@@ -38,10 +38,10 @@ from streamer.sinks import NullSink, open_sink, parse_sink_spec  # noqa: E402
 from streamer.sinks import blueprint as bp  # noqa: E402
 from streamer.sinks.rerun_sink import (  # noqa: E402
     RerunSink,
-    axis_angle_error,
-    axis_distance,
+    _Trails2D,
     joint_motion,
     measure_log_cost,
+    padded_strips,
 )
 from streamer.sources.base import GroundTruth, GtAxis, GtSegment  # noqa: E402
 
@@ -80,6 +80,15 @@ def _project(K, T_wc, p_w):
     return (p_c[:, :2] / p_c[:, 2:3]) @ K[:2, :2].T + K[:2, 2], p_c[:, 2]
 
 
+def _image(rng, W: int, H: int) -> np.ndarray:
+    """A camera-like image: smooth shading plus sensor noise (pure noise would be JPEG's worst case)."""
+    import cv2
+
+    coarse = rng.integers(0, 255, (max(H // 32, 2), max(W // 32, 2), 3)).astype(np.uint8)
+    smooth = cv2.resize(coarse, (W, H), interpolation=cv2.INTER_CUBIC).astype(np.int16)
+    return np.clip(smooth + rng.integers(-6, 7, (H, W, 3)), 0, 255).astype(np.uint8)
+
+
 def fake_sequence(n: int = 80, size: tuple[int, int] = (160, 120), n_tracks: int = 24, seed: int = 0):
     """(source, [(frame, output)]) for a door opened by 60° during frames SEG_START..SEG_CLOSE-1."""
     rng = np.random.default_rng(seed)
@@ -114,7 +123,7 @@ def fake_sequence(n: int = 80, size: tuple[int, int] = (160, 120), n_tracks: int
     p_hist, f_hist = [], []
     seg_open = False
     for f in range(n):
-        rgb = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
+        rgb = _image(rng, W, H)
         depth = np.full((H, W), 1.5, np.float32)
         depth[: H // 8] = np.nan  # invalid depth must not break the cloud
         T = None if f == 70 else T_all[f]  # one frame without a pose (SPEC §9)
@@ -147,7 +156,7 @@ def fake_sequence(n: int = 80, size: tuple[int, int] = (160, 120), n_tracks: int
             out.tracks_dynamic, out.track_ids = dynamic, np.arange(n_tracks)
             p_hist.append(p + rng.normal(0, 0.003, p.shape))
             f_hist.append(f)
-            if (f - SEG_OPEN) % 8 == 7:  # a chunk: world tracks and a new estimate
+            if (f - SEG_OPEN) % 8 == 7 and f != SEG_CLOSE:  # a chunk: world tracks and a new estimate
                 out.world = WorldTracks(
                     0,
                     np.array(f_hist),
@@ -334,13 +343,14 @@ def test_issue_entities_exist(recording):
 def test_convergence_is_logged(recording):
     _, rows, pairs = recording
     updates = [f.index for f, o in pairs if o.estimate is not None]
-    assert len(updates) >= 5
+    finals = [f.index for f, o in pairs if o.results]
+    assert len(updates) >= 5 and len(finals) == 1
     for name in ("sigma_deg", "theta_err_deg", "d_m"):
         series = scalar_series(rows[f"plots/estimate/{name}"])
-        assert [f for f, _ in series] == updates, name
+        assert [f for f, _ in series] == updates + finals, name  # every live update, then the final result
     err = [v for _, v in scalar_series(rows["plots/estimate/theta_err_deg"])]
-    # The fake estimate's axis error is 0.4·0.6^k (rad-ish offset): the logged θ_err must follow it down.
-    assert err[0] > 10.0 and err[-1] < 2.0 and all(a > b for a, b in zip(err, err[1:], strict=False))
+    # The fake estimate's axis error shrinks as 0.6^k, and the final result is exact: θ_err follows it down.
+    assert err[0] > 10.0 and err[-1] < 1e-3 and all(a > b for a, b in zip(err, err[1:], strict=False))
     change = scalar_series(rows["plots/estimate/axis_change_deg"])
     assert len(change) == len(updates) - 1
 
@@ -409,15 +419,6 @@ def test_estimated_trajectory_logged_only_when_it_differs_from_gt(tmp_path):
     assert bp.TRAJECTORY_EST in rows and bp.TRAJECTORY_GT in rows
 
 
-def test_metrics_known_answers():
-    z = np.array([0.0, 0.0, 1.0])
-    assert axis_angle_error(z, -z) == pytest.approx(0.0, abs=1e-7)
-    assert axis_angle_error(z, [1.0, 0.0, 1.0]) == pytest.approx(math.pi / 4)
-    # Parallel lines 0.3 apart; skew lines with their common normal along x, 0.5 apart.
-    assert axis_distance([0.3, 0, 0], z, [0, 0, 5], z) == pytest.approx(0.3)
-    assert axis_distance([0.5, 0, 0], [0, 1, 0], [0, 0, 0], z) == pytest.approx(0.5)
-
-
 def test_joint_motion_known_answers():
     rev = JointEstimate(REVOLUTE, np.array([0.0, 0, 1]), np.array([1.0, 0, 0]), np.zeros(6), np.zeros(1))
     R, t = joint_motion(rev, math.pi / 2)
@@ -426,6 +427,37 @@ def test_joint_motion_known_answers():
     pri = JointEstimate("prismatic", np.array([0.0, 1, 0]), np.zeros(3), np.zeros(6), np.zeros(1))
     R, t = joint_motion(pri, 0.25)
     assert R @ np.array([1.0, 2, 3]) + t == pytest.approx([1.0, 2.25, 3.0])
+
+
+def _dedup(strip: np.ndarray) -> np.ndarray:
+    keep = np.r_[True, np.any(strip[1:] != strip[:-1], axis=1)]
+    return strip[keep]
+
+
+@given(st.integers(1, 12), st.integers(1, 8), st.integers(0, 2**31 - 1))
+def test_padded_strips_draw_exactly_the_valid_points(T, N, seed):
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(T, N, 3))  # distinct almost surely, so repeats come from padding only
+    ok = rng.random((T, N)) < 0.6
+    strips, cols = padded_strips(p, ok)
+    assert list(cols) == [n for n in range(N) if ok[:, n].sum() >= 2]
+    assert strips.shape == (len(cols), T, 3)
+    for strip, n in zip(strips, cols, strict=True):
+        np.testing.assert_array_equal(_dedup(strip), p[ok[:, n], n])
+
+
+def test_2d_trails_end_where_the_track_was_lost():
+    trails = _Trails2D(4)
+    ids = np.array([7, 9])
+    for t, vis in enumerate([(True, True), (True, False), (True, True), (True, True), (True, True)]):
+        trails.push(ids, np.array([[t, 0.0], [t, 1.0]]), np.array(vis))
+    strips, cols = trails.strips()
+    by_col = dict(zip(cols.tolist(), strips, strict=True))
+    np.testing.assert_array_equal(_dedup(by_col[0])[:, 0], [1, 2, 3, 4])  # the last 4 frames
+    np.testing.assert_array_equal(_dedup(by_col[1])[:, 0], [2, 3, 4])  # since it came back at frame 2
+    trails.push(np.array([9, 11]), np.array([[5, 1.0], [5, 2.0]]), np.array([True, True]))
+    strips, cols = trails.strips()
+    assert cols.tolist() == [1]  # 7 lost now; 11 has one point, no trail yet
 
 
 @pytest.mark.parametrize(

@@ -15,14 +15,14 @@ import math
 import subprocess
 import sys
 import time
-from collections import deque
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from estimator.frame import Frame
 from estimator.geometry import so3_exp
+from estimator.metrics import axis_angle_error, axis_distance
 from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, JointEstimate, StepOutput, WorldTracks
 from streamer.config import VizConfig
 from streamer.sinks import blueprint as bp
@@ -56,23 +56,12 @@ def _is_pose(T: np.ndarray | None) -> bool:
     return T is not None and bool(np.all(np.isfinite(T)))
 
 
-def axis_angle_error(a_hat: np.ndarray, a: np.ndarray) -> float:
-    """θ_err = arccos(|â·a|) in radians (SPEC §7): axis directions are signless."""
-    a_hat = np.asarray(a_hat, float) / np.linalg.norm(a_hat)
-    a = np.asarray(a, float) / np.linalg.norm(a)
-    return float(np.arccos(np.clip(abs(float(a_hat @ a)), 0.0, 1.0)))
-
-
-def axis_distance(p_hat: np.ndarray, a_hat: np.ndarray, p: np.ndarray, a: np.ndarray) -> float:
-    """Line-to-line distance d (SPEC §7): |(p̂ − p)·(â×a)| / ‖â×a‖, or ‖(p̂ − p)×a‖ when near parallel."""
-    a_hat = np.asarray(a_hat, float) / np.linalg.norm(a_hat)
-    a = np.asarray(a, float) / np.linalg.norm(a)
-    dp = np.asarray(p_hat, float) - np.asarray(p, float)
-    n = np.cross(a_hat, a)
-    nn = float(np.linalg.norm(n))
-    if nn <= 1e-4:
-        return float(np.linalg.norm(np.cross(dp, a)))
-    return float(abs(dp @ n) / nn)
+def _metric(fn, *args) -> float:
+    """A SPEC §7 metric, NaN (not logged) for a degenerate axis rather than an exception mid-stream."""
+    try:
+        return fn(*args)
+    except ValueError:
+        return float("nan")
 
 
 def joint_motion(joint: JointEstimate, theta: float) -> tuple[np.ndarray, np.ndarray]:
@@ -118,6 +107,58 @@ def _match_gt_axis(gt: GroundTruth, start: int, end: int, centroid: np.ndarray |
     return min(gt.axes.values(), key=line_dist)
 
 
+def padded_strips(p: np.ndarray, ok: np.ndarray, min_points: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Per-track polylines as one (M, T, D) array: Rerun converts an equal-length batch in one go,
+    where a list of ragged strips costs a Python round trip per strip (≈ 1 s per 100 frames of trails).
+
+    `p` (T, N, D) positions, `ok` (T, N) validity. A gap repeats the last valid vertex and the part
+    before the first valid one repeats that one: repeated vertices draw nothing, so each strip looks
+    exactly like its valid points joined in order. Returns (strips, column index of each strip)."""
+    cols = np.flatnonzero(ok.sum(axis=0) >= min_points)
+    if len(cols) == 0:
+        return np.zeros((0, p.shape[0], p.shape[2]), p.dtype), cols
+    okc = ok[:, cols]
+    T = p.shape[0]
+    t = np.arange(T)[:, None]
+    last_valid = np.maximum.accumulate(np.where(okc, t, 0), axis=0)
+    idx = np.maximum(last_valid, np.argmax(okc, axis=0)[None, :])
+    strips = np.take_along_axis(p[:, cols], idx[..., None], axis=0)
+    return np.ascontiguousarray(strips.transpose(1, 0, 2)), cols
+
+
+class _Trails2D:
+    """The last `length` image positions of each track, as rolling arrays (frames × track columns)."""
+
+    def __init__(self, length: int):
+        self.L = length
+        self.uv = np.zeros((length, 0, 2), np.float32)
+        self.ok = np.zeros((length, 0), bool)
+        self.col: dict[int, int] = {}
+
+    def push(self, ids: np.ndarray, uv: np.ndarray, vis: np.ndarray) -> np.ndarray:
+        """Add this frame; returns the track column of each input row."""
+        for tid in ids.tolist():
+            if tid not in self.col:
+                self.col[tid] = len(self.col)
+        n = len(self.col)
+        if n > self.uv.shape[1]:
+            grow = n - self.uv.shape[1]
+            self.uv = np.concatenate([self.uv, np.zeros((self.L, grow, 2), np.float32)], axis=1)
+            self.ok = np.concatenate([self.ok, np.zeros((self.L, grow), bool)], axis=1)
+        cols = np.fromiter((self.col[t] for t in ids.tolist()), int, len(ids))
+        self.uv[:-1], self.ok[:-1] = self.uv[1:], self.ok[1:]
+        self.ok[-1] = False
+        self.uv[-1, cols] = uv
+        self.ok[-1, cols] = vis
+        return cols
+
+    def strips(self) -> tuple[np.ndarray, np.ndarray]:
+        """Trails of the tracks visible now, each back to where it was last lost (a stale tail misleads)."""
+        run = np.cumprod(self.ok[::-1], axis=0).sum(axis=0)
+        ok = self.ok & (np.arange(self.L)[:, None] >= self.L - run[None, :])
+        return padded_strips(self.uv, ok)
+
+
 @dataclass
 class _SegmentState:
     """What the sink remembers about one open segment."""
@@ -128,7 +169,7 @@ class _SegmentState:
     centroid: np.ndarray | None = None  # centroid of the part's latest points
     last_axis: np.ndarray | None = None
     updates: int = 0
-    trails_2d: dict[int, deque] = field(default_factory=dict)
+    trails_2d: _Trails2D | None = None
 
 
 class RerunSink:
@@ -157,6 +198,7 @@ class RerunSink:
         self._K: np.ndarray | None = None
         self._size: tuple[int, int] | None = None
         self._hand_shown = False
+        self._tracks_shown = False
         self._seg: _SegmentState | None = None
         self._traj: list[np.ndarray] = []  # estimated camera positions, decimated
         self._traj_stride = 1
@@ -164,6 +206,7 @@ class RerunSink:
         self._poses_are_gt = True
         self._last_log_ms: float | None = None
         self._closed = False
+        self._last_frame: int | None = None
         self.log_ms: list[float] = []  # wall time of each log() call, for the benchmark
 
     # -- Sink protocol ------------------------------------------------------------------------------
@@ -219,31 +262,40 @@ class RerunSink:
         rr, rec, cfg = self.rr, self.rec, self.cfg
         f = int(frame.index)
         self._set_time(f, frame.timestamp)
+        # The end of the stream can hand over a last output for a frame already shown (a segment
+        # closed by `finish()`): then only the estimator's side is new.
+        fresh = f != self._last_frame
+        self._last_frame = f
 
-        self._camera(frame)
-        if f % cfg.image_every == 0:
-            self._rgb(frame.rgb)
-        if cfg.depth_every > 0 and f % cfg.depth_every == 0:
-            # uint16 millimetres: half the bytes of float32 metres, and the sensor's own resolution.
-            d = np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0)
-            mm = np.clip(d * 1000.0, 0, 65535).astype(np.uint16)
-            rec.log(bp.DEPTH, rr.DepthImage(mm, meter=1000.0, colormap="turbo"))
-        if cfg.points_every > 0 and f % cfg.points_every == 0 and _is_pose(frame.T_wc):
-            self._cloud(frame)
+        if fresh:
+            self._camera(frame)
+            if f % cfg.image_every == 0:
+                self._rgb(frame.rgb)
+            if cfg.depth_every > 0 and f % cfg.depth_every == 0:
+                # uint16 millimetres: half the bytes of float32 metres, and the sensor's own resolution.
+                d = np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0)
+                mm = np.clip(d * 1000.0, 0, 65535).astype(np.uint16)
+                rec.log(bp.DEPTH, rr.DepthImage(mm, meter=1000.0, colormap="turbo"))
+            if cfg.points_every > 0 and f % cfg.points_every == 0 and _is_pose(frame.T_wc):
+                self._cloud(frame)
 
         for ev in out.events:
             self._event(f, ev)
-        self._hand(out)
-        self._tracks_2d(out)
+        if out.segment_id is not None and (self._seg is None or self._seg.id != out.segment_id):
+            self._seg = _SegmentState(out.segment_id, f)  # joined mid-segment: no `opened` seen
+        if fresh:
+            self._hand(out)
+            self._tracks_2d(out)
         if out.world is not None:
             self._tracks_3d(out.world)
-        if out.estimate is not None and out.segment_id is not None:
-            self._estimate(f, out.segment_id, out.estimate)
+        if out.estimate is not None:
+            sid = out.world.segment_id if out.world is not None else out.segment_id
+            if sid is not None:
+                self._estimate(f, sid, out.estimate)
         for res in out.results:
-            self._result(res, out.closed_tracks)
-        self._timing(out)
-        if not out.used_for_estimation:
-            self._text(f"frame {f}: no pose, shown but not used for estimation", "WARN")
+            self._result(f, res, out.closed_tracks)
+        if fresh:
+            self._timing(out)
 
         self._last_log_ms = (time.perf_counter() - t0) * 1e3
         self.log_ms.append(self._last_log_ms)
@@ -438,67 +490,60 @@ class RerunSink:
         rr, rec = self.rr, self.rec
         uv = out.tracks_uv
         if uv is None or len(uv) == 0:
-            if self._seg is not None and self._seg.trails_2d:
-                self._seg.trails_2d.clear()
-            rec.log(bp.TRACKS_2D, rr.Clear(recursive=False))
-            rec.log(bp.TRAILS_2D, rr.Clear(recursive=False))
+            if self._seg is not None:
+                self._seg.trails_2d = None
+            if self._tracks_shown:
+                self._clear(bp.TRACKS_2D, bp.TRAILS_2D)
+                self._tracks_shown = False
             return
+        self._tracks_shown = True
         n = len(uv)
         vis = out.tracks_visible if out.tracks_visible is not None else np.ones(n, bool)
+        vis = vis & np.isfinite(uv).all(axis=1)
         dyn = out.tracks_dynamic if out.tracks_dynamic is not None else np.zeros(n, bool)
         ids = out.track_ids if out.track_ids is not None else np.arange(n)
-        colours = np.where(dyn[:, None], np.array(DYNAMIC), np.array(STATIC)).astype(np.uint8)
+        colours = _track_colours(dyn)
         rec.log(bp.TRACKS_2D, rr.Points2D(uv[vis], colors=colours[vis], radii=[3.0], draw_order=10.0))
         self._scalar(f"{bp.PLOTS_TRACKS}/visible", float(vis.sum()))
         self._scalar(f"{bp.PLOTS_TRACKS}/dynamic", float((vis & dyn).sum()))
 
-        if self.cfg.trail <= 0:
+        if self.cfg.trail <= 0 or self._seg is None:
             return
-        trails = self._seg.trails_2d if self._seg is not None else {}
-        live = set()
-        for i in np.flatnonzero(vis):
-            tid = int(ids[i])
-            live.add(tid)
-            q = trails.get(tid)
-            if q is None:
-                q = trails[tid] = deque(maxlen=self.cfg.trail + 1)
-            q.append(uv[i])
-        for tid in [t for t in trails if t not in live]:
-            del trails[tid]  # a trail ends when its track is lost: stale tails mislead
-        strips, strip_colours = [], []
-        dyn_by_id = {int(t): bool(d) for t, d in zip(ids, dyn, strict=True)}
-        for tid, q in trails.items():
-            if len(q) >= 2:
-                strips.append(np.asarray(q))
-                strip_colours.append(DYNAMIC if dyn_by_id.get(tid) else STATIC)
-        if strips:
-            rec.log(bp.TRAILS_2D, rr.LineStrips2D(strips, colors=strip_colours, radii=[1.0], draw_order=9.0))
+        if self._seg.trails_2d is None:
+            self._seg.trails_2d = _Trails2D(self.cfg.trail + 1)
+        trails = self._seg.trails_2d
+        cols = trails.push(np.asarray(ids), uv.astype(np.float32), vis)
+        dyn_col = np.zeros(trails.uv.shape[1], bool)
+        dyn_col[cols] = dyn
+        strips, which = trails.strips()
+        if len(strips):
+            colours = _track_colours(dyn_col[which])
+            rec.log(bp.TRAILS_2D, rr.LineStrips2D(strips, colors=colours, radii=[1.0], draw_order=9.0))
         else:
-            rec.log(bp.TRAILS_2D, rr.Clear(recursive=False))
+            self._clear(bp.TRAILS_2D)
 
     def _tracks_3d(self, world: WorldTracks) -> None:
         rr, rec = self.rr, self.rec
         if len(world.frames) == 0 or world.p_w.shape[1] == 0:
             return
-        last, vis = world.p_w[-1], world.visible[-1]
-        colours = np.where(world.dynamic[:, None], np.array(DYNAMIC), np.array(STATIC)).astype(np.uint8)
+        visible = world.visible & np.isfinite(world.p_w).all(axis=-1)
+        last, vis = world.p_w[-1], visible[-1]
+        colours = _track_colours(world.dynamic)
         rec.log(bp.TRACKS_3D, rr.Points3D(last[vis], colors=colours[vis], radii=[0.006]))
-        k = max(self.cfg.trail, 1) + 1
-        rows, rvis = world.p_w[-k:], world.visible[-k:]
-        strips, strip_colours = [], []
-        for n in np.flatnonzero(rvis.sum(axis=0) >= 2):
-            strips.append(rows[rvis[:, n], n])
-            strip_colours.append(colours[n])
-        if strips and self.cfg.trail > 0:
-            rec.log(bp.TRAILS_3D, rr.LineStrips3D(strips, colors=strip_colours, radii=[0.002]))
+        if self.cfg.trail > 0:
+            k = self.cfg.trail + 1
+            strips, which = padded_strips(world.p_w[-k:], visible[-k:])
+            if len(strips):
+                rec.log(bp.TRAILS_3D, rr.LineStrips3D(strips.astype(np.float32), colors=colours[which],
+                                                      radii=[0.002]))
 
         seg = self._seg
         if seg is not None and seg.id == world.segment_id:
             part = world.dynamic
             if part.any():
                 # The anchor frame A is the segment's first frame (origin = mean of the first points).
-                first = np.argmax(world.visible[:, part].any(axis=1))
-                v0 = world.visible[first] & part
+                first = np.argmax(visible[:, part].any(axis=1))
+                v0 = visible[first] & part
                 seg.anchor = world.p_w[first, v0].mean(axis=0)
                 vl = vis & part
                 if vl.any():
@@ -526,7 +571,7 @@ class RerunSink:
         if ev.kind in ("closed", "discarded"):
             self._clear(bp.TRACKS_3D, bp.TRAILS_3D)
             if self._seg is not None and self._seg.id == ev.segment_id:
-                self._seg.trails_2d.clear()
+                self._seg.trails_2d = None
         self._text(text, level)
 
     def _axis_arrow(self, origin, axis, jtype, colour, label):
@@ -573,44 +618,50 @@ class RerunSink:
         ]
         rec.log(f"{root}/path", rr.LineStrips3D([np.asarray(path)], colors=[colour], radii=[0.003]))
 
-    def _gt_for(self, seg_id: int, start: int, end: int, centroid) -> GtAxis | None:
-        return _match_gt_axis(self.gt, start, end, centroid)
+    def _errors(self, joint: JointEstimate, gt: GtAxis) -> tuple[float, float]:
+        """(θ_err in degrees, d in metres or NaN when not revolute) against a ground-truth axis."""
+        err = math.degrees(_metric(axis_angle_error, joint.axis, gt.axis))
+        d = float("nan")
+        if (gt.type or joint.type) == REVOLUTE:
+            d = _metric(axis_distance, joint.origin, joint.axis, gt.position, gt.axis)
+        return err, d
+
+    def _gt_plots(self, joint: JointEstimate, gt: GtAxis | None, root: str) -> str:
+        """Log θ_err and d (the convergence curve) and the matched ground-truth axis; returns a label part."""
+        if gt is None:
+            return ""
+        err, d = self._errors(joint, gt)
+        self._scalar(f"{bp.PLOTS_ESTIMATE}/theta_err_deg", err)
+        self._scalar(f"{bp.PLOTS_ESTIMATE}/d_m", d)
+        arrow = self._axis_arrow(gt.position, gt.axis, gt.type, GT_COLOUR, f"GT {gt.name}")
+        self.rec.log(f"{root}/gt_axis", arrow)
+        return f", θ_err {err:.1f}°" + (f", d {d:.3f} m" if math.isfinite(d) else "")
 
     def _estimate(self, f: int, seg_id: int, est: JointEstimate) -> None:
-        rec = self.rec
+        if not (np.all(np.isfinite(est.axis)) and np.all(np.isfinite(est.origin))):
+            self._text(f"segment {seg_id}: estimate at frame {f} is not finite; not drawn", "WARN")
+            return
         seg = self._seg
         if seg is None or seg.id != seg_id:
             seg = self._seg = _SegmentState(seg_id, f)
         axis = np.asarray(est.axis, float)
         if seg.last_axis is not None:
-            self._scalar(
-                f"{bp.PLOTS_ESTIMATE}/axis_change_deg", math.degrees(axis_angle_error(axis, seg.last_axis))
-            )
+            change = math.degrees(_metric(axis_angle_error, axis, seg.last_axis))
+            self._scalar(f"{bp.PLOTS_ESTIMATE}/axis_change_deg", change)
         seg.last_axis = axis
         seg.updates += 1
         self._scalar(f"{bp.PLOTS_ESTIMATE}/sigma_deg", est.axis_sigma_deg)
-        gt = self._gt_for(seg_id, seg.start, f, seg.centroid)
+        gt = _match_gt_axis(self.gt, seg.start, f, seg.centroid)
         label = f"{est.type} (σ {est.axis_sigma_deg:.1f}°, {est.num_tracks} tracks)"
-        if gt is not None:
-            err = math.degrees(axis_angle_error(axis, gt.axis))
-            self._scalar(f"{bp.PLOTS_ESTIMATE}/theta_err_deg", err)
-            label += f", θ_err {err:.1f}°"
-            if (gt.type or est.type) == REVOLUTE:
-                d = axis_distance(est.origin, axis, gt.position, gt.axis)
-                self._scalar(f"{bp.PLOTS_ESTIMATE}/d_m", d)
-                label += f", d {d:.3f} m"
-            rec.log(
-                f"{bp.ARTICULATIONS}/{seg_id}/gt_axis",
-                self._axis_arrow(gt.position, gt.axis, gt.type, GT_COLOUR, f"GT {gt.name}"),
-            )
+        label += self._gt_plots(est, gt, f"{bp.ARTICULATIONS}/{seg_id}")
         self._draw_joint(seg_id, est, seg.anchor, label)
         if seg.updates == 1:
             self._text(f"segment {seg_id}: first estimate at frame {f}: {label}", "INFO")
 
-    def _result(self, res: ArticulationResult, closed: WorldTracks | None) -> None:
+    def _result(self, f: int, res: ArticulationResult, closed: WorldTracks | None) -> None:
         rr, rec = self.rr, self.rec
         root = f"{bp.ARTICULATIONS}/{res.id}"
-        if res.joint is None or res.status != "ok":
+        if res.joint is None or res.status != "ok" or not np.all(np.isfinite(res.joint.axis)):
             self._clear_articulation(res.id)
             self._text(f"segment {res.id} [{res.segment[0]}–{res.segment[1]}]: {res.status}", "WARN")
             return
@@ -623,19 +674,17 @@ class RerunSink:
             and closed.dynamic.any()
         ):
             part = closed.dynamic
-            first = np.argmax(closed.visible[:, part].any(axis=1))
-            anchor = closed.p_w[first, closed.visible[first] & part].mean(axis=0)
-            strips = [
-                closed.p_w[closed.visible[:, n], n]
-                for n in np.flatnonzero(part)
-                if closed.visible[:, n].sum() >= 2
-            ]
-            last = closed.p_w[-1, closed.visible[-1] & part]
+            visible = closed.visible & np.isfinite(closed.p_w).all(axis=-1)
+            first = np.argmax(visible[:, part].any(axis=1))
+            anchor = closed.p_w[first, visible[first] & part].mean(axis=0)
+            strips, _ = padded_strips(closed.p_w[:, part], visible[:, part])
+            last = closed.p_w[-1, visible[-1] & part]
             if len(last):
                 centroid = last.mean(axis=0)
                 rec.log(f"{root}/points", rr.Points3D(last, colors=[_palette(res.id)], radii=[0.008]))
-            if strips:
-                rec.log(f"{root}/tracks", rr.LineStrips3D(strips, colors=[_palette(res.id)], radii=[0.0015]))
+            if len(strips):
+                rec.log(f"{root}/tracks",
+                        rr.LineStrips3D(strips.astype(np.float32), colors=[_palette(res.id)], radii=[0.0015]))
         elif self._seg is not None and self._seg.id == res.id:
             anchor, centroid = self._seg.anchor, self._seg.centroid
         lo, hi = j.theta_range
@@ -646,14 +695,10 @@ class RerunSink:
             else f"{lo:.2f}…{hi:.2f}{unit}"
         )
         label = f"{j.type} (σ {j.axis_sigma_deg:.1f}°, θ {span})"
-        gt = self._gt_for(res.id, res.segment[0], res.segment[1], centroid)
-        if gt is not None:
-            label += f", θ_err {math.degrees(axis_angle_error(j.axis, gt.axis)):.1f}°"
-            if (gt.type or j.type) == REVOLUTE:
-                label += f", d {axis_distance(j.origin, j.axis, gt.position, gt.axis):.3f} m"
-            rec.log(
-                f"{root}/gt_axis", self._axis_arrow(gt.position, gt.axis, gt.type, GT_COLOUR, f"GT {gt.name}")
-            )
+        # The final refinement's errors close the convergence curve.
+        self._scalar(f"{bp.PLOTS_ESTIMATE}/sigma_deg", j.axis_sigma_deg)
+        gt = _match_gt_axis(self.gt, res.segment[0], res.segment[1], centroid)
+        label += self._gt_plots(j, gt, root)
         self._draw_joint(res.id, j, anchor, label)
         ax = ", ".join(f"{x:+.2f}" for x in j.axis)
         self._text(
@@ -667,6 +712,10 @@ class RerunSink:
             self._scalar(f"{bp.PLOTS_TIMING}/{_safe(stage)}", ms)
         if self._last_log_ms is not None:  # this sink's own cost, one frame late
             self._scalar(f"{bp.PLOTS_TIMING}/rerun", self._last_log_ms)
+
+
+def _track_colours(dynamic: np.ndarray) -> np.ndarray:
+    return np.where(np.asarray(dynamic, bool)[:, None], np.array(DYNAMIC), np.array(STATIC)).astype(np.uint8)
 
 
 def _palette(i: int) -> tuple[int, int, int]:
