@@ -1,0 +1,689 @@
+"""The online back-end of one interaction segment (SPEC §2 steps 7–9) and per-object fusion.
+
+Per chunk, `SegmentEstimator.update` turns the new rows of the segment's world tracks into per-frame
+pose summaries of the robust point factors (estimator.graph), adds them to two iSAM2 graphs — one per
+joint type — and returns the BIC-selected live estimate. At segment close, `finalize` re-solves the
+whole segment in batch from the final (filtered, smoothed) tracks: a rigid bundle adjustment by
+alternation (landmarks ↔ per-frame poses, outlier tracks rejected), then LM on both joint models.
+
+Frames: the anchor frame A has the world's orientation and its origin c at the mean of the anchor
+row's points (paper §3.4); landmarks P_j are the track's point in A at θ = 0; the graph works in A and
+results are shifted back by c.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from estimator.config import GraphConfig
+from estimator.graph import GraphNoise, JointGraph, JointParams, residuals
+from estimator.joint import ModelFit, closed_form, fit_model, num_params, robust_chi2, select, to_estimate
+from estimator.metrics import axis_angle_error, axis_distance
+from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, JointEstimate, WorldTracks
+
+log = logging.getLogger(__name__)
+
+MIN_TRACKS = 4  # per frame, for a pose summary (3 is the bare minimum; 4 leaves a residual)
+MIN_ANCHOR_TRACKS = 6  # visible tracks for a row to serve as the anchor
+MIN_FRAMES = 5  # summarised frames before a first estimate
+MIN_MOTION_M = 0.005  # RMS landmark displacement (m) before the joint is observable at all
+MOTION_NOISE_FACTOR = 3.0  # ... and at least this many point-noise σ
+OUTLIER_FACTOR = 3.0  # a track is an outlier when its RMS residual exceeds this × the point σ
+OUTLIER_MIN_FRAMES = 5
+SIGMA_FLOOR = 2e-4  # m: point σ never below this (quantised depth, numerics)
+HOLD_MARGIN = 50.0  # BIC units: beyond this the losing model is relinearised only every HOLD_EVERY
+HOLD_EVERY = 8
+REBUILD_EVERY = 3  # updates between rebuilds at most
+REBUILD_SHARE = 0.03  # fraction of the graphs' point weight on newly found outlier tracks
+_NORM_MEDIAN_3D = 1.5382  # median of ‖n‖ for n ~ N(0, I₃): converts median residual norm to σ
+
+
+# ----------------------------------------------------------------------------------------------------
+# Per-frame robust rigid summaries (batched over frames)
+# ----------------------------------------------------------------------------------------------------
+
+
+def _kabsch_batch(P: np.ndarray, p: np.ndarray, W: np.ndarray):
+    """Weighted Kabsch for K frames at once: P (N,3) landmarks, p (K,N,3) observations, W (K,N) ≥ 0.
+    Returns R (K,3,3), t (K,3) with p ≈ R P + t."""
+    ws = W.sum(1)[:, None]
+    ws = np.where(ws > 0, ws, 1.0)
+    Pz = np.nan_to_num(P)
+    pz = np.nan_to_num(p)
+    mu_s = (W @ Pz) / ws
+    mu_d = np.matmul(W[:, None, :], pz)[:, 0] / ws
+    xs = Pz[None] - mu_s[:, None]
+    xd = pz - mu_d[:, None]
+    Sig = np.matmul((W[..., None] * xd).swapaxes(1, 2), xs)
+    U, _, Vt = np.linalg.svd(Sig)
+    d = np.sign(np.linalg.det(U @ Vt))
+    d = np.where(d == 0, 1.0, d)
+    D = np.tile(np.eye(3), (len(W), 1, 1))
+    D[:, 2, 2] = d
+    R = U @ D @ Vt
+    t = mu_d - np.matmul(R, mu_s[..., None])[..., 0]
+    return R, t
+
+
+def _row_median(r: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Median of each row of r over the entries where M is True (0 for empty rows); np.nanmedian is
+    ~50× slower on these small arrays."""
+    n = M.sum(1)
+    srt = np.sort(np.where(M, r, np.inf), axis=1)
+    lo = np.clip((n - 1) // 2, 0, None)
+    hi = np.clip(n // 2, 0, None)
+    k = np.arange(len(r))
+    med = 0.5 * (srt[k, lo] + srt[k, hi])
+    return np.where(n > 0, med, 0.0)
+
+
+def robust_summaries(P: np.ndarray, p: np.ndarray, M: np.ndarray, huber_k: float, sigma: float | None, iters=3):
+    """IRLS-Huber rigid fits of landmarks P (N,3) to observations p (K,N,3) where M (K,N) is True.
+
+    Returns Z (K,4,4), W (K,N) final robust weights, r (K,N) residual norms (NaN where unused), and the
+    per-frame residual scale. `sigma` fixes the Huber scale (else each frame's robust residual scale).
+    """
+    K = p.shape[0]
+    W = M.astype(float)
+    Pz, pz = np.nan_to_num(P), np.nan_to_num(p)
+    for _ in range(iters):
+        R, t = _kabsch_batch(P, p, W)
+        pred = np.matmul(Pz[None], R.swapaxes(1, 2)) + t[:, None]
+        r = np.sqrt(((pz - pred) ** 2).sum(2))
+        r = np.where(M, r, np.nan)
+        s_frame = np.maximum(_row_median(r, M) / _NORM_MEDIAN_3D, SIGMA_FLOOR)
+        s = s_frame[:, None] if sigma is None else sigma
+        thr = huber_k * s
+        with np.errstate(divide="ignore", invalid="ignore"):
+            W = np.where(M, np.minimum(1.0, thr / np.maximum(np.nan_to_num(r), 1e-12)), 0.0)
+    Z = np.tile(np.eye(4), (K, 1, 1))
+    Z[:, :3, :3] = R
+    Z[:, :3, 3] = t
+    return Z, W, r, s_frame
+
+
+def point_information(P: np.ndarray, W: np.ndarray, sigma: float) -> np.ndarray:
+    """Λ_m = Σ_j w_j G_jᵀG_j / σ², G_j = R[−[P_j]×, I] — the exact quadratic of the frame's point cost
+    in the right-perturbation coordinates of A_T_m (R drops out of GᵀG)."""
+    Pz = np.nan_to_num(P)
+    sw = W.sum(1)
+    sp = W @ Pz  # Σ w P
+    spp = np.einsum("kn,ni,nj->kij", W, Pz, Pz)
+    sq = np.einsum("kn,n->k", W, (Pz**2).sum(1))
+    K = len(W)
+    Lam = np.zeros((K, 6, 6))
+    Lam[:, :3, :3] = sq[:, None, None] * np.eye(3) - spp
+    X = np.zeros((K, 3, 3))
+    X[:, 0, 1], X[:, 0, 2], X[:, 1, 2] = -sp[:, 2], sp[:, 1], -sp[:, 0]
+    X = X - np.swapaxes(X, 1, 2)  # [Σ w P]×
+    Lam[:, :3, 3:] = X
+    Lam[:, 3:, :3] = -X
+    Lam[:, 3:, 3:] = sw[:, None, None] * np.eye(3)
+    return Lam / sigma**2
+
+
+def _rms_motion(Z: np.ndarray, P: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """RMS displacement of the weighted landmarks under each Z: how far the part has moved (m)."""
+    Pz = np.nan_to_num(P)
+    d = np.einsum("kij,nj->kni", Z[:, :3, :3], Pz) + Z[:, None, :3, 3] - Pz[None]
+    ws = np.maximum(W.sum(1), 1e-12)
+    return np.sqrt(np.einsum("kn,kn->k", W, (d**2).sum(2)) / ws)
+
+
+def _theta_guess(kind: str, params: JointParams, Z: np.ndarray) -> np.ndarray:
+    """θ of poses Z under a joint (initial values for new frames): the rotation angle about the axis of
+    Z·B⁻¹ (revolute) or its translation along d (prismatic)."""
+    rel = Z @ np.linalg.inv(params.B)
+    a = params.axis
+    if kind == REVOLUTE:
+        # For a rotation by θ about a: vee(R − Rᵀ)/2 = sin θ·a and (tr R − 1)/2 = cos θ.
+        R = rel[:, :3, :3]
+        sk = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], 1)
+        return np.arctan2(sk @ a, 0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0))
+    return rel[:, :3, 3] @ a
+
+
+# ----------------------------------------------------------------------------------------------------
+# The rigid track model of one segment (landmarks, summaries, outliers)
+# ----------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Rigid:
+    """Landmarks and per-row pose summaries of a segment's part, built row by row."""
+
+    huber_k: float
+    point_sigma_max: float
+    anchor_row: int = -1
+    c: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    P: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (N,3) landmarks in A, NaN unknown
+    P0: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # anchor-row landmarks: the gauge
+    sums: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    counts: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    res2: np.ndarray = field(default_factory=lambda: np.zeros(0))  # Σ residual² per track
+    outlier: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    rows: list = field(default_factory=list)  # rows with a summary
+    Z: dict = field(default_factory=dict)  # row → (4,4) A_T_row
+    Wsum: dict = field(default_factory=dict)  # row → weights (N,) used
+    motion: dict = field(default_factory=dict)  # row → RMS displacement
+    sigma: float = float("nan")  # the segment's point σ (m)
+    _sig_samples: list = field(default_factory=list)
+
+    def grow(self, N: int) -> None:
+        n0 = len(self.P)
+        if N <= n0:
+            return
+        pad = N - n0
+        self.P = np.vstack([self.P, np.full((pad, 3), np.nan)])
+        self.P0 = np.vstack([self.P0, np.full((pad, 3), np.nan)])
+        self.sums = np.vstack([self.sums, np.zeros((pad, 3))])
+        self.counts = np.concatenate([self.counts, np.zeros(pad)])
+        self.res2 = np.concatenate([self.res2, np.zeros(pad)])
+        self.outlier = np.concatenate([self.outlier, np.zeros(pad, bool)])
+
+    def set_anchor(self, row: int, p_w: np.ndarray, mask: np.ndarray) -> None:
+        self.anchor_row = row
+        self.c = p_w[mask].mean(0)
+        self.P[mask] = p_w[mask] - self.c
+        self.P0[mask] = self.P[mask]
+        self.sums[mask] = self.P[mask]
+        self.counts[mask] = 1
+
+    def weights(self, rows) -> np.ndarray:
+        """Stored robust weights of `rows` as (K, N), zero-padded for columns added since."""
+        N = len(self.P)
+        W = np.zeros((len(rows), N))
+        for k, r in enumerate(rows):
+            w = self.Wsum[r]
+            W[k, : len(w)] = w
+        return W
+
+    def usable(self, mask_row: np.ndarray) -> np.ndarray:
+        return mask_row & np.isfinite(self.P[:, 0]) & ~self.outlier
+
+    def summarise(self, rows: list[int], p_w: np.ndarray, masks: np.ndarray):
+        """Pose summaries of `rows` (p_w (K,N,3), masks (K,N)), batched over the rows: returns the rows
+        that had enough landmark tracks, and updates landmarks of tracks seen for the first time (from
+        the first summarised row that sees them), per-track residual statistics and σ. Rows that lack
+        landmarks until such new tracks get theirs are retried once."""
+        rows = list(rows)
+        done = np.zeros(len(rows), bool)
+        out = []
+        for _ in range(2):
+            m = masks & np.isfinite(self.P[:, 0])[None] & ~self.outlier[None]
+            ok = (m.sum(1) >= MIN_TRACKS) & ~done
+            if not ok.any():
+                break
+            idx = np.flatnonzero(ok)
+            pa = p_w[idx] - self.c
+            sig = self.sigma if np.isfinite(self.sigma) else None
+            Z, W, r, s_frame = robust_summaries(self.P, pa, m[idx], self.huber_k, sig)
+            self._sig_samples.extend(float(x) for x in s_frame)
+            used = m[idx] & (W > 0)
+            self.res2 += np.where(used, np.nan_to_num(r) ** 2, 0.0).sum(0)
+            Zi = np.linalg.inv(Z)
+            q = np.einsum("kij,knj->kni", Zi[:, :3, :3], np.nan_to_num(pa)) + Zi[:, None, :3, 3]
+            seen = masks[idx] & ~self.outlier[None]
+            new = seen.any(0) & ~np.isfinite(self.P[:, 0])
+            if new.any():
+                first = np.argmax(seen[:, new], axis=0)
+                self.P[new] = q[first, np.flatnonzero(new)]
+            self.sums += np.einsum("kn,kni->ni", seen.astype(float), q)
+            self.counts += seen.sum(0)
+            mot = _rms_motion(Z, self.P, W)
+            for k, i in enumerate(idx):
+                row = rows[i]
+                self.Z[row], self.Wsum[row], self.motion[row] = Z[k], W[k], float(mot[k])
+                out.append(row)
+            done |= ok
+        out.sort()
+        self.rows.extend(out)
+        return out, None, None
+
+    def add_backfill(self, rows: list[int], p_w: np.ndarray, masks: np.ndarray) -> None:
+        """Earlier observations of newly appeared tracks (backward tracking): refine their landmarks
+        with the already-known poses, without touching those rows' summaries."""
+        for k, row in enumerate(rows):
+            Z = self.Z.get(row)
+            if Z is None:
+                continue
+            m = masks[k] & ~self.outlier
+            if not m.any():
+                continue
+            Zi = np.linalg.inv(Z)
+            q = (Zi[:3, :3] @ (p_w[k] - self.c).T).T + Zi[:3, 3]
+            new = m & ~np.isfinite(self.P[:, 0])
+            self.P[new] = q[new]
+            self.sums[m] += q[m]
+            self.counts[m] += 1
+
+    def estimate_sigma(self) -> float:
+        s = float(np.median(self._sig_samples)) if self._sig_samples else self.point_sigma_max
+        return float(np.clip(s, SIGMA_FLOOR, self.point_sigma_max))
+
+    def refine_landmarks(self) -> None:
+        """Landmarks ← mean of their observations mapped to A, with the rigid part of the change removed
+        (aligned back onto the anchor-row landmarks) so later summaries stay in the same gauge."""
+        ok = self.counts > 0
+        if not ok.any():
+            return
+        Pbar = np.full_like(self.P, np.nan)
+        Pbar[ok] = self.sums[ok] / self.counts[ok, None]
+        g = ok & np.isfinite(self.P0[:, 0]) & ~self.outlier
+        if g.sum() >= 3:
+            R, t = _kabsch_batch(Pbar[g], self.P0[g][None], np.ones((1, int(g.sum()))))
+            Pbar[ok] = Pbar[ok] @ R[0].T + t[0]
+        self.P[ok] = Pbar[ok]
+
+    def flag_outliers(self, rows_seen: dict) -> np.ndarray:
+        """Tracks whose RMS residual over ≥ OUTLIER_MIN_FRAMES frames exceeds OUTLIER_FACTOR·σ√3
+        (the RMS of a 3-D residual norm is √3 σ). Returns the newly flagged mask."""
+        n = np.array([rows_seen.get(j, 0) for j in range(len(self.P))], dtype=float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms = np.sqrt(self.res2 / np.maximum(n, 1))
+        s = self.sigma if np.isfinite(self.sigma) else self.estimate_sigma()
+        bad = (n >= OUTLIER_MIN_FRAMES) & (rms > OUTLIER_FACTOR * np.sqrt(3.0) * s) & ~self.outlier
+        # Never flag the majority: if most tracks disagree, the rigid model is what is wrong.
+        if bad.sum() + self.outlier.sum() > 0.5 * max((n > 0).sum(), 1):
+            return np.zeros_like(bad)
+        self.outlier |= bad
+        return bad
+
+
+# ----------------------------------------------------------------------------------------------------
+# Online estimator
+# ----------------------------------------------------------------------------------------------------
+
+
+def _visible_masks(tracks: WorldTracks, rows) -> np.ndarray:
+    vis = np.asarray(tracks.visible[rows], dtype=bool) & np.asarray(tracks.dynamic, dtype=bool)[None]
+    return vis & np.all(np.isfinite(tracks.p_w[rows]), axis=2)
+
+
+class SegmentEstimator:
+    """The online articulation estimate of one segment: call `update` every chunk, `finalize` at close."""
+
+    def __init__(self, cfg: GraphConfig | None = None, segment_id: int = 0):
+        self.cfg = cfg or GraphConfig()
+        self.segment_id = int(segment_id)
+        self._rows_done = 0
+        self._cols_done = 0
+        self._rigid = _Rigid(huber_k=self.cfg.huber_k, point_sigma_max=self.cfg.point_sigma)
+        self._graphs: dict[str, JointGraph] | None = None
+        self._obs_per_track: dict[int, int] = {}
+        self._n_obs = 0.0
+        self._graph_rows: list[int] = []
+        self.first_estimate_frame = -1
+        self.last_estimate: JointEstimate | None = None
+        self.last_kind: str | None = None
+        self._stats = {"rebuilds": 0}
+        self._losing: set[str] = set()
+        self._n_updates = 0
+        self._last_build = 0
+        self._pending_outliers = np.zeros(0, bool)
+
+    # -- helpers ----------------------------------------------------------------------------------
+    def _noise(self) -> GraphNoise:
+        return GraphNoise(
+            twist_sigma=self.cfg.twist_sigma,
+            theta_sigma=np.deg2rad(self.cfg.theta_prior_sigma_deg),
+            huber_k=None,  # robustness is inside the summaries (Huber point weights, outlier tracks)
+        )
+
+    def _count_obs(self, W: np.ndarray) -> None:
+        for j in np.flatnonzero((W > 0).any(0)):
+            self._obs_per_track[int(j)] = self._obs_per_track.get(int(j), 0) + int((W[:, j] > 0).sum())
+        self._n_obs += 3.0 * float((W > 0).sum())
+
+    # -- the online API ---------------------------------------------------------------------------
+    def update(self, tracks: WorldTracks, frame: int) -> JointEstimate | None:
+        T, N = tracks.visible.shape
+        rig = self._rigid
+        rig.grow(N)
+        if len(self._pending_outliers) < N:
+            self._pending_outliers = np.concatenate(
+                [self._pending_outliers, np.zeros(N - len(self._pending_outliers), bool)])
+        if N == 0 or T == 0:
+            return None
+        # Backward-tracked rows of columns that are new since the last call refine their landmarks.
+        if N > self._cols_done and self._rows_done > 0:
+            old_rows = list(range(self._rows_done))
+            masks = _visible_masks(tracks, old_rows)
+            masks[:, : self._cols_done] = False
+            rig.add_backfill(old_rows, tracks.p_w[old_rows], masks)
+        self._cols_done = N
+        new_rows = list(range(self._rows_done, T))
+        if rig.anchor_row < 0:
+            masks = _visible_masks(tracks, new_rows)
+            cand = [r for r, m in zip(new_rows, masks, strict=True) if m.sum() >= MIN_ANCHOR_TRACKS]
+            if not cand:
+                self._rows_done = T
+                return None
+            a = cand[0]
+            rig.set_anchor(a, tracks.p_w[a], masks[new_rows.index(a)])
+            new_rows = [r for r in new_rows if r >= a]
+        self._rows_done = T
+        if not new_rows:
+            return self.last_estimate
+        masks = _visible_masks(tracks, new_rows)
+        rows_ok, _, _ = rig.summarise(new_rows, tracks.p_w[new_rows], masks)
+        rig.refine_landmarks()
+        if self._graphs is None:
+            self._try_start(frame)
+        elif rows_ok:
+            self._extend(rows_ok)
+            newly = rig.flag_outliers(self._obs_per_track)
+            if newly.any():
+                self._pending_outliers |= newly
+            # Re-summarising every frame costs O(M): do it only when the outliers found since the
+            # last build carry a noticeable share of the information already in the graphs, and
+            # at most every REBUILD_EVERY updates (Huber weights already damp them meanwhile).
+            if self._pending_outliers.any() and self._n_updates - self._last_build >= REBUILD_EVERY:
+                share = self._weight_share(self._pending_outliers)
+                if share >= REBUILD_SHARE:
+                    self._rebuild(tracks)
+        if self._graphs is None:
+            return None
+        est = self._estimate(frame, T)
+        if self.first_estimate_frame < 0:
+            self.first_estimate_frame = int(frame)
+        self.last_estimate = est
+        return est
+
+    def _try_start(self, frame: int) -> None:
+        rig = self._rigid
+        if len(rig.rows) < MIN_FRAMES:
+            return
+        rig.sigma = rig.estimate_sigma()
+        moved = max(rig.motion.values())
+        if moved < max(MIN_MOTION_M, MOTION_NOISE_FACTOR * rig.sigma):
+            rig.sigma = float("nan")  # keep estimating σ until the graph starts
+            return
+        rig.flag_outliers(self._per_track_counts())
+        self._build(init=None)
+
+    def _per_track_counts(self) -> dict:
+        rig = self._rigid
+        counts = (rig.weights(rig.rows) > 0).sum(0)
+        return {j: int(c) for j, c in enumerate(counts)}
+
+    def _build(self, init: dict | None) -> None:
+        """(Re)create both graphs from all stored summaries, batch-solved, iSAM2 seeded with the result."""
+        rig = self._rigid
+        rows = list(rig.rows)
+        Z = np.array([rig.Z[r] for r in rows])
+        W = rig.weights(rows)
+        W[:, rig.outlier] = 0.0
+        Lam = point_information(rig.P, W, rig.sigma)
+        a = rows.index(rig.anchor_row) if rig.anchor_row in rows else 0
+        self._graphs = {}
+        for kind in (REVOLUTE, PRISMATIC):
+            if init is not None and kind in init:
+                p = init[kind]
+                J0, B0 = (p.L if kind == REVOLUTE else p.d), p.B
+                th0 = np.interp(rows, p.frames, p.thetas)
+            else:
+                J0, B0, th0 = closed_form(kind, Z, a, np.zeros(3))
+            g = JointGraph(kind, J0, B0, anchor_frame=rows[a], noise=self._noise())
+            g.add(rows, Z, Lam, th0)
+            # From the closed form: LM to convergence; warm (a rebuild): iSAM2's own GN step suffices.
+            if init is None:
+                g.start(max_iterations=20)
+            else:
+                g.update()
+            self._graphs[kind] = g
+        self._graph_rows = rows
+        self._last_build = self._n_updates
+        self._pending_outliers = np.zeros(len(rig.P), bool)
+        self._obs_per_track = {}
+        self._n_obs = 0.0
+        self._count_obs(W)
+
+    def _weight_share(self, cols: np.ndarray) -> float:
+        W = self._rigid.weights(self._graph_rows)
+        tot = W.sum()
+        return float(W[:, cols[: W.shape[1]]].sum() / tot) if tot > 0 else 0.0
+
+    def _rebuild(self, tracks: WorldTracks) -> None:
+        """Outlier tracks were found after their frames were summarised: re-summarise every row with
+        the refined landmarks and without them, and rebuild both graphs warm-started."""
+        rig = self._rigid
+        init = {k: g.params() for k, g in self._graphs.items()}
+        rows = list(rig.rows)
+        masks = _visible_masks(tracks, rows) & ~rig.outlier[None] & np.isfinite(rig.P[:, 0])[None]
+        keep = masks.sum(1) >= MIN_TRACKS
+        rows = [r for r, k in zip(rows, keep, strict=True) if k]
+        Z, W, _, _ = robust_summaries(rig.P, tracks.p_w[rows] - rig.c, masks[keep], rig.huber_k, rig.sigma)
+        rig.rows = rows
+        rig.Z = dict(zip(rows, Z, strict=True))
+        rig.Wsum = dict(zip(rows, W, strict=True))
+        if rig.anchor_row not in rows:
+            rig.anchor_row = rows[0]
+        self._build(init)
+        self._stats["rebuilds"] += 1
+
+    def _extend(self, rows: list[int]) -> None:
+        rig = self._rigid
+        Z = np.array([rig.Z[r] for r in rows])
+        W = rig.weights(rows)
+        W[:, rig.outlier] = 0.0
+        Lam = point_information(rig.P, W, rig.sigma)
+        self._n_updates += 1
+        for kind, g in self._graphs.items():
+            p = g.params()
+            g.add(rows, Z, Lam, _theta_guess(kind, p, Z))
+            # The model losing the selection by far keeps its linearisation point, except every
+            # HOLD_EVERY-th update (so that it can still catch up if the evidence turns).
+            hold = kind in self._losing and self._n_updates % HOLD_EVERY != 0
+            g.update(hold=hold)
+        self._graph_rows.extend(rows)
+        self._count_obs(W)
+
+    def _fits(self, with_cov_for: str | None = None) -> dict[str, ModelFit]:
+        rows = self._graph_rows
+        fits = {}
+        for kind, g in self._graphs.items():
+            p = g.params(with_covariance=(kind == with_cov_for))
+            e = residuals(p, g.Z, g.Zinv)
+            fits[kind] = ModelFit(kind, p, robust_chi2(e, g.Lam, None), num_params(kind, len(rows)), g)
+        return fits
+
+    def _estimate(self, frame: int, T: int) -> JointEstimate:
+        fits = self._fits()
+        kind = select(fits, self._n_obs)
+        bic = {k: f.bic(self._n_obs) for k, f in fits.items()}
+        self._losing = {k for k in bic if bic[k] - bic[kind] > HOLD_MARGIN}
+        fits[kind].params.dir_cov = self._graphs[kind].params(with_covariance=True).dir_cov
+        self.last_kind = kind
+        rows = np.arange(T)
+        th = np.interp(rows, fits[kind].params.frames, fits[kind].params.thetas)
+        return to_estimate(fits[kind], np.zeros(3), offset=self._rigid.c, frame=frame,
+                           num_tracks=int(self._num_inliers()), thetas=th)
+
+    def _num_inliers(self) -> int:
+        rig = self._rigid
+        return int((np.isfinite(rig.P[:, 0]) & ~rig.outlier).sum())
+
+    # -- segment close ----------------------------------------------------------------------------
+    def finalize(self, tracks: WorldTracks) -> ArticulationResult:
+        frames = np.asarray(tracks.frames)
+        seg = (int(frames[0]), int(frames[-1])) if len(frames) else (-1, -1)
+        res = ArticulationResult(id=self.segment_id, segment=seg, joint=None,
+                                 first_estimate_frame=self.first_estimate_frame)
+        try:
+            joint, n_tracks, reason = _refine(tracks, self.cfg, self._online_init())
+        except (np.linalg.LinAlgError, RuntimeError, ValueError) as e:  # numerical breakdown
+            log.warning("segment %d: final refinement failed: %s", self.segment_id, e)
+            joint, n_tracks, reason = None, 0, f"numerical failure ({type(e).__name__})"
+        res.num_tracks = n_tracks
+        if joint is None:
+            res.status = f"failed: {reason}"
+            return res
+        joint.frame = int(frames[-1])
+        res.joint = joint
+        return res
+
+    def _online_init(self):
+        """The online solution as warm start for the final refinement (graph frame A, anchor c)."""
+        if self._graphs is None:
+            return None
+        return {"c": self._rigid.c.copy(), "params": {k: g.params() for k, g in self._graphs.items()},
+                "rows": list(self._graph_rows)}
+
+
+def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
+    """Batch refinement of a whole segment. Returns (JointEstimate | None, num_tracks, failure reason)."""
+    T, N = tracks.visible.shape if np.ndim(tracks.visible) == 2 else (0, 0)
+    dyn = np.asarray(tracks.dynamic, dtype=bool) if N else np.zeros(0, bool)
+    if T == 0 or N == 0 or dyn.sum() < MIN_TRACKS:
+        return None, int(dyn.sum()), f"too few tracks ({int(dyn.sum())} dynamic, need {MIN_TRACKS})"
+    rows = list(range(T))
+    masks = _visible_masks(tracks, rows)
+    if not masks.any():
+        return None, int(dyn.sum()), "no depth (no visible 3-D point on a dynamic track)"
+    counts = masks.sum(1)
+    if counts.max() < MIN_TRACKS:
+        return None, int(dyn.sum()), f"too few tracks (at most {int(counts.max())} visible in one frame)"
+    rig = _Rigid(huber_k=cfg.huber_k, point_sigma_max=cfg.point_sigma)
+    rig.grow(N)
+    a = int(np.argmax(counts >= min(MIN_ANCHOR_TRACKS, counts.max())))
+    rig.set_anchor(a, tracks.p_w[a], masks[a])
+    rig.summarise(rows[a:], tracks.p_w[a:], masks[a:])
+    # Rigid bundle adjustment by alternation: landmarks ← their mean in A under the current poses;
+    # poses ← robust Kabsch on the landmarks; tracks that fit no rigid motion are dropped.
+    p_a = tracks.p_w - rig.c
+    for it in range(4):
+        rig.sigma = rig.estimate_sigma()
+        sel = rig.rows
+        Zs = np.array([rig.Z[r] for r in sel])
+        m = masks[sel] & ~rig.outlier[None]
+        Zi = np.linalg.inv(Zs)
+        q = np.einsum("kij,knj->kni", Zi[:, :3, :3], np.nan_to_num(p_a[sel])) + Zi[:, None, :3, 3]
+        w = rig.weights(sel) * m
+        wsum = w.sum(0)
+        ok = wsum > 0
+        Pbar = np.full((N, 3), np.nan)
+        Pbar[ok] = np.einsum("kn,kni->ni", w[:, ok], q[:, ok]) / wsum[ok, None]
+        g = ok & np.isfinite(rig.P0[:, 0])
+        if g.sum() >= 3:
+            R, t = _kabsch_batch(Pbar[g], rig.P0[g][None], np.ones((1, int(g.sum()))))
+            Pbar[ok] = Pbar[ok] @ R[0].T + t[0]
+        rig.P = Pbar
+        m = masks & np.isfinite(rig.P[:, 0])[None] & ~rig.outlier[None]
+        keep = [r for r in range(T) if m[r].sum() >= MIN_TRACKS]
+        if not keep:
+            break
+        Z, W, r, s_frame = robust_summaries(rig.P, p_a[keep], m[keep], cfg.huber_k, rig.sigma)
+        rig.rows = keep
+        rig.Z = dict(zip(keep, Z, strict=True))
+        rig.Wsum = dict(zip(keep, W, strict=True))
+        rig._sig_samples = list(s_frame)
+        res2 = np.nansum(np.where(m[keep], r, np.nan) ** 2, axis=0)
+        nobs = m[keep].sum(0)
+        rig.res2 = res2
+        if it < 3:
+            rig.flag_outliers({j: int(nobs[j]) for j in range(N)})
+    sel = rig.rows
+    if len(sel) < MIN_FRAMES:
+        return None, int(dyn.sum()), f"too few frames with ≥ {MIN_TRACKS} tracks ({len(sel)})"
+    Z = np.array([rig.Z[r] for r in sel])
+    W = rig.weights(sel)
+    W[:, rig.outlier] = 0.0
+    n_tracks = int(((W > 0).any(0)).sum())
+    moved = float(_rms_motion(Z, rig.P, W).max())
+    if moved < max(MIN_MOTION_M, MOTION_NOISE_FACTOR * rig.sigma):
+        return None, n_tracks, f"no motion (part moved {moved * 1000:.1f} mm RMS)"
+    Lam = point_information(rig.P, W, rig.sigma)
+    a_idx = sel.index(rig.anchor_row) if rig.anchor_row in sel else 0
+    noise = GraphNoise(twist_sigma=cfg.twist_sigma, theta_sigma=np.deg2rad(cfg.theta_prior_sigma_deg),
+                       huber_k=None)
+    fits = {}
+    for kind in (REVOLUTE, PRISMATIC):
+        init = None
+        if online is not None and kind in online["params"]:
+            init = _shift_params(online["params"][kind], online["c"] - rig.c)
+        fits[kind] = fit_model(kind, np.array(sel), Z, Lam, a_idx, np.zeros(3), noise, init=init,
+                               max_iterations=20)
+    n_obs = 3.0 * float((W > 0).sum())
+    kind = select(fits, n_obs)
+    th = np.interp(np.arange(T), fits[kind].params.frames, fits[kind].params.thetas)
+    est = to_estimate(fits[kind], np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)
+    return est, n_tracks, ""
+
+
+def _shift_params(p: JointParams, dc: np.ndarray) -> JointParams:
+    """Express a joint fitted in an anchor frame with origin c_old in one with origin c_new
+    (dc = c_old − c_new): a pure translation of the frame, so B and L translate and d is unchanged."""
+    Sh = np.eye(4)
+    Sh[:3, 3] = dc
+    L = Sh @ p.L if p.L is not None else None
+    B = Sh @ p.B @ np.linalg.inv(Sh) if p.B is not None else None
+    return JointParams(p.kind, L, p.d, B, p.frames, p.thetas)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Per-object fusion
+# ----------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class FusedObject:
+    object_id: int
+    type: str
+    axis: np.ndarray
+    origin: np.ndarray
+    weight: float
+    members: list = field(default_factory=list)  # result ids
+
+
+class ObjectFusion:
+    """Repeated interactions with one object → one object_id.
+
+    A result joins an existing object of the same type whose axis is within `max_angle_deg` and whose
+    axis line passes within `max_dist` (revolute) / `max_dist_prismatic` (prismatic, whose line is only
+    defined by the part's points) of this result's; the object's axis is then the σ-weighted mean.
+    """
+
+    def __init__(self, max_angle_deg: float = 15.0, max_dist: float = 0.10, max_dist_prismatic: float = 0.30):
+        self.max_angle = np.deg2rad(max_angle_deg)
+        self.max_dist = max_dist
+        self.max_dist_prismatic = max_dist_prismatic
+        self.objects: list[FusedObject] = []
+
+    def add(self, result: ArticulationResult) -> int:
+        j = result.joint
+        if j is None or not result.status.startswith("ok"):
+            result.object_id = -1
+            return -1
+        s = j.axis_sigma_deg if np.isfinite(j.axis_sigma_deg) and j.axis_sigma_deg > 0 else 5.0
+        w = 1.0 / s**2
+        best, best_d = None, np.inf
+        for o in self.objects:
+            if o.type != j.type:
+                continue
+            ang = axis_angle_error(j.axis, o.axis)
+            d = axis_distance(j.origin, j.axis, o.origin, o.axis)
+            lim = self.max_dist if j.type == REVOLUTE else self.max_dist_prismatic
+            if ang <= self.max_angle and d <= lim and d < best_d:
+                best, best_d = o, d
+        if best is None:
+            best = FusedObject(len(self.objects), j.type, j.axis.copy(), j.origin.copy(), 0.0)
+            self.objects.append(best)
+            best.weight = w
+        else:
+            a = j.axis if np.dot(j.axis, best.axis) >= 0 else -j.axis
+            tot = best.weight + w
+            ax = best.weight * best.axis + w * a
+            best.axis = ax / np.linalg.norm(ax)
+            # The new origin: project this result's origin onto the fused line's neighbourhood.
+            best.origin = (best.weight * best.origin + w * j.origin) / tot
+            best.weight = tot
+        best.members.append(result.id)
+        result.object_id = best.object_id
+        return best.object_id
+
+
+__all__ = ["ObjectFusion", "SegmentEstimator", "PRISMATIC", "REVOLUTE"]
