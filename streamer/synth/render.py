@@ -1,0 +1,268 @@
+"""CPU ray casting with Open3D's RaycastingScene: z-depth, per-pixel owner (static / part / hand),
+textured Lambert + Blinn-Phong shading from fixed room lights (so colour is view-independent except
+for highlights).
+
+All static pieces form one mesh and every articulated part another, so a ray's geometry id names its
+owner and its primitive id its triangle; texture coordinates are stored per triangle corner and
+interpolated with the hit's barycentric coordinates. The hand is cast in its own small scene over its
+image bounding box and merged by depth, which also tells what it hides (the part's pixels behind it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .geometry import HAND, STATIC, Piece, apply
+from .scene import Scene
+from .textures import TEX
+
+
+def _o3d():
+    try:
+        import open3d as o3d
+    except ImportError as e:  # pragma: no cover - open3d is a core dependency
+        raise ImportError("artistream synth needs open3d (pip install open3d; on Debian also "
+                          "apt-get install libusb-1.0-0)") from e
+    return o3d
+
+
+@dataclass
+class RenderOut:
+    z: np.ndarray  # (H, W) float32 z-depth in m, inf where no surface
+    color: np.ndarray  # (H, W, 3) float32 linear-ish RGB in [0, ~1.3]
+    owner: np.ndarray  # (H, W) int16: -1 static, -2 hand, k part index, -3 nothing
+    material: np.ndarray  # (H, W) int16, -1 where nothing
+    cos_in: np.ndarray  # (H, W) float32 |cos| of the incidence angle
+    behind_hand: np.ndarray  # (H, W) int16 owner of the surface behind hand pixels (-3 elsewhere)
+
+
+@dataclass
+class _Mesh:
+    """Pieces merged into one mesh, with per-triangle material and per-corner texture coordinates."""
+
+    V: np.ndarray  # (n, 3) float32
+    F: np.ndarray  # (m, 3) uint32
+    uv: np.ndarray  # (m, 3, 2) float32 (tile units, or [0,1] for fitted materials)
+    mat: np.ndarray  # (m,) int16
+    N: np.ndarray | None  # (n, 3) smooth vertex normals or None (flat)
+
+
+def _tri_uv(p: Piece, fit: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Corner uvs of every triangle: box-style projection onto the texture frame's face that the
+    triangle's normal points to (exact for boxes, triplanar for round pieces)."""
+    V_l = apply(p.L_T_r, p.V)
+    tri = V_l[p.F]  # (m, 3, 3)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ax = np.argmax(np.abs(n), 1)
+    a_idx = (ax == 0).astype(np.int64)  # first in-face axis: x unless it is an x-face
+    b_idx = np.where(ax == 2, 1, 2)
+    r = np.arange(len(ax))
+    a = tri[r, :, a_idx]  # (m, 3)
+    b = tri[r, :, b_idx]
+    ha = p.half[a_idx][:, None]
+    hb = p.half[b_idx][:, None]
+    if fit[p.material]:
+        u, v = (a + ha) / (2 * ha), 1 - (b + hb) / (2 * hb)
+    else:
+        s = scale[p.material]
+        u, v = a / s, -b / s
+    return np.stack([u, v], -1).astype(np.float32)
+
+
+def _merge(pieces: list[Piece], fit, scale, smooth: bool = False) -> _Mesh:
+    Vs, Fs, uvs, mats, Ns = [], [], [], [], []
+    off = 0
+    for p in pieces:
+        Vs.append(p.V)
+        Fs.append(p.F + off)
+        off += len(p.V)
+        uvs.append(_tri_uv(p, fit, scale))
+        mats.append(np.full(len(p.F), p.material, np.int16))
+        if smooth:
+            Ns.append(p.N if p.N is not None else np.zeros_like(p.V))
+    return _Mesh(np.concatenate(Vs).astype(np.float32), np.concatenate(Fs).astype(np.uint32),
+                 np.concatenate(uvs), np.concatenate(mats), np.concatenate(Ns).astype(np.float32) if smooth else None)
+
+
+class Renderer:
+    def __init__(self, scene: Scene, K: np.ndarray, size: tuple[int, int]):
+        self.o3d = _o3d()
+        self.scene = scene
+        self.K = np.asarray(K, float)
+        self.W, self.H = size
+        u, v = np.meshgrid(np.arange(self.W, dtype=np.float64), np.arange(self.H, dtype=np.float64))
+        # camera-frame ray directions with unit z: t_hit is then the z-depth directly
+        self.d_c = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)],
+                            -1).reshape(-1, 3).astype(np.float32)
+        self.dn_c = np.sqrt((self.d_c**2).sum(1))
+        mats = scene.materials
+        self.m_fit = np.array([m.fit for m in mats])
+        self.m_scale = np.array([m.scale for m in mats], np.float32)
+        self.m_spec = np.array([m.spec for m in mats], np.float32)
+        self.m_shin = np.array([m.shininess for m in mats], np.float32)
+        self.m_origin = scene.atlas.origins[[m.tex for m in mats]].astype(np.float32)
+        # group 0: everything static; group 1 + k: articulated part k (at rest)
+        self.groups = [_merge([p for p in scene.pieces if p.owner == STATIC], self.m_fit, self.m_scale)]
+        for k in range(len(scene.parts)):
+            self.groups.append(_merge([p for p in scene.pieces if p.owner == k], self.m_fit, self.m_scale))
+        self.group_owner = np.array([STATIC] + list(range(len(scene.parts))), np.int16)
+        self.tri_offset = np.cumsum([0] + [len(g.F) for g in self.groups[:-1]]).astype(np.int64)
+        self.all_uv = np.concatenate([g.uv for g in self.groups])
+        self.all_mat = np.concatenate([g.mat for g in self.groups])
+        self._cache = None
+
+    def _build(self, meshes: list[tuple[np.ndarray, np.ndarray]]):
+        o3d = self.o3d
+        rs = o3d.t.geometry.RaycastingScene()
+        for V, F in meshes:
+            rs.add_triangles(o3d.core.Tensor(V), o3d.core.Tensor(F))
+        return rs
+
+    def _scene_for(self, thetas: np.ndarray):
+        key = tuple(np.round(thetas, 12))
+        if self._cache is None or self._cache[0] != key:
+            meshes = [(self.groups[0].V, self.groups[0].F)]
+            for k, g in enumerate(self.groups[1:]):
+                T = self.scene.parts[k].T(float(thetas[k])) if thetas[k] != 0 else np.eye(4)
+                meshes.append((apply(T, g.V).astype(np.float32), g.F))
+            self._cache = (key, self._build(meshes))
+        return self._cache[1]
+
+    def render(self, T_wc: np.ndarray, thetas: np.ndarray, hand: list[Piece] | None) -> RenderOut:
+        o3d = self.o3d
+        H, W = self.H, self.W
+        rs = self._scene_for(thetas)
+        R, o = T_wc[:3, :3].astype(np.float32), T_wc[:3, 3].astype(np.float32)
+        d_w = self.d_c @ R.T
+        rays = np.concatenate([np.broadcast_to(o, d_w.shape), d_w], 1)
+        res = rs.cast_rays(o3d.core.Tensor(rays))
+        t = res["t_hit"].numpy()
+        gid = res["geometry_ids"].numpy()
+        prim = res["primitive_ids"].numpy()
+        bary = res["primitive_uvs"].numpy()
+        nrm = res["primitive_normals"].numpy()
+        hit = np.isfinite(t)
+        gid = np.where(hit, gid, 0).astype(np.int64)
+        owner = np.where(hit, self.group_owner[gid], -3).astype(np.int16)
+        behind = np.full(H * W, -3, np.int16)
+        hand_mesh = None
+        hsel = np.zeros(0, np.int64)
+        if hand:
+            hand_mesh = _merge(hand, self.m_fit, self.m_scale, smooth=True)
+            hres = self._cast_hand(hand_mesh, T_wc, rays)
+            if hres is not None:
+                idx, th, hp, hb = hres
+                closer = th < t[idx]
+                hsel = idx[closer]
+                behind[hsel] = owner[hsel]
+                t[hsel] = th[closer]
+                prim[hsel] = hp[closer]
+                bary[hsel] = hb[closer]
+                owner[hsel] = HAND
+                hit[hsel] = True
+        hi = np.flatnonzero(hit)
+        is_hand = owner[hi] == HAND
+        # per hit: material, corner uvs, normal
+        mat = np.empty(len(hi), np.int16)
+        uvc = np.empty((len(hi), 3, 2), np.float32)
+        n = nrm[hi]
+        sc = ~is_hand
+        tri = self.tri_offset[gid[hi[sc]]] + prim[hi[sc]]
+        mat[sc] = self.all_mat[tri]
+        uvc[sc] = self.all_uv[tri]
+        w = bary[hi]
+        if hand_mesh is not None and is_hand.any():
+            hsel_i = np.flatnonzero(is_hand)
+            tri = prim[hi[hsel_i]]
+            mat[hsel_i] = hand_mesh.mat[tri]
+            uvc[hsel_i] = hand_mesh.uv[tri]
+            f = hand_mesh.F[tri]
+            w1, w2 = w[hsel_i, 0:1], w[hsel_i, 1:2]
+            ns = (1 - w1 - w2) * hand_mesh.N[f[:, 0]] + w1 * hand_mesh.N[f[:, 1]] + w2 * hand_mesh.N[f[:, 2]]
+            n[hsel_i] = ns / np.sqrt((ns * ns).sum(1, keepdims=True))
+        w1, w2 = w[:, 0:1], w[:, 1:2]
+        uv = (1 - w1 - w2) * uvc[:, 0] + w1 * uvc[:, 1] + w2 * uvc[:, 2]
+        mi = mat.astype(np.int64)
+        fit = self.m_fit[mi]
+        u = np.where(fit, np.clip(uv[:, 0], 0, 1), uv[:, 0] - np.floor(uv[:, 0]))
+        v = np.where(fit, np.clip(uv[:, 1], 0, 1), uv[:, 1] - np.floor(uv[:, 1]))
+        org = self.m_origin[mi]
+        # cv2.remap wants maps narrower than 32767: fold the pixel list into rows of 1024
+        m = len(hi)
+        rows = max(1, -(-m // 1024))
+        mx = np.zeros(rows * 1024, np.float32)
+        my = np.zeros(rows * 1024, np.float32)
+        mx[:m] = org[:, 0] + u * (TEX - 1)
+        my[:m] = org[:, 1] + v * (TEX - 1)
+        albedo = cv2.remap(self.scene.atlas.image, mx.reshape(rows, 1024), my.reshape(rows, 1024),
+                           cv2.INTER_LINEAR).reshape(-1, 3)[:m].astype(np.float32)
+        albedo *= 1.0 / 255.0
+        # shading: normals towards the viewer, point lights with soft falloff, ambient
+        th = t[hi]
+        d = d_w[hi]
+        p_w = o + d * th[:, None]
+        dn = self.dn_c[hi]
+        dot = (n * d).sum(1)
+        n[dot > 0] *= -1
+        cos_in = np.abs(dot) / dn
+        diff = np.full(m, self.scene.ambient, np.float32)
+        ks = self.m_spec[mi]
+        shiny = np.flatnonzero(ks > 0)
+        spec = np.zeros(len(shiny), np.float32)
+        sh = self.m_shin[mi[shiny]]
+        view = -d[shiny] / dn[shiny, None]
+        for Lp, pw in zip(self.scene.lights.astype(np.float32), self.scene.light_power, strict=True):
+            lv = Lp - p_w
+            r2 = (lv * lv).sum(1)
+            lv *= (1.0 / np.sqrt(r2))[:, None]
+            fall = np.float32(pw * 1.7) / (1 + r2 / np.float32(6.25))
+            ndl = (n * lv).sum(1)
+            diff += fall * np.maximum(ndl, 0)
+            if len(shiny):
+                hv = lv[shiny] + view
+                hv *= (1.0 / np.sqrt((hv * hv).sum(1)))[:, None]
+                ndh = np.maximum((n[shiny] * hv).sum(1), 0)
+                spec += fall[shiny] * ndh**sh * (ndl[shiny] > 0)
+        col = albedo * diff[:, None]
+        if len(shiny):
+            col[shiny] += (ks[shiny] * spec)[:, None]
+        color = np.zeros((H * W, 3), np.float32)
+        color[hi] = col
+        cos_full = np.zeros(H * W, np.float32)
+        cos_full[hi] = cos_in
+        material = np.full(H * W, -1, np.int16)
+        material[hi] = mat
+        t[~hit] = np.inf
+        return RenderOut(t.reshape(H, W), color.reshape(H, W, 3), owner.reshape(H, W),
+                         material.reshape(H, W), cos_full.reshape(H, W), behind.reshape(H, W))
+
+    def _cast_hand(self, mesh: _Mesh, T_wc, rays):
+        """Cast the hand's scene over the hand's bounding box in the image (the whole image when part
+        of the arm is behind the camera)."""
+        Tcw = np.linalg.inv(T_wc)
+        v_c = mesh.V @ Tcw[:3, :3].T.astype(np.float32) + Tcw[:3, 3].astype(np.float32)
+        if np.all(v_c[:, 2] < 0.05):
+            return None
+        H, W = self.H, self.W
+        if np.any(v_c[:, 2] < 0.05):
+            u0, v0, u1, v1 = 0, 0, W, H
+        else:
+            uv = v_c[:, :2] / v_c[:, 2:3] * [self.K[0, 0], self.K[1, 1]] + [self.K[0, 2], self.K[1, 2]]
+            u0, v0 = np.floor(uv.min(0)).astype(int) - 1
+            u1, v1 = np.ceil(uv.max(0)).astype(int) + 2
+            u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, W), min(v1, H)
+            if u0 >= u1 or v0 >= v1:
+                return None
+        yy, xx = np.mgrid[v0:v1, u0:u1]
+        idx = (yy * W + xx).ravel()
+        rs = self._build([(mesh.V, mesh.F)])
+        res = rs.cast_rays(self.o3d.core.Tensor(np.ascontiguousarray(rays[idx])))
+        th = res["t_hit"].numpy()
+        ok = np.isfinite(th)
+        return idx[ok], th[ok], res["primitive_ids"].numpy()[ok], res["primitive_uvs"].numpy()[ok]
+
+
+__all__ = ["Renderer", "RenderOut", "STATIC", "HAND"]

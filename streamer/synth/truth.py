@@ -1,0 +1,92 @@
+"""Ground truth beyond SPEC §5 that synthetic sequences carry, and the exact 2-D motion it implies.
+
+- labels/NAME_<ts>.png: uint8 per pixel, 0 static scene, k = 1..K the k-th object of NAME.json, 255 the
+  hand and arm;
+- joint_states.csv: `frame,object,theta`, the joint value of every object at every frame (rad or m,
+  0 = closed), with exp(ξθ) about the NAME.json axis moving the part from closed to that state.
+
+A pixel (u, v) with depth z in frame i moves to frame j by: back-project with K, to world with T_wc[i],
+through the part's exp(ξ θ_j) exp(ξ θ_i)⁻¹ if its label is a part, to camera j with T_wc[j]⁻¹, project.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import cv2
+import numpy as np
+
+from .scene import joint_transform
+
+
+class SynthTruth(NamedTuple):
+    labels: Callable[[int], np.ndarray]  # frame index -> (H, W) uint8 label image
+    theta: np.ndarray  # (N, K) joint values, columns in NAME.json order
+    names: list[str]  # the K objects, NAME.json order (label k is names[k - 1])
+
+
+def frame_stems(seq_dir: Path) -> list[str]:
+    """File stems of the frames in time order (the timestamp suffix sorts numerically)."""
+    stems = [p.stem for p in (Path(seq_dir) / "rgb").glob("*.jpg")]
+    return sorted(stems, key=lambda s: int(s.rsplit("_", 1)[1]))
+
+
+def read_cues(seq_dir: Path) -> list[tuple[int, int, str]]:
+    with open(Path(seq_dir) / "matched_cues.csv", newline="") as f:
+        return [(int(r["CUE_START"]), int(r["CUE_END"]), r.get("OBJECT", ""))
+                for r in csv.DictReader(f) if r["VERIFICATION"] == "VERIFIED"]
+
+
+def load_axes(seq_dir: Path) -> dict[str, dict]:
+    seq_dir = Path(seq_dir)
+    with open(seq_dir / f"{seq_dir.name}.json") as f:
+        return json.load(f)
+
+
+def load_truth(seq_dir) -> SynthTruth:
+    seq_dir = Path(seq_dir)
+    names = list(load_axes(seq_dir))
+    stems = frame_stems(seq_dir)
+    theta = np.zeros((len(stems), len(names)))
+    col = {n: k for k, n in enumerate(names)}
+    with open(seq_dir / "joint_states.csv", newline="") as f:
+        for r in csv.DictReader(f):
+            theta[int(r["frame"]), col[r["object"]]] = float(r["theta"])
+
+    def labels(i: int) -> np.ndarray:
+        img = cv2.imread(str(seq_dir / "labels" / f"{stems[i]}.png"), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise FileNotFoundError(seq_dir / "labels" / f"{stems[i]}.png")
+        return img
+
+    return SynthTruth(labels, theta, names)
+
+
+def part_motion(entry: dict, theta_from: float, theta_to: float) -> np.ndarray:
+    """World motion exp(ξθ_to) exp(ξθ_from)⁻¹ of a part between two joint values (NAME.json entry)."""
+    T = lambda th: joint_transform(entry["type"], entry["position"], entry["axis"], th)  # noqa: E731
+    return T(theta_to) @ np.linalg.inv(T(theta_from))
+
+
+def move_pixels(uv: np.ndarray, z: np.ndarray, lab: np.ndarray, i: int, j: int, K: np.ndarray,
+                T_wc: np.ndarray, axes: dict, truth: SynthTruth) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth position (u, v) and depth in frame j of pixels `uv` (M, 2) with depth `z` (M,) and
+    label `lab` (M,) in frame i. Static pixels (label 0) move with the camera only; hand pixels
+    (255) are not predictable from this ground truth and come back as NaN."""
+    uv = np.asarray(uv, float)
+    z = np.asarray(z, float)
+    p_c = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0] * z, (uv[:, 1] - K[1, 2]) / K[1, 1] * z, z], 1)
+    p_w = p_c @ T_wc[i][:3, :3].T + T_wc[i][:3, 3]
+    for k, name in enumerate(truth.names, start=1):
+        sel = lab == k
+        if np.any(sel):
+            M = part_motion(axes[name], truth.theta[i, k - 1], truth.theta[j, k - 1])
+            p_w[sel] = p_w[sel] @ M[:3, :3].T + M[:3, 3]
+    p_w[lab == 255] = np.nan
+    Tcw = np.linalg.inv(T_wc[j])
+    q = p_w @ Tcw[:3, :3].T + Tcw[:3, 3]
+    uv_j = np.stack([K[0, 0] * q[:, 0] / q[:, 2] + K[0, 2], K[1, 1] * q[:, 1] / q[:, 2] + K[1, 2]], 1)
+    return uv_j, q[:, 2]
