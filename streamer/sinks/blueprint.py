@@ -80,7 +80,9 @@ def default_blueprint():
             ),
             column_shares=[3, 2],
         ),
-        # Screen space goes to the data; the time panel stays for scrubbing along `frame`.
+        # Screen space goes to the data; the time panel shrinks to its play bar
+        # (still scrubbable along `frame`; expand it for the entity streams).
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline="frame", fps=15.0),
     )

@@ -33,7 +33,7 @@ DYNAMIC = (255, 110, 30)
 STATIC = (60, 170, 255)
 GT_COLOUR = (40, 220, 90)
 EST_TRAJ = (255, 200, 0)
-HAND_RGBA = (255, 0, 200, 110)
+HAND_RGBA = (255, 0, 200, 255)
 SEGMENT_PALETTE = [
     (230, 60, 60),
     (60, 120, 230),
@@ -239,7 +239,9 @@ class RerunSink:
                 rec.log(
                     bp.TRAJECTORY_GT,
                     rr.LineStrips3D(
-                        [T[ok, :3, 3]], colors=[GT_COLOUR], radii=[0.004], labels=["ground-truth camera path"]
+                        [T[ok, :3, 3]], colors=[GT_COLOUR], radii=[0.004],
+                        labels=["ground-truth camera path"],
+                        show_labels=False,
                     ),
                     static=True,
                 )
@@ -439,7 +441,7 @@ class RerunSink:
                     [np.asarray(self._traj + [T[:3, 3]])],
                     colors=[EST_TRAJ],
                     radii=[0.004],
-                    labels=["estimated camera path"],
+                    labels=["estimated camera path"], show_labels=False,
                 ),
             )
 

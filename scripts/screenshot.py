@@ -1,0 +1,105 @@
+#!/usr/bin/env python
+"""Render a Rerun recording in the web viewer and save a screenshot (the README's viewer image).
+
+    .venv/bin/python scripts/screenshot.py out/demo/demo.rrd --out docs/images/viewer.png --frame 120
+
+How: `rerun --serve-web` serves the recording on localhost only (`--bind 127.0.0.1`), and Debian's
+`chromium`, driven headless by Playwright with a software WebGL (SwiftShader), opens the wasm viewer and
+waits for it to load before taking the picture; a plain `chromium --screenshot` fires while the viewer
+still says "Starting viewer…". Needs `apt-get install chromium` and `pip install playwright` (no
+browser download: the system chromium is used). Not needed by the tests or CI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.parse
+from pathlib import Path
+
+CHROMIUM_ARGS = [
+    "--no-sandbox", "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--no-first-run", "--disable-quic", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+    "--ignore-gpu-blocklist",
+]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port: int, proc: subprocess.Popen, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"rerun server exited with {proc.returncode}")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.2)
+    raise SystemExit(f"rerun server did not listen on 127.0.0.1:{port}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("rrd", type=Path)
+    ap.add_argument("--out", type=Path, default=Path("docs/images/viewer.png"))
+    ap.add_argument("--frame", type=int, default=None, help="frame to show (default: the last one)")
+    ap.add_argument("--size", default="1600x1000", help="viewport WxH in CSS pixels")
+    ap.add_argument("--wait", type=float, default=40.0, help="seconds to let the wasm viewer load and render")
+    ap.add_argument("--chromium", default="/usr/bin/chromium")
+    args = ap.parse_args(argv)
+
+    from playwright.sync_api import sync_playwright  # the `viz` tooling, imported only here
+
+    if not args.rrd.exists():
+        raise SystemExit(f"{args.rrd}: no such recording")
+    width, height = (int(v) for v in args.size.lower().split("x"))
+    web, grpc = free_port(), free_port()
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    server = subprocess.Popen(
+        [sys.executable, "-m", "rerun", "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web),
+         "--port", str(grpc), str(args.rrd)],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+    )
+    try:
+        wait_port(web, server)
+        wait_port(grpc, server)
+        source = f"rerun+http://127.0.0.1:{grpc}/proxy"
+        url = f"http://127.0.0.1:{web}/?url={urllib.parse.quote(source, safe='')}"
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=args.chromium, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": width, "height": height})
+            page.goto(url)
+            page.wait_for_timeout(args.wait * 1000)
+            if args.frame is not None:
+                # The time cursor opens at the end, and the viewer URL's #when= works only for server
+                # datasets: type the frame into the time field at the right end of the collapsed time panel.
+                page.mouse.click(width - 45, height - 14, click_count=3)
+                page.keyboard.press("Control+A")
+                page.keyboard.type(str(args.frame))
+                page.keyboard.press("Enter")
+                page.mouse.move(width // 4, 12)  # off the views: no hover tooltip in the picture
+                page.wait_for_timeout(5000)
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(args.out))
+            browser.close()
+    finally:
+        server.terminate()
+        try:
+            server.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            server.kill()
+    print(f"wrote {args.out} ({url})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
