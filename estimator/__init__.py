@@ -5,6 +5,7 @@ hands → segments → queries → tracking → lifting → filtering → factor
 
 from estimator.config import EstimatorConfig
 from estimator.frame import Frame
+from estimator.joint import fit_poses
 from estimator.types import ArticulationResult, JointEstimate, StepOutput, WorldTracks
 
-__all__ = ["ArticulationResult", "EstimatorConfig", "Frame", "JointEstimate", "StepOutput", "WorldTracks"]
+__all__ = ["ArticulationResult", "EstimatorConfig", "Frame", "JointEstimate", "fit_poses", "StepOutput", "WorldTracks"]

@@ -191,7 +191,7 @@ class GraphNoise:
     """Noise of the graph's priors; pose factors carry their own information."""
 
     twist_sigma: float = 0.1  # rad / m: prior on L's or d's non-gauge directions (None → no prior)
-    theta_sigma: float = np.deg2rad(25.0)  # prior on each θ_m about its initial value
+    theta_sigma: float | None = np.deg2rad(25.0)  # prior on each θ_m about its initial value
     huber_k: float | None = None  # robust kernel on the pose factors (whitened units); None → Gaussian
 
 
@@ -307,7 +307,8 @@ class JointGraph:
             kt = self.kT(len(self._chunks))
             self._chunks.append(kt)
             th = np.array([0.0 if frames[k] == self.anchor_frame else float(theta0[k]) for k in idx])
-            sig = np.array([_GAUGE_SIGMA if frames[k] == self.anchor_frame else noise.theta_sigma for k in idx])
+            free = noise.theta_sigma if noise.theta_sigma else 1e6  # None: no prior but the gauge
+            sig = np.array([_GAUGE_SIGMA if frames[k] == self.anchor_frame else free for k in idx])
             fs = [g.PriorFactorVector(kt, th, g.noiseModel.Diagonal.Sigmas(sig))]
             for i, k in enumerate(idx):
                 m, Zm, Lm = frames[k], np.asarray(Z[k], dtype=float), np.asarray(Lam[k], dtype=float)

@@ -214,7 +214,7 @@ def fit_poses(T_wp: np.ndarray, cfg: GraphConfig | None = None) -> JointEstimate
         best = min(fits.values(), key=lambda f: f.rho2)
         e = residuals(best.params, T)
         # Floors keep the information finite on noise-free input; their ratio bounds the weighting.
-        new_r, new_t = _robust_sigma(e[:, :3], 1e-9), _robust_sigma(e[:, 3:], 1e-9)
+        new_r, new_t = _robust_sigma(e[:, :3], 1e-7), _robust_sigma(e[:, 3:], 1e-7)
         new_r = float(np.clip(new_r, new_t * 1e-2, new_t * 1e2))
         if np.isclose(new_r, sig_r, rtol=0.05) and np.isclose(new_t, sig_t, rtol=0.05):
             break
