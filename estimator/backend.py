@@ -21,7 +21,7 @@ import numpy as np
 from estimator.config import GraphConfig
 from estimator.graph import GraphNoise, JointGraph, JointParams, residuals
 from estimator.joint import ModelFit, closed_form, fit_model, num_params, robust_chi2, select, to_estimate
-from estimator.metrics import axis_angle_error, axis_distance
+from estimator.metrics import axis_angle_error
 from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, JointEstimate, WorldTracks
 
 log = logging.getLogger(__name__)
@@ -80,7 +80,9 @@ def _row_median(r: np.ndarray, M: np.ndarray) -> np.ndarray:
     return np.where(n > 0, med, 0.0)
 
 
-def robust_summaries(P: np.ndarray, p: np.ndarray, M: np.ndarray, huber_k: float, sigma: float | None, iters=3):
+def robust_summaries(
+    P: np.ndarray, p: np.ndarray, M: np.ndarray, huber_k: float, sigma: float | None, iters: int = 3
+):
     """IRLS-Huber rigid fits of landmarks P (N,3) to observations p (K,N,3) where M (K,N) is True.
 
     Returns Z (K,4,4), W (K,N) final robust weights, r (K,N) residual norms (NaN where unused), and the
@@ -639,6 +641,11 @@ class FusedObject:
     members: list = field(default_factory=list)  # result ids
 
 
+def _point_line(x, p, a) -> float:
+    a = a / np.linalg.norm(a)
+    return float(np.linalg.norm(np.cross(np.asarray(x) - p, a)))
+
+
 class ObjectFusion:
     """Repeated interactions with one object → one object_id.
 
@@ -665,7 +672,9 @@ class ObjectFusion:
             if o.type != j.type:
                 continue
             ang = axis_angle_error(j.axis, o.axis)
-            d = axis_distance(j.origin, j.axis, o.origin, o.axis)
+            # Near the parts, not where two almost parallel lines cross far away: each origin's
+            # distance to the other's line, averaged.
+            d = 0.5 * (_point_line(j.origin, o.origin, o.axis) + _point_line(o.origin, j.origin, j.axis))
             lim = self.max_dist if j.type == REVOLUTE else self.max_dist_prismatic
             if ang <= self.max_angle and d <= lim and d < best_d:
                 best, best_d = o, d

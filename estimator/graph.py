@@ -158,10 +158,12 @@ def batch_log(T: np.ndarray) -> np.ndarray:
     cos_t = np.clip(0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0), -1.0, 1.0)
     th = np.arccos(cos_t)
     small = th < 1e-4
-    f = np.where(small, 1.0 + th**2 / 6.0, th / np.where(small, 1.0, np.sin(th)))
-    w = 0.5 * f[:, None] * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], 1)
-    half = 0.5 * th
-    D = np.where(small, 1.0 / 12.0, (1.0 - half * np.cos(half) / np.where(small, 1.0, np.sin(half))) / np.where(small, 1.0, th**2))
+    safe_th = np.where(small, 1.0, th)
+    f = np.where(small, 1.0 + th**2 / 6.0, th / np.sin(safe_th))
+    sk = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], 1)
+    w = 0.5 * f[:, None] * sk
+    half = 0.5 * safe_th
+    D = np.where(small, 1.0 / 12.0, (1.0 - half * np.cos(half) / np.sin(half)) / safe_th**2)
     Wt = np.cross(w, t)
     WWt = np.cross(w, Wt)
     v = t - 0.5 * Wt + D[:, None] * WWt

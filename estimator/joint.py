@@ -117,7 +117,8 @@ def fit_model(
     g.add(frames, Z, Lam, th0)
     g.solve_batch(max_iterations)
     p = g.params(with_covariance=True, batch=True)
-    return ModelFit(kind, p, robust_chi2(residuals(p, Z), Lam, noise.huber_k), num_params(kind, len(frames)), g)
+    rho2 = robust_chi2(residuals(p, Z), Lam, noise.huber_k)
+    return ModelFit(kind, p, rho2, num_params(kind, len(frames)), g)
 
 
 def select(fits: dict[str, ModelFit], n_obs: float) -> str:
@@ -204,7 +205,9 @@ def fit_poses(T_wp: np.ndarray, cfg: GraphConfig | None = None) -> JointEstimate
         raise ValueError("fit_poses: the poses do not move")
     frames = np.arange(M)
     anchor = T[0, :3, 3].copy()
-    noise = GraphNoise(twist_sigma=None, theta_sigma=np.deg2rad(cfg.theta_prior_sigma_deg), huber_k=cfg.huber_k)
+    noise = GraphNoise(
+        twist_sigma=None, theta_sigma=np.deg2rad(cfg.theta_prior_sigma_deg), huber_k=cfg.huber_k
+    )
     sig_r = sig_t = cfg.pose_sigma
     fits: dict[str, ModelFit] = {}
     for _ in range(3):

@@ -53,11 +53,15 @@ def make_problem(
     # Part points in the part frame: x across (0 at the hinge), y up, z small relief.
     if kind == REVOLUTE:
         width = rng.uniform(0.3, 0.8)
-        pts = np.column_stack([rng.uniform(0.05, width, N), rng.uniform(-0.4, 0.4, N), rng.normal(0, 0.01, N)])
+        pts = np.column_stack(
+            [rng.uniform(0.05, width, N), rng.uniform(-0.4, 0.4, N), rng.normal(0, 0.01, N)]
+        )
         axis_p, q_p = np.array([0.0, 1.0, 0.0]), np.zeros(3)
         rng_th = opening if opening is not None else np.deg2rad(rng.uniform(15, 90))
     else:
-        pts = np.column_stack([rng.uniform(-0.25, 0.25, N), rng.uniform(-0.1, 0.1, N), rng.normal(0, 0.01, N)])
+        pts = np.column_stack(
+            [rng.uniform(-0.25, 0.25, N), rng.uniform(-0.1, 0.1, N), rng.normal(0, 0.01, N)]
+        )
         axis_p, q_p = np.array([0.0, 0.0, 1.0]), np.zeros(3)
         rng_th = opening if opening is not None else rng.uniform(0.08, 0.40)
     s = np.linspace(0, 1, T)

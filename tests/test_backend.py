@@ -1,0 +1,198 @@
+"""The online back-end on synthetic world tracks: accuracy, type selection, online vs final, sigma,
+degenerate segments, per-object fusion."""
+
+import numpy as np
+import pytest
+
+from estimator.backend import ObjectFusion, SegmentEstimator, point_information, robust_summaries
+from estimator.config import GraphConfig
+from estimator.geometry import make_T, se3_exp, so3_exp
+from estimator.metrics import axis_angle_error, axis_distance
+from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, JointEstimate, WorldTracks
+from streamer.bench_backend import make_problem, stream
+
+
+def run(problem, step=8):
+    est = SegmentEstimator(GraphConfig(), segment_id=3)
+    live = []
+    for tracks, frame in stream(problem, step):
+        e = est.update(tracks, frame)
+        if e is not None:
+            live.append(e)
+    return est, live, est.finalize(problem.tracks)
+
+
+def sweep(n, seed, **kw):
+    rng = np.random.default_rng(seed)
+    out = {}
+    for kind in (REVOLUTE, PRISMATIC):
+        rows = []
+        for i in range(n):
+            opening = None
+            if i % 4 == 0:  # small openings: doors 15°, drawers 8 cm
+                opening = np.deg2rad(15.0) if kind == REVOLUTE else 0.08
+            prob = make_problem(rng, kind, frames=int(rng.integers(30, 91)), points=int(rng.integers(30, 61)),
+                                sigma=rng.uniform(0.003, 0.010), outlier_frac=rng.uniform(0.1, 0.3),
+                                opening=opening, **kw)
+            est, live, res = run(prob)
+            j = res.joint
+            if j is None:
+                rows.append((0.0, np.pi / 2, 1.0, np.pi / 2))
+                continue
+            ae = axis_angle_error(j.axis, prob.axis)
+            d = axis_distance(j.origin, j.axis, prob.origin, prob.axis) if kind == REVOLUTE else 0.0
+            on = axis_angle_error(live[-1].axis, j.axis) if live else np.pi / 2
+            rows.append((float(j.type == kind), ae, d, on))
+        out[kind] = np.array(rows)
+    return out
+
+
+def _check(out, type_acc):
+    for kind, r in out.items():
+        assert r[:, 0].mean() >= type_acc, (kind, r[:, 0].mean())
+        assert np.degrees(np.median(r[:, 1])) <= 2.0, (kind, np.degrees(np.median(r[:, 1])))
+        # the online estimate at close agrees with the final refinement
+        assert np.degrees(np.median(r[:, 3])) <= 1.0, kind
+    assert np.median(out[REVOLUTE][:, 2]) <= 0.02
+
+
+def test_noisy_tracks_small_sweep():
+    out = sweep(8, seed=0)
+    _check(out, type_acc=0.85)
+
+
+@pytest.mark.slow
+def test_noisy_tracks_200_per_type():
+    """Acceptance: σ 3–10 mm, 10–30 % outlier tracks, partial visibility, late tracks, a quarter of
+    the problems small openings: median θ_err ≤ 2°, revolute d ≤ 2 cm, type accuracy ≥ 98 %."""
+    out = sweep(200, seed=1)
+    _check(out, type_acc=0.98)
+    for r in out.values():
+        assert np.degrees(np.percentile(r[:, 3], 90)) <= 1.0
+
+
+def test_online_close_within_one_degree_of_final_and_fields():
+    rng = np.random.default_rng(5)
+    prob = make_problem(rng, REVOLUTE, frames=60, points=50, sigma=0.005, outlier_frac=0.2)
+    est, live, res = run(prob)
+    assert res.status == "ok"
+    assert res.id == 3 and res.segment == (int(prob.tracks.frames[0]), int(prob.tracks.frames[-1]))
+    assert res.first_estimate_frame == live[0].frame
+    assert res.first_estimate_frame <= int(prob.tracks.frames[0]) + 24
+    assert 0 < res.num_tracks <= prob.tracks.p_w.shape[1]
+    assert np.degrees(axis_angle_error(live[-1].axis, res.joint.axis)) < 1.0
+    assert len(res.joint.thetas) == len(prob.tracks.frames)
+    assert np.isfinite(res.joint.axis_sigma_deg)
+    js = res.to_json()
+    assert js["status"] == "ok" and js["type"] == REVOLUTE and len(js["twist"]) == 6
+
+
+def test_theta_tracks_the_truth():
+    rng = np.random.default_rng(6)
+    for kind in (REVOLUTE, PRISMATIC):
+        prob = make_problem(rng, kind, frames=50, points=50, sigma=0.004, outlier_frac=0.1)
+        _, _, res = run(prob)
+        th = res.joint.thetas
+        # θ is relative to the anchor (first) frame; the truth starts at 0 there too.
+        err = np.abs(th - prob.thetas)
+        assert np.median(err) < (np.deg2rad(1.0) if kind == REVOLUTE else 0.005), kind
+
+
+def test_update_returns_none_until_the_part_moves():
+    rng = np.random.default_rng(7)
+    prob = make_problem(rng, PRISMATIC, frames=40, points=40, sigma=0.003, outlier_frac=0.0, partial=False)
+    # Hold the part still for the first 24 frames.
+    still = prob.tracks.p_w[:24] - (prob.tracks.p_w[:24] - prob.tracks.p_w[:1]) * 1.0
+    prob.tracks.p_w[:24] = still + rng.normal(0, 0.003, still.shape)
+    est = SegmentEstimator(GraphConfig(), 0)
+    outs = [est.update(t, f) for t, f in stream(prob)]
+    assert outs[0] is None and outs[1] is None
+    assert any(o is not None for o in outs)
+
+
+def test_sigma_shrinks_as_the_opening_grows():
+    sig_by_opening = []
+    for deg in (10, 30, 80):
+        rng = np.random.default_rng(11)  # same geometry and noise, larger opening
+        prob = make_problem(rng, REVOLUTE, frames=60, points=50, sigma=0.005, outlier_frac=0.0,
+                            opening=np.deg2rad(deg), partial=False, late_frac=0.0)
+        est, live, res = run(prob)
+        sig_by_opening.append(res.joint.axis_sigma_deg)
+        # online: the uncertainty falls as the door keeps opening
+        s = [e.axis_sigma_deg for e in live]
+        assert s[-1] < s[0]
+    assert sig_by_opening[0] > sig_by_opening[1] > sig_by_opening[2]
+
+
+def _tracks(p_w, visible, dynamic=None):
+    T, N = visible.shape
+    return WorldTracks(0, np.arange(T), p_w, visible, np.arange(N),
+                       np.ones(N, bool) if dynamic is None else dynamic)
+
+
+def test_degenerate_segments_fail_without_exception():
+    rng = np.random.default_rng(8)
+    est = SegmentEstimator(GraphConfig(), 1)
+    # too few tracks
+    r = est.finalize(_tracks(rng.normal(size=(20, 2, 3)), np.ones((20, 2), bool)))
+    assert r.status.startswith("failed: too few tracks") and r.joint is None
+    # no depth: nothing visible
+    r = est.finalize(_tracks(np.full((20, 30, 3), np.nan), np.zeros((20, 30), bool)))
+    assert r.status.startswith("failed: no depth")
+    # no motion
+    P = rng.normal(size=(30, 3)) * 0.2 + 1.0
+    p = np.tile(P, (20, 1, 1)) + rng.normal(0, 0.002, (20, 30, 3))
+    r = est.finalize(_tracks(p, np.ones((20, 30), bool)))
+    assert r.status.startswith("failed: no motion")
+    # empty
+    r = est.finalize(WorldTracks(0, np.zeros(0, int), np.zeros((0, 0, 3)), np.zeros((0, 0), bool),
+                                 np.zeros(0, int), np.zeros(0, bool)))
+    assert r.status.startswith("failed")
+    # all tracks static/outlier per the front-end
+    r = est.finalize(_tracks(p, np.ones((20, 30), bool), np.zeros(30, bool)))
+    assert r.status.startswith("failed: too few tracks")
+    # update on empty input
+    assert SegmentEstimator(GraphConfig(), 2).update(_tracks(p[:0], np.ones((0, 30), bool)), 0) is None
+
+
+def test_robust_summary_and_information():
+    rng = np.random.default_rng(9)
+    P = rng.normal(size=(40, 3)) * 0.2
+    Tm = make_T(so3_exp(np.array([0.1, 0.5, -0.2])), np.array([0.3, 0.1, -0.2]))
+    p = P @ Tm[:3, :3].T + Tm[:3, 3] + rng.normal(0, 0.001, P.shape)
+    p[:8] += rng.normal(0, 0.2, (8, 3))  # gross outliers
+    Z, W, r, s = robust_summaries(P, p[None], np.ones((1, 40), bool), 1.345, None)
+    assert np.linalg.norm(Z[0] - Tm) < 5e-3
+    assert W[0, :8].max() < 0.2 < W[0, 8:].min()
+    assert s[0] == pytest.approx(0.001, rel=0.5)
+    # Λ is the Gauss–Newton Hessian of the point cost in right-perturbation coordinates.
+    Lam = point_information(P, np.ones((1, 40)), 1.0)[0]
+    J = []
+    for i in range(6):
+        d = np.zeros(6)
+        d[i] = 1e-6
+        Tp = Tm @ se3_exp(d)
+        J.append(((P @ Tp[:3, :3].T + Tp[:3, 3]) - (P @ Tm[:3, :3].T + Tm[:3, 3])).ravel() / 1e-6)
+    J = np.array(J).T
+    np.testing.assert_allclose(Lam, J.T @ J, rtol=1e-4, atol=1e-4)
+
+
+def _result(i, kind, axis, origin, sigma=1.0):
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    j = JointEstimate(kind, a, np.asarray(origin, float), np.zeros(6), np.zeros(3), axis_sigma_deg=sigma)
+    return ArticulationResult(id=i, segment=(0, 1), joint=j)
+
+
+def test_object_fusion():
+    f = ObjectFusion()
+    a = f.add(_result(0, REVOLUTE, [0, 0, 1], [1, 0, 0]))
+    b = f.add(_result(1, REVOLUTE, [0.02, 0, 1], [1.02, 0.01, 0.5]))  # same hinge, another point on it
+    c = f.add(_result(2, REVOLUTE, [0, 0, 1], [2, 0, 0]))  # another door
+    d = f.add(_result(3, PRISMATIC, [0, 0, 1], [1, 0, 0]))  # a drawer there: another type
+    e = f.add(_result(4, REVOLUTE, [0, 0, -1], [1, 0, 0.3]))  # the first hinge, axis sign flipped
+    failed = _result(5, REVOLUTE, [0, 0, 1], [1, 0, 0])
+    failed.status = "failed: no motion"
+    assert a == b == e and len({a, c, d}) == 3
+    assert f.add(failed) == -1 and failed.object_id == -1
+    assert f.objects[a].members == [0, 1, 4]
+    assert abs(f.objects[a].axis[2]) > 0.999
