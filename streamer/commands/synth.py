@@ -28,17 +28,32 @@ def _positive(text: str) -> int:
 def add_arguments(p) -> None:
     from streamer.synth import PRESETS, STYLES
 
-    p.add_argument("out", type=Path, metavar="OUT", help="sequence directory to write (its name is the sequence name)")
+    p.add_argument(
+        "out", type=Path, metavar="OUT", help="sequence directory to write (its name is the sequence name)"
+    )
     p.add_argument("--scene", choices=STYLES, default="kitchen", help="room style (default: kitchen)")
-    p.add_argument("--preset", choices=PRESETS, default="easy",
-                   help="easy, or hard: missing depth on dark/metal/glass parts, hand left in view, repeated "
-                        "interactions, faster motion with blur (default: easy)")
+    p.add_argument(
+        "--preset",
+        choices=PRESETS,
+        default="easy",
+        help="easy, or hard: missing depth on dark/metal/glass parts, hand left in view, repeated "
+        "interactions, faster motion with blur (default: easy)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed; the output is a function of all options")
-    p.add_argument("--frames", type=_positive, default=600, help="number of frames (default: 600, 40 s at 15 fps)")
-    p.add_argument("--size", type=_size, default=(640, 480), metavar="WxH", help="image size (default: 640x480)")
+    p.add_argument(
+        "--frames", type=_positive, default=600, help="number of frames (default: 600, 40 s at 15 fps)"
+    )
+    p.add_argument(
+        "--size", type=_size, default=(640, 480), metavar="WxH", help="image size (default: 640x480)"
+    )
     p.add_argument("--fps", type=float, default=15.0, help="frame rate (default: 15)")
-    p.add_argument("--preview", type=Path, default=None, metavar="DIR",
-                   help="also write synth_rgb.png, synth_depth.png, synth_hand_mask.png of an interaction frame")
+    p.add_argument(
+        "--preview",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also write synth_rgb.png, synth_depth.png, synth_hand_mask.png of an interaction frame",
+    )
 
 
 def main(args) -> int:
@@ -48,13 +63,23 @@ def main(args) -> int:
 
     if not (1.0 <= args.fps <= 120.0):
         raise InputError(f"--fps {args.fps}: must be within 1..120")
-    out = generate(args.out, scene=args.scene, preset=args.preset, seed=args.seed, frames=args.frames,
-                   size=args.size, fps=args.fps, progress=not args.quiet)
+    out = generate(
+        args.out,
+        scene=args.scene,
+        preset=args.preset,
+        seed=args.seed,
+        frames=args.frames,
+        size=args.size,
+        fps=args.fps,
+        progress=not args.quiet,
+    )
     if args.preview is not None:
         paths = write_preview(out, args.preview)
         if not args.quiet:
             print("preview: " + ", ".join(str(p) for p in paths))
     if not args.quiet:
-        print(f"wrote {out} ({args.frames} frames, {args.size[0]}x{args.size[1]}, scene {args.scene}, "
-              f"preset {args.preset}, seed {args.seed})")
+        print(
+            f"wrote {out} ({args.frames} frames, {args.size[0]}x{args.size[1]}, scene {args.scene}, "
+            f"preset {args.preset}, seed {args.seed})"
+        )
     return 0

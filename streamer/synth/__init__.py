@@ -29,8 +29,16 @@ HARD_RULE = {
 }
 
 
-def generate(out_dir, scene: str = "kitchen", preset: str = "easy", seed: int = 0, frames: int = 600,
-             size: tuple[int, int] = (640, 480), fps: float = 15, progress: bool = True) -> Path:
+def generate(
+    out_dir,
+    scene: str = "kitchen",
+    preset: str = "easy",
+    seed: int = 0,
+    frames: int = 600,
+    size: tuple[int, int] = (640, 480),
+    fps: float = 15,
+    progress: bool = True,
+) -> Path:
     """Render a sequence into `out_dir` (its name is the sequence name) and return the directory."""
     from .pipeline import run
 

@@ -14,9 +14,13 @@ from .script import Script, min_jerk
 def intrinsics(width: int, height: int) -> np.ndarray:
     """A 62° horizontal field of view (fx = 0.82 W, 525 px at 640), principal point slightly off-centre."""
     f = 0.82 * width
-    return np.array([[f, 0.0, width / 2 - 0.5 + 1.5 * width / 640],
-                     [0.0, f, height / 2 - 0.5 - 1.0 * height / 480],
-                     [0.0, 0.0, 1.0]])
+    return np.array(
+        [
+            [f, 0.0, width / 2 - 0.5 + 1.5 * width / 640],
+            [0.0, f, height / 2 - 0.5 - 1.0 * height / 480],
+            [0.0, 0.0, 1.0],
+        ]
+    )
 
 
 def look_at(c: np.ndarray, g: np.ndarray, roll: float = 0.0) -> np.ndarray:
@@ -79,8 +83,9 @@ def trajectory(scene: Scene, script: Script, rng: np.random.Generator) -> np.nda
         bounds = [(0, N - 1)]
     p0 = views[0][0] + np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), 0.0])
     p0[:2] = np.clip(p0[:2], 0.45, scene.room[:2] - 0.45)
-    pos[: bounds[0][0] + 1] = p0 + (views[0][0] - p0) * min_jerk(
-        np.arange(bounds[0][0] + 1) / max(bounds[0][0], 1))[:, None]
+    pos[: bounds[0][0] + 1] = (
+        p0 + (views[0][0] - p0) * min_jerk(np.arange(bounds[0][0] + 1) / max(bounds[0][0], 1))[:, None]
+    )
     tgt[: bounds[0][0] + 1] = views[0][1]
     for i, (s, e) in enumerate(bounds):
         pos[s : e + 1] = views[i][0]
@@ -121,7 +126,9 @@ def trajectory(scene: Scene, script: Script, rng: np.random.Generator) -> np.nda
     T = np.zeros((N, 4, 4))
     for t in range(N):
         R = look_at(pos[t], tgt[t], roll=head[t, 2] * 0.5 + tremor[t, 2])
-        dR = rot_axis([1, 0, 0], head[t, 0] * 0.6 + tremor[t, 0]) @ rot_axis([0, 1, 0], head[t, 1] + tremor[t, 1])
+        dR = rot_axis([1, 0, 0], head[t, 0] * 0.6 + tremor[t, 0]) @ rot_axis(
+            [0, 1, 0], head[t, 1] + tremor[t, 1]
+        )
         T[t, :3, :3] = R @ dR
         T[t, :3, 3] = pos[t] + jitter[t]
         T[t, 3, 3] = 1.0

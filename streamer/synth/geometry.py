@@ -55,23 +55,59 @@ def apply(T: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 _BOX_F = np.array(
-    [[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
-     [2, 3, 7], [2, 7, 6], [1, 2, 6], [1, 6, 5], [0, 4, 7], [0, 7, 3]], np.uint32)
+    [
+        [0, 2, 1],
+        [0, 3, 2],
+        [4, 5, 6],
+        [4, 6, 7],
+        [0, 1, 5],
+        [0, 5, 4],
+        [2, 3, 7],
+        [2, 7, 6],
+        [1, 2, 6],
+        [1, 6, 5],
+        [0, 4, 7],
+        [0, 7, 3],
+    ],
+    np.uint32,
+)
 
 
 def box(center, size, R=None, material: int = 0, owner: int = STATIC) -> Piece:
     """An oriented box; its texture frame is the box itself (faces map to [0,1]² in "fit" mode)."""
     h = np.asarray(size, float) / 2
-    c = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
-                  [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], float) * h
+    c = (
+        np.array(
+            [
+                [-1, -1, -1],
+                [1, -1, -1],
+                [1, 1, -1],
+                [-1, 1, -1],
+                [-1, -1, 1],
+                [1, -1, 1],
+                [1, 1, 1],
+                [-1, 1, 1],
+            ],
+            float,
+        )
+        * h
+    )
     R = np.eye(3) if R is None else np.asarray(R, float)
     V = c @ R.T + np.asarray(center, float)
     r_T_L = rt(R, center)
     return Piece(V, _BOX_F.copy(), material, owner, inv(r_T_L), h)
 
 
-def capsule(p0, p1, r0: float, r1: float | None = None, material: int = 0, owner: int = HAND,
-            n_around: int = 14, n_cap: int = 4) -> Piece:
+def capsule(
+    p0,
+    p1,
+    r0: float,
+    r1: float | None = None,
+    material: int = 0,
+    owner: int = HAND,
+    n_around: int = 14,
+    n_cap: int = 4,
+) -> Piece:
     """A (tapered) capsule from p0 to p1 with smooth normals; texture frame along its axis."""
     r1 = r0 if r1 is None else r1
     p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
@@ -89,7 +125,9 @@ def capsule(p0, p1, r0: float, r1: float | None = None, material: int = 0, owner
     phi = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
     verts, norms = [], []
     for lat, zc, r in zip(lats, centers, radii, strict=True):
-        n = np.stack([np.cos(lat) * np.cos(phi), np.cos(lat) * np.sin(phi), np.full_like(phi, np.sin(lat))], 1)
+        n = np.stack(
+            [np.cos(lat) * np.cos(phi), np.cos(lat) * np.sin(phi), np.full_like(phi, np.sin(lat))], 1
+        )
         verts.append(n * r + [0, 0, zc])
         norms.append(n)
     V = np.concatenate(verts)
@@ -109,8 +147,9 @@ def capsule(p0, p1, r0: float, r1: float | None = None, material: int = 0, owner
     return Piece(V, F, material, owner, inv(r_T_L), half, N)
 
 
-def ellipsoid(center, radii, R=None, material: int = 0, owner: int = HAND, n_lat: int = 9,
-              n_around: int = 16) -> Piece:
+def ellipsoid(
+    center, radii, R=None, material: int = 0, owner: int = HAND, n_lat: int = 9, n_around: int = 16
+) -> Piece:
     R = np.eye(3) if R is None else np.asarray(R, float)
     radii = np.asarray(radii, float)
     lat = np.linspace(-np.pi / 2, np.pi / 2, n_lat)
@@ -129,8 +168,9 @@ def ellipsoid(center, radii, R=None, material: int = 0, owner: int = HAND, n_lat
     return Piece(V, np.asarray(F, np.uint32), material, owner, inv(rt(R, center)), radii, N)
 
 
-def cylinder_z(center_bottom, radius: float, height: float, material: int = 0, owner: int = STATIC,
-               n_around: int = 16) -> Piece:
+def cylinder_z(
+    center_bottom, radius: float, height: float, material: int = 0, owner: int = STATIC, n_around: int = 16
+) -> Piece:
     """An upright closed cylinder (bottles, bins, table legs), flat-shaded."""
     phi = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
     ring = np.stack([np.cos(phi), np.sin(phi), np.zeros_like(phi)], 1)
@@ -145,8 +185,9 @@ def cylinder_z(center_bottom, radius: float, height: float, material: int = 0, o
     r_T_L = rt(None, c + [0, 0, height / 2])
     # flat shading: the caps share the rim vertices, whose smooth normals would be radial
     del N
-    return Piece(V, np.asarray(F, np.uint32), material, owner, inv(r_T_L),
-                 np.array([radius, radius, height / 2]), None)
+    return Piece(
+        V, np.asarray(F, np.uint32), material, owner, inv(r_T_L), np.array([radius, radius, height / 2]), None
+    )
 
 
 def transform_piece(p: Piece, T: np.ndarray) -> Piece:

@@ -21,11 +21,15 @@ from .script import Script, min_jerk
 # and the shoulder of the person holding the camera
 ENTRY_C = np.array([0.34, 0.44, 0.22])
 REST_C = np.array([0.14, 0.2, 0.5])
-SHOULDER_C = np.array([0.2, 0.3, -0.14])
+SHOULDER_C = np.array([0.21, 0.3, 0.07])  # just in front of the image plane, far outside the view
 UPPER, FORE = 0.30, 0.27
 
 _FINGERS = [  # (y offset, length) index .. little; the thumb is on -y
-    (-0.026, 0.082), (-0.008, 0.09), (0.01, 0.084), (0.027, 0.066)]
+    (-0.026, 0.082),
+    (-0.008, 0.09),
+    (0.01, 0.084),
+    (0.027, 0.066),
+]
 
 
 @dataclass
@@ -98,8 +102,14 @@ def grasp_pose(handle, bar, normal, shoulder) -> np.ndarray:
 
 def _cam_pose(T_wc: np.ndarray, p_c: np.ndarray) -> np.ndarray:
     """A relaxed hand at camera-frame point p_c: fingers forward and down, palm facing left/inwards."""
-    R_c = np.stack([np.array([0.0, 0.5, 1.0]) / np.sqrt(1.25), np.array([0.0, 1.0, -0.5]) / np.sqrt(1.25),
-                    np.array([1.0, 0.0, 0.0])], 1)
+    R_c = np.stack(
+        [
+            np.array([0.0, 0.5, 1.0]) / np.sqrt(1.25),
+            np.array([0.0, 1.0, -0.5]) / np.sqrt(1.25),
+            np.array([1.0, 0.0, 0.0]),
+        ],
+        1,
+    )
     R_c = np.stack([R_c[:, 0], np.cross(R_c[:, 2], R_c[:, 0]), R_c[:, 2]], 1)
     return rt(T_wc[:3, :3] @ R_c, T_wc[:3, :3] @ p_c + T_wc[:3, 3])
 

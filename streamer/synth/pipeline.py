@@ -38,8 +38,11 @@ def run(out: Path, style: str, preset: str, seed: int, frames: int, size, fps: f
     scene = build_scene(style, seed, hard)
     script = make_script(scene, preset, frames, fps, rng)
     if len(script.interactions) < 3:
-        log.warning("only %d interaction(s) fit in %d frames (3-8 need about 300-600 at 15 fps)",
-                    len(script.interactions), frames)
+        log.warning(
+            "only %d interaction(s) fit in %d frames (3-8 need about 300-600 at 15 fps)",
+            len(script.interactions),
+            frames,
+        )
     T_wc = trajectory(scene, script, rng)
     hands = hand_track(scene, script, T_wc)
     K = intrinsics(*size)
@@ -80,11 +83,16 @@ def run(out: Path, style: str, preset: str, seed: int, frames: int, size, fps: f
         hand_px[i] = int(np.count_nonzero(r.owner == HAND))
         for k in obj_parts:
             m = r.owner == k
-            stats[i, k] = (np.count_nonzero(m), np.count_nonzero(m & (depth > 0)),
-                           np.count_nonzero(r.behind_hand == k))
+            stats[i, k] = (
+                np.count_nonzero(m),
+                np.count_nonzero(m & (depth > 0)),
+                np.count_nonzero(r.behind_hand == k),
+            )
     objects = [scene.parts[k] for k in obj_parts]
     cues = [(a.start, a.end, scene.parts[a.part].name) for a in script.interactions]
-    meta = _metadata(out.name, style, preset, seed, frames, size, fps, scene, script, obj_parts, stats, hand_px)
+    meta = _metadata(
+        out.name, style, preset, seed, frames, size, fps, scene, script, obj_parts, stats, hand_px
+    )
     writer.finish(T_wc, objects, cues, script.theta[:, obj_parts], meta)
     return out
 
@@ -102,21 +110,47 @@ def _metadata(name, style, preset, seed, frames, size, fps, scene, script, obj_p
         hand_vis = float(np.mean(hand_px[a.start : a.end + 1] >= min_hand))
         prev_ok = n == 0 or acts[n - 1].retract
         retracted = bool(a.retract and prev_ok)
-        hard = (coverage < HARD_RULE["min_depth_coverage"] or occl > HARD_RULE["max_hand_occlusion"]
-                or hand_vis < HARD_RULE["min_hand_visible"] or not retracted)
-        inter.append({"object": scene.parts[k].name, "start": int(a.start), "end": int(a.end),
-                      "theta_start": float(script.theta[a.move_start, k]),
-                      "theta_end": float(script.theta[a.move_end, k]),
-                      "depth_coverage": round(coverage, 3), "hand_occlusion": round(occl, 3),
-                      "hand_visible": round(hand_vis, 3), "retracted": retracted,
-                      "difficulty": "HARD" if hard else "EASY"})
+        hard = (
+            coverage < HARD_RULE["min_depth_coverage"]
+            or occl > HARD_RULE["max_hand_occlusion"]
+            or hand_vis < HARD_RULE["min_hand_visible"]
+            or not retracted
+        )
+        inter.append(
+            {
+                "object": scene.parts[k].name,
+                "start": int(a.start),
+                "end": int(a.end),
+                "theta_start": float(script.theta[a.move_start, k]),
+                "theta_end": float(script.theta[a.move_end, k]),
+                "depth_coverage": round(coverage, 3),
+                "hand_occlusion": round(occl, 3),
+                "hand_visible": round(hand_vis, 3),
+                "retracted": retracted,
+                "difficulty": "HARD" if hard else "EASY",
+            }
+        )
     objs = {}
     for k in obj_parts:
         p = scene.parts[k]
         mine = [d for d in inter if d["object"] == p.name]
-        objs[p.name] = {"type": p.type, "difficulty": "HARD" if any(d["difficulty"] == "HARD" for d in mine)
-                        else "EASY", "interactions": len(mine), "appearance": p.kind,
-                        "limit": float(p.limit)}
-    return {"sequence": name, "generator": "artistream synth", "scene": style, "preset": preset,
-            "seed": int(seed), "frames": int(frames), "fps": float(fps), "size": [int(size[0]), int(size[1])],
-            "difficulty_rule": dict(HARD_RULE), "objects": objs, "interactions": inter}
+        objs[p.name] = {
+            "type": p.type,
+            "difficulty": "HARD" if any(d["difficulty"] == "HARD" for d in mine) else "EASY",
+            "interactions": len(mine),
+            "appearance": p.kind,
+            "limit": float(p.limit),
+        }
+    return {
+        "sequence": name,
+        "generator": "artistream synth",
+        "scene": style,
+        "preset": preset,
+        "seed": int(seed),
+        "frames": int(frames),
+        "fps": float(fps),
+        "size": [int(size[0]), int(size[1])],
+        "difficulty_rule": dict(HARD_RULE),
+        "objects": objs,
+        "interactions": inter,
+    }

@@ -40,8 +40,11 @@ def write_preview(seq_dir: Path, out_dir: Path, index: int | None = None, width:
     zc = cv2.applyColorMap(np.clip((z - 0.3) / 3.2 * 255, 0, 255).astype(np.uint8), cv2.COLORMAP_TURBO)
     zc[depth == 0] = 0  # invalid depth in black
     out = []
-    for name, img, interp in (("synth_rgb.png", rgb, cv2.INTER_AREA), ("synth_depth.png", zc, cv2.INTER_NEAREST),
-                              ("synth_hand_mask.png", mask, cv2.INTER_NEAREST)):
+    for name, img, interp in (
+        ("synth_rgb.png", rgb, cv2.INTER_AREA),
+        ("synth_depth.png", zc, cv2.INTER_NEAREST),
+        ("synth_hand_mask.png", mask, cv2.INTER_NEAREST),
+    ):
         p = out_dir / name
         cv2.imwrite(str(p), cv2.resize(img, size, interpolation=interp), [cv2.IMWRITE_PNG_COMPRESSION, 9])
         out.append(p)

@@ -24,8 +24,9 @@ def _o3d():
     try:
         import open3d as o3d
     except ImportError as e:  # pragma: no cover - open3d is a core dependency
-        raise ImportError("artistream synth needs open3d (pip install open3d; on Debian also "
-                          "apt-get install libusb-1.0-0)") from e
+        raise ImportError(
+            "artistream synth needs open3d (pip install open3d; on Debian also apt-get install libusb-1.0-0)"
+        ) from e
     return o3d
 
 
@@ -72,6 +73,11 @@ def _tri_uv(p: Piece, fit: np.ndarray, scale: np.ndarray) -> np.ndarray:
     return np.stack([u, v], -1).astype(np.float32)
 
 
+def _uv_basis(uv: np.ndarray) -> np.ndarray:
+    """(m, 3, 2) corner uvs -> (m, 6) [uv0, uv1 - uv0, uv2 - uv0]: uv = uv0 + b1 du1 + b2 du2."""
+    return np.concatenate([uv[:, 0], uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]], 1).astype(np.float32)
+
+
 def _merge(pieces: list[Piece], fit, scale, smooth: bool = False) -> _Mesh:
     Vs, Fs, uvs, mats, Ns = [], [], [], [], []
     off = 0
@@ -83,8 +89,13 @@ def _merge(pieces: list[Piece], fit, scale, smooth: bool = False) -> _Mesh:
         mats.append(np.full(len(p.F), p.material, np.int16))
         if smooth:
             Ns.append(p.N if p.N is not None else np.zeros_like(p.V))
-    return _Mesh(np.concatenate(Vs).astype(np.float32), np.concatenate(Fs).astype(np.uint32),
-                 np.concatenate(uvs), np.concatenate(mats), np.concatenate(Ns).astype(np.float32) if smooth else None)
+    return _Mesh(
+        np.concatenate(Vs).astype(np.float32),
+        np.concatenate(Fs).astype(np.uint32),
+        np.concatenate(uvs),
+        np.concatenate(mats),
+        np.concatenate(Ns).astype(np.float32) if smooth else None,
+    )
 
 
 class Renderer:
@@ -95,8 +106,11 @@ class Renderer:
         self.W, self.H = size
         u, v = np.meshgrid(np.arange(self.W, dtype=np.float64), np.arange(self.H, dtype=np.float64))
         # camera-frame ray directions with unit z: t_hit is then the z-depth directly
-        self.d_c = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)],
-                            -1).reshape(-1, 3).astype(np.float32)
+        self.d_c = (
+            np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+            .reshape(-1, 3)
+            .astype(np.float32)
+        )
         self.dn_c = np.sqrt((self.d_c**2).sum(1))
         mats = scene.materials
         self.m_fit = np.array([m.fit for m in mats])
@@ -110,7 +124,7 @@ class Renderer:
             self.groups.append(_merge([p for p in scene.pieces if p.owner == k], self.m_fit, self.m_scale))
         self.group_owner = np.array([STATIC] + list(range(len(scene.parts))), np.int16)
         self.tri_offset = np.cumsum([0] + [len(g.F) for g in self.groups[:-1]]).astype(np.int64)
-        self.all_uv = np.concatenate([g.uv for g in self.groups])
+        self.all_uv = _uv_basis(np.concatenate([g.uv for g in self.groups]))
         self.all_mat = np.concatenate([g.mat for g in self.groups])
         self._cache = None
 
@@ -136,7 +150,8 @@ class Renderer:
         H, W = self.H, self.W
         rs = self._scene_for(thetas)
         R, o = T_wc[:3, :3].astype(np.float32), T_wc[:3, 3].astype(np.float32)
-        d_w = self.d_c @ R.T
+        # (BLAS matmul with a 3x3 is slow on 300 k rows; broadcasting is not)
+        d_w = self.d_c[:, 0:1] * R[:, 0] + self.d_c[:, 1:2] * R[:, 1] + R[:, 2]
         rays = np.concatenate([np.broadcast_to(o, d_w.shape), d_w], 1)
         res = rs.cast_rays(o3d.core.Tensor(rays))
         t = res["t_hit"].numpy()
@@ -167,7 +182,7 @@ class Renderer:
         is_hand = owner[hi] == HAND
         # per hit: material, corner uvs, normal
         mat = np.empty(len(hi), np.int16)
-        uvc = np.empty((len(hi), 3, 2), np.float32)
+        uvc = np.empty((len(hi), 6), np.float32)
         n = nrm[hi]
         sc = ~is_hand
         tri = self.tri_offset[gid[hi[sc]]] + prim[hi[sc]]
@@ -178,13 +193,13 @@ class Renderer:
             hsel_i = np.flatnonzero(is_hand)
             tri = prim[hi[hsel_i]]
             mat[hsel_i] = hand_mesh.mat[tri]
-            uvc[hsel_i] = hand_mesh.uv[tri]
+            uvc[hsel_i] = _uv_basis(hand_mesh.uv[tri])
             f = hand_mesh.F[tri]
             w1, w2 = w[hsel_i, 0:1], w[hsel_i, 1:2]
             ns = (1 - w1 - w2) * hand_mesh.N[f[:, 0]] + w1 * hand_mesh.N[f[:, 1]] + w2 * hand_mesh.N[f[:, 2]]
             n[hsel_i] = ns / np.sqrt((ns * ns).sum(1, keepdims=True))
         w1, w2 = w[:, 0:1], w[:, 1:2]
-        uv = (1 - w1 - w2) * uvc[:, 0] + w1 * uvc[:, 1] + w2 * uvc[:, 2]
+        uv = uvc[:, 0:2] + w1 * uvc[:, 2:4] + w2 * uvc[:, 4:6]
         mi = mat.astype(np.int64)
         fit = self.m_fit[mi]
         u = np.where(fit, np.clip(uv[:, 0], 0, 1), uv[:, 0] - np.floor(uv[:, 0]))
@@ -197,15 +212,20 @@ class Renderer:
         my = np.zeros(rows * 1024, np.float32)
         mx[:m] = org[:, 0] + u * (TEX - 1)
         my[:m] = org[:, 1] + v * (TEX - 1)
-        albedo = cv2.remap(self.scene.atlas.image, mx.reshape(rows, 1024), my.reshape(rows, 1024),
-                           cv2.INTER_LINEAR).reshape(-1, 3)[:m].astype(np.float32)
+        albedo = (
+            cv2.remap(
+                self.scene.atlas.image, mx.reshape(rows, 1024), my.reshape(rows, 1024), cv2.INTER_LINEAR
+            )
+            .reshape(-1, 3)[:m]
+            .astype(np.float32)
+        )
         albedo *= 1.0 / 255.0
         # shading: normals towards the viewer, point lights with soft falloff, ambient
         th = t[hi]
         d = d_w[hi]
         p_w = o + d * th[:, None]
         dn = self.dn_c[hi]
-        dot = (n * d).sum(1)
+        dot = np.einsum("ij,ij->i", n, d)
         n[dot > 0] *= -1
         cos_in = np.abs(dot) / dn
         diff = np.full(m, self.scene.ambient, np.float32)
@@ -216,15 +236,15 @@ class Renderer:
         view = -d[shiny] / dn[shiny, None]
         for Lp, pw in zip(self.scene.lights.astype(np.float32), self.scene.light_power, strict=True):
             lv = Lp - p_w
-            r2 = (lv * lv).sum(1)
+            r2 = np.einsum("ij,ij->i", lv, lv)
             lv *= (1.0 / np.sqrt(r2))[:, None]
             fall = np.float32(pw * 1.7) / (1 + r2 / np.float32(6.25))
-            ndl = (n * lv).sum(1)
+            ndl = np.einsum("ij,ij->i", n, lv)
             diff += fall * np.maximum(ndl, 0)
             if len(shiny):
                 hv = lv[shiny] + view
-                hv *= (1.0 / np.sqrt((hv * hv).sum(1)))[:, None]
-                ndh = np.maximum((n[shiny] * hv).sum(1), 0)
+                hv *= (1.0 / np.sqrt(np.einsum("ij,ij->i", hv, hv)))[:, None]
+                ndh = np.maximum(np.einsum("ij,ij->i", n[shiny], hv), 0)
                 spec += fall[shiny] * ndh**sh * (ndl[shiny] > 0)
         col = albedo * diff[:, None]
         if len(shiny):
@@ -236,18 +256,24 @@ class Renderer:
         material = np.full(H * W, -1, np.int16)
         material[hi] = mat
         t[~hit] = np.inf
-        return RenderOut(t.reshape(H, W), color.reshape(H, W, 3), owner.reshape(H, W),
-                         material.reshape(H, W), cos_full.reshape(H, W), behind.reshape(H, W))
+        return RenderOut(
+            t.reshape(H, W),
+            color.reshape(H, W, 3),
+            owner.reshape(H, W),
+            material.reshape(H, W),
+            cos_full.reshape(H, W),
+            behind.reshape(H, W),
+        )
 
     def _cast_hand(self, mesh: _Mesh, T_wc, rays):
         """Cast the hand's scene over the hand's bounding box in the image (the whole image when part
         of the arm is behind the camera)."""
         Tcw = np.linalg.inv(T_wc)
         v_c = mesh.V @ Tcw[:3, :3].T.astype(np.float32) + Tcw[:3, 3].astype(np.float32)
-        if np.all(v_c[:, 2] < 0.05):
+        if np.all(v_c[:, 2] < 0.01):
             return None
         H, W = self.H, self.W
-        if np.any(v_c[:, 2] < 0.05):
+        if np.any(v_c[:, 2] < 0.01):
             u0, v0, u1, v1 = 0, 0, W, H
         else:
             uv = v_c[:, :2] / v_c[:, 2:3] * [self.K[0, 0], self.K[1, 1]] + [self.K[0, 2], self.K[1, 2]]

@@ -84,6 +84,7 @@ class Scene:
 # --------------------------------------------------------------------------------------------
 # style palettes: (front textures, carcass, counter, wall, floor, handle, hard kinds)
 
+
 def _palette(style: str, rng: np.random.Generator, ab: tx.AtlasBuilder, mats: list[Material]):
     def mat(tex, **kw) -> int:
         mats.append(Material(ab.add(tex, wrap=not kw.get("fit", False)), **kw))
@@ -95,39 +96,77 @@ def _palette(style: str, rng: np.random.Generator, ab: tx.AtlasBuilder, mats: li
     p: dict[str, list[int] | int] = {}
     if style == "kitchen":
         woods = [(168, 118, 70), (135, 92, 55), (190, 150, 100)]
-        p["front"] = [mat(tx.printed_label(rng, tx.wood(rng, jitter(w), jitter((w[0] * .6, w[1] * .6, w[2] * .55))),
-                                           n=int(rng.integers(0, 2))), fit=True, spec=0.05) for w in woods]
-        p["front"] += [mat(tx.printed_label(rng, tx.noise_paint(rng, jitter((232, 228, 215)), 10), n=1), fit=True,
-                           spec=0.1)]
+        p["front"] = [
+            mat(
+                tx.printed_label(
+                    rng,
+                    tx.wood(rng, jitter(w), jitter((w[0] * 0.6, w[1] * 0.6, w[2] * 0.55))),
+                    n=int(rng.integers(0, 2)),
+                ),
+                fit=True,
+                spec=0.05,
+            )
+            for w in woods
+        ]
+        p["front"] += [
+            mat(
+                tx.printed_label(rng, tx.noise_paint(rng, jitter((232, 228, 215)), 10), n=1),
+                fit=True,
+                spec=0.1,
+            )
+        ]
         p["carcass"] = mat(tx.noise_paint(rng, jitter((225, 220, 205)), 8), scale=0.6)
         p["counter"] = mat(tx.noise_paint(rng, jitter((90, 88, 85)), 45), scale=0.4, spec=0.2)
         p["wall"] = mat(tx.tiles(rng, jitter((228, 230, 226)), n_tiles=4), scale=0.6)
         p["wall2"] = mat(tx.noise_paint(rng, jitter((236, 226, 200)), 14), scale=1.5)
         p["floor"] = mat(tx.checker(rng, jitter((200, 195, 185)), jitter((120, 110, 100))), scale=1.2)
     elif style == "lab":
-        p["front"] = [mat(tx.printed_label(rng, tx.noise_paint(rng, jitter(c), 12), n=int(rng.integers(1, 3))),
-                          fit=True, spec=0.1) for c in [(200, 205, 210), (120, 150, 185), (215, 210, 190)]]
-        p["front"] += [mat(tx.printed_label(rng, tx.brushed_metal(rng), n=1), fit=True, spec=0.35, shininess=60)]
+        p["front"] = [
+            mat(
+                tx.printed_label(rng, tx.noise_paint(rng, jitter(c), 12), n=int(rng.integers(1, 3))),
+                fit=True,
+                spec=0.1,
+            )
+            for c in [(200, 205, 210), (120, 150, 185), (215, 210, 190)]
+        ]
+        p["front"] += [
+            mat(tx.printed_label(rng, tx.brushed_metal(rng), n=1), fit=True, spec=0.35, shininess=60)
+        ]
         p["carcass"] = mat(tx.noise_paint(rng, jitter((190, 192, 195)), 8), scale=0.6)
         p["counter"] = mat(tx.noise_paint(rng, jitter((45, 48, 50)), 14), scale=0.4, spec=0.25)
         p["wall"] = mat(tx.noise_paint(rng, jitter((220, 225, 228)), 12), scale=1.2)
         p["wall2"] = mat(tx.poster(rng), fit=True)
         p["floor"] = mat(tx.tiles(rng, jitter((170, 175, 170)), jitter((90, 95, 90)), n_tiles=3), scale=0.9)
     elif style == "office":
-        p["front"] = [mat(tx.printed_label(rng, tx.wood(rng, jitter((180, 140, 95)), jitter((120, 85, 55))), n=1),
-                          fit=True, spec=0.05),
-                      mat(tx.printed_label(rng, tx.noise_paint(rng, jitter((90, 100, 115)), 14), n=1), fit=True),
-                      mat(tx.printed_label(rng, tx.noise_paint(rng, jitter((235, 235, 230)), 10), n=2), fit=True)]
+        p["front"] = [
+            mat(
+                tx.printed_label(rng, tx.wood(rng, jitter((180, 140, 95)), jitter((120, 85, 55))), n=1),
+                fit=True,
+                spec=0.05,
+            ),
+            mat(tx.printed_label(rng, tx.noise_paint(rng, jitter((90, 100, 115)), 14), n=1), fit=True),
+            mat(tx.printed_label(rng, tx.noise_paint(rng, jitter((235, 235, 230)), 10), n=2), fit=True),
+        ]
         p["carcass"] = mat(tx.noise_paint(rng, jitter((210, 205, 195)), 10), scale=0.6)
         p["counter"] = mat(tx.wood(rng, jitter((175, 135, 90)), jitter((115, 80, 50))), scale=0.8)
         p["wall"] = mat(tx.noise_paint(rng, jitter((215, 220, 210)), 12), scale=1.2)
         p["wall2"] = mat(tx.poster(rng), fit=True)
         p["floor"] = mat(tx.fabric(rng, jitter((110, 105, 120))), scale=0.5)
     else:  # storage
-        p["front"] = [mat(tx.printed_label(rng, tx.noise_paint(rng, jitter(c), 16), n=int(rng.integers(1, 3))),
-                          fit=True, spec=0.1) for c in [(70, 110, 150), (160, 160, 150), (150, 60, 50)]]
-        p["front"] += [mat(tx.printed_label(rng, tx.wood(rng, jitter((200, 170, 120)), jitter((140, 110, 70))),
-                                            n=1), fit=True)]
+        p["front"] = [
+            mat(
+                tx.printed_label(rng, tx.noise_paint(rng, jitter(c), 16), n=int(rng.integers(1, 3))),
+                fit=True,
+                spec=0.1,
+            )
+            for c in [(70, 110, 150), (160, 160, 150), (150, 60, 50)]
+        ]
+        p["front"] += [
+            mat(
+                tx.printed_label(rng, tx.wood(rng, jitter((200, 170, 120)), jitter((140, 110, 70))), n=1),
+                fit=True,
+            )
+        ]
         p["carcass"] = mat(tx.brushed_metal(rng, jitter((150, 152, 150))), scale=0.6, spec=0.15)
         p["counter"] = mat(tx.wood(rng, jitter((190, 160, 110)), jitter((130, 100, 60))), scale=0.8)
         p["wall"] = mat(tx.bricks(rng, jitter((150, 75, 60))), scale=1.2)
@@ -136,16 +175,23 @@ def _palette(style: str, rng: np.random.Generator, ab: tx.AtlasBuilder, mats: li
     p["ceiling"] = mat(tx.noise_paint(rng, (240, 240, 238), 6), scale=2.0)
     p["handle"] = mat(tx.brushed_metal(rng, (185, 185, 190)), scale=0.1, spec=0.4, shininess=60)
     p["handle_dark"] = mat(tx.noise_paint(rng, (40, 40, 42), 8), scale=0.1, spec=0.2)
-    p["box"] = [mat(tx.printed_label(rng, tx.noise_paint(rng, jitter(c, 25), 20), n=2), fit=True)
-                for c in [(190, 150, 100), (200, 200, 195), (90, 120, 160)]]
-    p["bottle"] = [mat(tx.printed_label(rng, tx.noise_paint(rng, jitter(c, 30), 10), n=1, scale=1.4), fit=True,
-                       spec=0.3) for c in [(60, 120, 60), (170, 50, 40), (230, 230, 235)]]
+    p["box"] = [
+        mat(tx.printed_label(rng, tx.noise_paint(rng, jitter(c, 25), 20), n=2), fit=True)
+        for c in [(190, 150, 100), (200, 200, 195), (90, 120, 160)]
+    ]
+    p["bottle"] = [
+        mat(tx.printed_label(rng, tx.noise_paint(rng, jitter(c, 30), 10), n=1, scale=1.4), fit=True, spec=0.3)
+        for c in [(60, 120, 60), (170, 50, 40), (230, 230, 235)]
+    ]
     p["poster"] = mat(tx.poster(rng), fit=True)
     # hard appearances: the paper's metal and glass cases, plus black lacquer and plain paint
     p["dark"] = mat(tx.flat(rng, (28, 28, 30)), fit=True, spec=0.5, shininess=80, dropout=0.75, kind="dark")
-    p["metal"] = mat(tx.brushed_metal(rng, (200, 202, 205)), fit=True, spec=0.9, shininess=120, dropout=0.55,
-                     kind="metal")
-    p["glass"] = mat(tx.flat(rng, (70, 85, 90)), fit=True, spec=1.0, shininess=200, dropout=0.95, kind="glass")
+    p["metal"] = mat(
+        tx.brushed_metal(rng, (200, 202, 205)), fit=True, spec=0.9, shininess=120, dropout=0.55, kind="metal"
+    )
+    p["glass"] = mat(
+        tx.flat(rng, (70, 85, 90)), fit=True, spec=1.0, shininess=200, dropout=0.95, kind="glass"
+    )
     p["plain"] = mat(tx.flat(rng, jitter((205, 205, 200))), fit=True, kind="flat")
     tone = [(224, 172, 140), (198, 140, 105), (150, 100, 72), (236, 192, 165)][int(rng.integers(4))]
     p["skin"] = mat(tx.skin(rng, tone), scale=0.08, spec=0.12, shininess=15)
@@ -153,6 +199,7 @@ def _palette(style: str, rng: np.random.Generator, ab: tx.AtlasBuilder, mats: li
 
 
 # --------------------------------------------------------------------------------------------
+
 
 class _Builder:
     def __init__(self, rng: np.random.Generator, style: str, hard: bool):
@@ -214,11 +261,20 @@ class _Builder:
             bar = np.array([1.0, 0.0, 0.0])
         # bar and two standoffs
         half = bar * L / 2
-        pieces.append(self.add_box(T_wF, grasp - half - [0.007, 0.007, 0.007] + bar * 0.007,
-                                   grasp + half + [0.007, 0.007, 0.007] - bar * 0.007, handle_m, k))
+        pieces.append(
+            self.add_box(
+                T_wF,
+                grasp - half - [0.007, 0.007, 0.007] + bar * 0.007,
+                grasp + half + [0.007, 0.007, 0.007] - bar * 0.007,
+                handle_m,
+                k,
+            )
+        )
         for s in (-1, 1):
             c = grasp + s * half * 0.8
-            pieces.append(self.add_box(T_wF, c + [-0.006, 0.0, -0.006], c + [0.006, 0.035, 0.006], handle_m, k))
+            pieces.append(
+                self.add_box(T_wF, c + [-0.006, 0.0, -0.006], c + [0.006, 0.035, 0.006], handle_m, k)
+            )
         normal = -R[:, 1]
         if kind == "drawer":  # the drawer box slides with its front
             dd = min(depth - 0.04, 0.5)
@@ -227,14 +283,18 @@ class _Builder:
             pieces.append(self.add_box(T_wF, [x0 + ins, 0, z0 + 0.02], [x0 + w - ins, dd, z0 + 0.032], bm, k))
             for xs in (x0 + ins, x0 + w - ins - 0.012):
                 pieces.append(self.add_box(T_wF, [xs, 0, z0 + 0.02], [xs + 0.012, dd, z0 + h * 0.75], bm, k))
-            pieces.append(self.add_box(T_wF, [x0 + ins, dd - 0.012, z0 + 0.02], [x0 + w - ins, dd, z0 + h * 0.75],
-                                       bm, k))
+            pieces.append(
+                self.add_box(
+                    T_wF, [x0 + ins, dd - 0.012, z0 + 0.02], [x0 + w - ins, dd, z0 + h * 0.75], bm, k
+                )
+            )
             if self.rng.random() < 0.7:  # something inside
                 cm = int(self.rng.choice(self.pal["box"]))
                 bw, bd = self.rng.uniform(0.08, 0.4 * w), self.rng.uniform(0.08, 0.5 * dd)
                 bx = x0 + self.rng.uniform(0.03, max(w - bw - 0.03, 0.031))
-                pieces.append(self.add_box(T_wF, [bx, 0.03, z0 + 0.032], [bx + bw, 0.03 + bd, z0 + 0.032 + 0.06],
-                                           cm, k))
+                pieces.append(
+                    self.add_box(T_wF, [bx, 0.03, z0 + 0.032], [bx + bw, 0.03 + bd, z0 + 0.032 + 0.06], cm, k)
+                )
             axis, origin, typ = normal, apply(T_wF, [x0 + w / 2, 0, z0 + h / 2]), "prismatic"
             limit = float(min(0.45, 0.9 * dd))
             base = "drawer"
@@ -261,11 +321,23 @@ class _Builder:
                 self.pieces[pi].V -= R[:, 1] * (t + 0.004)
                 self.pieces[pi].L_T_r = self.pieces[pi].L_T_r @ rt(None, R[:, 1] * (t + 0.004))
             grasp = grasp - [0, t + 0.004, 0]
-        self.parts.append(Part(
-            name=self.name(base), type=typ, origin=np.asarray(origin, float), axis=np.asarray(axis, float),
-            limit=float(limit), handle=apply(T_wF, grasp), bar=R @ bar, normal=normal,
-            center=apply(T_wF, [x0 + w / 2, -t / 2, z0 + h / 2]), width=w, height=h,
-            kind=self.mats[m].kind, pieces=pieces))
+        self.parts.append(
+            Part(
+                name=self.name(base),
+                type=typ,
+                origin=np.asarray(origin, float),
+                axis=np.asarray(axis, float),
+                limit=float(limit),
+                handle=apply(T_wF, grasp),
+                bar=R @ bar,
+                normal=normal,
+                center=apply(T_wF, [x0 + w / 2, -t / 2, z0 + h / 2]),
+                width=w,
+                height=h,
+                kind=self.mats[m].kind,
+                pieces=pieces,
+            )
+        )
 
     def lid(self, T_wF, x0, w, D, H) -> None:
         """A chest lid hinged at the back top edge, opening upwards."""
@@ -277,16 +349,33 @@ class _Builder:
         pieces = [self.add_box(T_wF, [x0, -0.01, H], [x0 + w, D, H + t], m, k)]
         grasp = np.array([x0 + w / 2, -0.01 - 0.035, H - 0.02])
         L = 0.14
-        pieces.append(self.add_box(T_wF, grasp - [L / 2, 0.007, 0.007], grasp + [L / 2, 0.007, 0.007],
-                                   self.pal["handle"], k))
+        pieces.append(
+            self.add_box(
+                T_wF, grasp - [L / 2, 0.007, 0.007], grasp + [L / 2, 0.007, 0.007], self.pal["handle"], k
+            )
+        )
         for s in (-1, 1):
             c = grasp + [s * L * 0.4, 0, 0]
-            pieces.append(self.add_box(T_wF, c + [-0.006, 0, -0.006], c + [0.006, 0.035, 0.006], self.pal["handle"], k))
-        self.parts.append(Part(
-            name=self.name("lid"), type="revolute", origin=apply(T_wF, [0, D, H]), axis=-R[:, 0],
-            limit=float(np.deg2rad(95)), handle=apply(T_wF, grasp), bar=R[:, 0], normal=-R[:, 1],
-            center=apply(T_wF, [x0 + w / 2, D / 2, H + t / 2]), width=w, height=D, kind=self.mats[m].kind,
-            pieces=pieces))
+            pieces.append(
+                self.add_box(T_wF, c + [-0.006, 0, -0.006], c + [0.006, 0.035, 0.006], self.pal["handle"], k)
+            )
+        self.parts.append(
+            Part(
+                name=self.name("lid"),
+                type="revolute",
+                origin=apply(T_wF, [0, D, H]),
+                axis=-R[:, 0],
+                limit=float(np.deg2rad(95)),
+                handle=apply(T_wF, grasp),
+                bar=R[:, 0],
+                normal=-R[:, 1],
+                center=apply(T_wF, [x0 + w / 2, D / 2, H + t / 2]),
+                width=w,
+                height=D,
+                kind=self.mats[m].kind,
+                pieces=pieces,
+            )
+        )
 
     def carcass(self, T_wF, W, D, H, z0=0.0, shelf=True, plinth=0.0) -> None:
         c, b = self.pal["carcass"], 0.018
@@ -309,7 +398,9 @@ class _Builder:
                 self.add_box(T_wF, [x, y, z], [x + w, y + d, z + h], int(rng.choice(self.pal["box"])))
             else:
                 r, h = rng.uniform(0.03, 0.05), rng.uniform(0.15, 0.3)
-                p = apply(T_wF, [rng.uniform(x_lo + r, x_hi - r), rng.uniform(y_lo + r, max(y_hi - r, y_lo + r)), z])
+                p = apply(
+                    T_wF, [rng.uniform(x_lo + r, x_hi - r), rng.uniform(y_lo + r, max(y_hi - r, y_lo + r)), z]
+                )
                 self.pieces.append(cylinder_z(p, r, h, int(rng.choice(self.pal["bottle"]))))
 
 
@@ -336,8 +427,12 @@ def _room(b: _Builder, room) -> None:
     I = rt()
     b.add_box(I, [-th, -th, -th], [Lx + th, Ly + th, 0], p["floor"])
     b.add_box(I, [-th, -th, Hc], [Lx + th, Ly + th, Hc + th], p["ceiling"])
-    walls = {"n": ([-th, Ly, 0], [Lx + th, Ly + th, Hc]), "s": ([-th, -th, 0], [Lx + th, 0, Hc]),
-             "e": ([Lx, -th, 0], [Lx + th, Ly + th, Hc]), "w": ([-th, -th, 0], [0, Ly + th, Hc])}
+    walls = {
+        "n": ([-th, Ly, 0], [Lx + th, Ly + th, Hc]),
+        "s": ([-th, -th, 0], [Lx + th, 0, Hc]),
+        "e": ([Lx, -th, 0], [Lx + th, Ly + th, Hc]),
+        "w": ([-th, -th, 0], [0, Ly + th, Hc]),
+    }
     for k, (lo, hi) in walls.items():
         b.add_box(I, lo, hi, p["wall"] if k in ("n", "e") else p["wall2"])
     # posters on the walls give the background some corners
@@ -391,10 +486,12 @@ def build_scene(style: str, seed: int, hard: bool = False) -> Scene:
     Lx, Ly, _ = room
     if style == "kitchen":
         D, H = 0.58, 0.86
-        cells = [(rng.uniform(0.45, 0.6), _drawer_stack(int(rng.integers(2, 4)))),
-                 (rng.uniform(0.7, 0.9), [("door_pair", 0.1, 0.9)]),
-                 (0.6, [("flap_down", 0.12, 0.62), ("drawer", 0.74, 0.26)]),
-                 (rng.uniform(0.4, 0.6), [(_hinged(rng), 0.1, 0.9)])]
+        cells = [
+            (rng.uniform(0.45, 0.6), _drawer_stack(int(rng.integers(2, 4)))),
+            (rng.uniform(0.7, 0.9), [("door_pair", 0.1, 0.9)]),
+            (0.6, [("flap_down", 0.12, 0.62), ("drawer", 0.74, 0.26)]),
+            (rng.uniform(0.4, 0.6), [(_hinged(rng), 0.1, 0.9)]),
+        ]
         off = rng.uniform(0.3, 0.6)
         T = _wall_frame(room, "n", off, D)
         run = _base_run(b, T, cells, D, H)
@@ -404,18 +501,36 @@ def build_scene(style: str, seed: int, hard: bool = False) -> Scene:
         _base_run(b, Tw, wc, 0.34, 0.7, counter=False, z0=1.45, wall_cabinet=True)
         # fridge / pantry on the east wall
         Te = _wall_frame(room, "e", rng.uniform(0.4, 0.9), 0.62)
-        _base_run(b, Te, [(0.62, [(_hinged(rng), 0.05, 0.6), (_hinged(rng), 0.66, 0.33)])], 0.62, 1.85,
-                  counter=False)
+        _base_run(
+            b,
+            Te,
+            [(0.62, [(_hinged(rng), 0.05, 0.6), (_hinged(rng), 0.66, 0.33)])],
+            0.62,
+            1.85,
+            counter=False,
+        )
     elif style == "lab":
         D, H = 0.62, 0.9
-        cells = [(0.5, _drawer_stack(4)), (rng.uniform(0.8, 1.0), [("door_pair", 0.1, 0.9)]),
-                 (0.5, _drawer_stack(2)), (rng.uniform(0.5, 0.6), [(_hinged(rng), 0.1, 0.9)])]
+        cells = [
+            (0.5, _drawer_stack(4)),
+            (rng.uniform(0.8, 1.0), [("door_pair", 0.1, 0.9)]),
+            (0.5, _drawer_stack(2)),
+            (rng.uniform(0.5, 0.6), [(_hinged(rng), 0.1, 0.9)]),
+        ]
         T = _wall_frame(room, "n", rng.uniform(0.3, 0.7), D)
         _base_run(b, T, cells, D, H)
         Te = _wall_frame(room, "e", rng.uniform(0.3, 0.8), 0.5)
-        _base_run(b, Te, [(0.9, [("door_pair", 0.04, 0.95)]), (1.0, [("slide_pair", 0.55, 0.4),
-                                                                      ("flap_down", 0.05, 0.45)])],
-                  0.5, 1.9, counter=False)
+        _base_run(
+            b,
+            Te,
+            [
+                (0.9, [("door_pair", 0.04, 0.95)]),
+                (1.0, [("slide_pair", 0.55, 0.4), ("flap_down", 0.05, 0.45)]),
+            ],
+            0.5,
+            1.9,
+            counter=False,
+        )
     elif style == "office":
         # desk with a drawer pedestal, a filing cabinet, a cupboard with sliding doors
         T = _wall_frame(room, "n", rng.uniform(0.3, 0.8), 0.7)
@@ -428,21 +543,39 @@ def build_scene(style: str, seed: int, hard: bool = False) -> Scene:
         Tf = _wall_frame(room, "n", rng.uniform(2.4, 2.9), 0.6)
         _base_run(b, Tf, [(0.5, _drawer_stack(4, 0.03, 0.98))], 0.6, 1.3, counter=True)
         Te = _wall_frame(room, "e", rng.uniform(0.4, 1.0), 0.45)
-        _base_run(b, Te, [(1.2, [("slide_pair", 0.05, 0.9)]), (0.5, [(_hinged(rng), 0.04, 0.95)])], 0.45, 1.9,
-                  counter=False)
+        _base_run(
+            b,
+            Te,
+            [(1.2, [("slide_pair", 0.05, 0.9)]), (0.5, [(_hinged(rng), 0.04, 0.95)])],
+            0.45,
+            1.9,
+            counter=False,
+        )
     else:  # storage: lockers, a chest with a lid, a wardrobe with sliding panels, shelving
         T = _wall_frame(room, "n", rng.uniform(0.3, 0.6), 0.5)
         n_lock = int(rng.integers(2, 4))
-        _base_run(b, T, [(0.4, [("door_left" if i % 2 else "door_right", 0.05, 0.92)]) for i in range(n_lock)],
-                  0.5, 1.8, counter=False)
+        _base_run(
+            b,
+            T,
+            [(0.4, [("door_left" if i % 2 else "door_right", 0.05, 0.92)]) for i in range(n_lock)],
+            0.5,
+            1.8,
+            counter=False,
+        )
         # a chest with a lid along the same wall
         Tc = _wall_frame(room, "n", 0.6 + 0.4 * n_lock + rng.uniform(0.1, 0.4), 0.5)
         b.carcass(Tc, 0.8, 0.5, 0.5, shelf=False)
         b.add_box(Tc, [0, -0.01, 0], [0.8, 0.0, 0.5], int(rng.choice(b.pal["front"])))
         b.lid(Tc, 0.0, 0.8, 0.5, 0.5)
         Te = _wall_frame(room, "e", rng.uniform(0.3, 0.9), 0.6)
-        _base_run(b, Te, [(1.3, [("slide_pair", 0.04, 0.95)]), (0.6, _drawer_stack(3, 0.05, 0.9))], 0.6, 1.0,
-                  counter=True)
+        _base_run(
+            b,
+            Te,
+            [(1.3, [("slide_pair", 0.04, 0.95)]), (0.6, _drawer_stack(3, 0.05, 0.9))],
+            0.6,
+            1.0,
+            counter=True,
+        )
     # shelving with crates against the west wall (all styles): static clutter for the background
     Tw = _wall_frame(room, "w", rng.uniform(0.6, 1.4), 0.4)
     for level in (0.05, 0.5, 0.95, 1.4):

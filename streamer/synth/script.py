@@ -62,16 +62,20 @@ def _interp_keys(keys: list[tuple[int, float]], n: int, initial: float) -> np.nd
 def _opening(part, rng, hard: bool) -> float:
     """A realistic opening: doors 30-100°, flaps and lids 45-90°, drawers 0.15-0.45 m, panels 0.2-0.5 m."""
     if part.type == "revolute":
-        lo, hi = (np.deg2rad(30), np.deg2rad(100)) if part.name.startswith("door") else (np.deg2rad(45),
-                                                                                      np.deg2rad(90))
+        lo, hi = (
+            (np.deg2rad(30), np.deg2rad(100))
+            if part.name.startswith("door")
+            else (np.deg2rad(45), np.deg2rad(90))
+        )
         return float(rng.uniform(lo, min(hi, part.limit)))
     lo, hi = (0.15, 0.45) if part.name.startswith("drawer") else (0.2, 0.5)
     hi = min(hi, part.limit)
     return float(rng.uniform(min(lo, hi * 0.8), hi))
 
 
-def make_script(scene: Scene, preset: str, frames: int, fps: float, rng: np.random.Generator,
-                max_interactions: int = 8) -> Script:
+def make_script(
+    scene: Scene, preset: str, frames: int, fps: float, rng: np.random.Generator, max_interactions: int = 8
+) -> Script:
     hard = preset == "hard"
     P = len(scene.parts)
     sec = lambda lo, hi: max(1, int(round(rng.uniform(lo, hi) * fps)))  # noqa: E731
@@ -84,8 +88,16 @@ def make_script(scene: Scene, preset: str, frames: int, fps: float, rng: np.rand
     # visit parts of the same furniture run one after another, as a person walking along a wall does
     centers = np.array([p.center for p in scene.parts])
     first = order[0]
-    order = sorted(order, key=lambda k: (np.arctan2(*(centers[k, :2] - scene.room[:2] / 2)[::-1]) -
-                                         np.arctan2(*(centers[first, :2] - scene.room[:2] / 2)[::-1])) % (2 * np.pi))
+    order = sorted(
+        order,
+        key=lambda k: (
+            (
+                np.arctan2(*(centers[k, :2] - scene.room[:2] / 2)[::-1])
+                - np.arctan2(*(centers[first, :2] - scene.room[:2] / 2)[::-1])
+            )
+            % (2 * np.pi)
+        ),
+    )
     used: list[int] = []
     prev_retract = True
     lo_t, hi_t = int(np.ceil(30 * fps / 15)), int(np.floor(90 * fps / 15))
@@ -108,8 +120,10 @@ def make_script(scene: Scene, preset: str, frames: int, fps: float, rng: np.rand
             motion = [_opening(part, rng, hard)]  # open and leave open
         else:
             motion = [_opening(part, rng, hard), 0.0]  # open, pause, close again
-        seg_len = [max(4, int(sec(1.2, 2.2) * speed * (abs(m - p) / (part.limit * 0.6)) ** 0.3))
-                   for p, m in zip([state[k], *motion[:-1]], motion, strict=True)]
+        seg_len = [
+            max(4, int(sec(1.2, 2.2) * speed * (abs(m - p) / (part.limit * 0.6)) ** 0.3))
+            for p, m in zip([state[k], *motion[:-1]], motion, strict=True)
+        ]
         hold = sec(0.2, 0.5)
         release = sec(0.25, 0.4)
         retract = not (hard and rng.random() < 0.4)
@@ -147,5 +161,7 @@ def make_script(scene: Scene, preset: str, frames: int, fps: float, rng: np.rand
         # the gap: hand absent (or resting in view), the camera walks to the next viewpoint
         gap = sec(1.4, 2.8) if not hard else (sec(0.5, 1.5) if retract else sec(0.3, 0.8))
         f = end + gap
-    theta = np.stack([_interp_keys(keys[k], frames, 0.0) for k in range(P)], 1) if P else np.zeros((frames, 0))
+    theta = (
+        np.stack([_interp_keys(keys[k], frames, 0.0) for k in range(P)], 1) if P else np.zeros((frames, 0))
+    )
     return Script(fps, frames, interactions, theta, preset)

@@ -37,14 +37,28 @@ class SensorParams:
 
 def params_for(preset: str) -> SensorParams:
     if preset == "hard":
-        return SensorParams(edge_drop=0.9, edge_dilate=True, random_drop=0.005, grazing_cos=0.18,
-                            exposure_drift=0.12, exposure_react=0.5, blur_exposure=0.6, rgb_noise=2.5)
+        return SensorParams(
+            edge_drop=0.9,
+            edge_dilate=True,
+            random_drop=0.005,
+            grazing_cos=0.18,
+            exposure_drift=0.12,
+            exposure_react=0.5,
+            blur_exposure=0.6,
+            rgb_noise=2.5,
+        )
     return SensorParams(blur_exposure=0.15)
 
 
 class Sensor:
-    def __init__(self, params: SensorParams, material_dropout: np.ndarray, size: tuple[int, int],
-                 fps: float, rng: np.random.Generator):
+    def __init__(
+        self,
+        params: SensorParams,
+        material_dropout: np.ndarray,
+        size: tuple[int, int],
+        fps: float,
+        rng: np.random.Generator,
+    ):
         self.p = params
         self.dropout = np.asarray(material_dropout, np.float32)
         self.W, self.H = size
@@ -52,7 +66,9 @@ class Sensor:
         self.rng = rng
         # blob field for material dropouts: a large tileable noise image, cropped at random each frame
         n = value_noise(rng, 512, (8, 16, 32, 64))
-        self.blobs = cv2.resize(np.tile(n, (2, 2)), None, fx=max(1.0, self.W / 512), fy=max(1.0, self.W / 512))
+        self.blobs = cv2.resize(
+            np.tile(n, (2, 2)), None, fx=max(1.0, self.W / 512), fy=max(1.0, self.W / 512)
+        )
         y, x = np.mgrid[0 : self.H, 0 : self.W].astype(np.float32)
         r2 = ((x - self.W / 2) ** 2 + (y - self.H / 2) ** 2) / (0.25 * (self.W**2 + self.H**2))
         self.vignette = (1 - 0.22 * r2)[..., None].astype(np.float32)

@@ -16,7 +16,9 @@ TEX = 384  # texels per texture side
 PAD = 2  # border (wrapped or replicated) so bilinear sampling never bleeds into a neighbour
 
 
-def value_noise(rng: np.random.Generator, size: int, octaves: tuple[int, ...] = (4, 8, 16, 32, 64)) -> np.ndarray:
+def value_noise(
+    rng: np.random.Generator, size: int, octaves: tuple[int, ...] = (4, 8, 16, 32, 64)
+) -> np.ndarray:
     """Fractal value noise in [0, 1], tileable (each octave's grid is wrapped before upsampling)."""
     out = np.zeros((size, size), np.float32)
     total = 0.0
@@ -139,8 +141,26 @@ def fabric(rng, base, size=TEX) -> np.ndarray:
     return _to_u8(img)
 
 
-_WORDS = ["FRAGILE", "LAB-023", "KEEP DRY", "ARCHIVE", "TOOLS", "SPARE", "B-17", "CAUTION", "FILES 2023",
-          "SAMPLES", "CABLES", "STOCK", "No. 42", "PARTS", "CHEM", "OFFICE", "KITCHEN", "MISC"]
+_WORDS = [
+    "FRAGILE",
+    "LAB-023",
+    "KEEP DRY",
+    "ARCHIVE",
+    "TOOLS",
+    "SPARE",
+    "B-17",
+    "CAUTION",
+    "FILES 2023",
+    "SAMPLES",
+    "CABLES",
+    "STOCK",
+    "No. 42",
+    "PARTS",
+    "CHEM",
+    "OFFICE",
+    "KITCHEN",
+    "MISC",
+]
 
 
 def printed_label(rng, img: np.ndarray, n: int = 1, scale: float = 1.0) -> np.ndarray:
@@ -158,8 +178,16 @@ def printed_label(rng, img: np.ndarray, n: int = 1, scale: float = 1.0) -> np.nd
         cv2.rectangle(img, (x0, y0), (x0 + w, y0 + h // 5), band, -1)
         word = _WORDS[int(rng.integers(len(_WORDS)))]
         fs = w / 160.0
-        cv2.putText(img, word, (x0 + w // 14, y0 + int(h * 0.55)), cv2.FONT_HERSHEY_SIMPLEX, fs, (20, 20, 20),
-                    max(1, int(2 * fs)), cv2.LINE_AA)
+        cv2.putText(
+            img,
+            word,
+            (x0 + w // 14, y0 + int(h * 0.55)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            fs,
+            (20, 20, 20),
+            max(1, int(2 * fs)),
+            cv2.LINE_AA,
+        )
         bx = x0 + w // 14
         by0, by1 = y0 + int(h * 0.68), y0 + int(h * 0.92)
         while bx < x0 + w - w // 14:  # barcode bars of random width

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -36,8 +37,11 @@ def frame_stems(seq_dir: Path) -> list[str]:
 
 def read_cues(seq_dir: Path) -> list[tuple[int, int, str]]:
     with open(Path(seq_dir) / "matched_cues.csv", newline="") as f:
-        return [(int(r["CUE_START"]), int(r["CUE_END"]), r.get("OBJECT", ""))
-                for r in csv.DictReader(f) if r["VERIFICATION"] == "VERIFIED"]
+        return [
+            (int(r["CUE_START"]), int(r["CUE_END"]), r.get("OBJECT", ""))
+            for r in csv.DictReader(f)
+            if r["VERIFICATION"] == "VERIFIED"
+        ]
 
 
 def load_axes(seq_dir: Path) -> dict[str, dict]:
@@ -71,8 +75,17 @@ def part_motion(entry: dict, theta_from: float, theta_to: float) -> np.ndarray:
     return T(theta_to) @ np.linalg.inv(T(theta_from))
 
 
-def move_pixels(uv: np.ndarray, z: np.ndarray, lab: np.ndarray, i: int, j: int, K: np.ndarray,
-                T_wc: np.ndarray, axes: dict, truth: SynthTruth) -> tuple[np.ndarray, np.ndarray]:
+def move_pixels(
+    uv: np.ndarray,
+    z: np.ndarray,
+    lab: np.ndarray,
+    i: int,
+    j: int,
+    K: np.ndarray,
+    T_wc: np.ndarray,
+    axes: dict,
+    truth: SynthTruth,
+) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth position (u, v) and depth in frame j of pixels `uv` (M, 2) with depth `z` (M,) and
     label `lab` (M,) in frame i. Static pixels (label 0) move with the camera only; hand pixels
     (255) are not predictable from this ground truth and come back as NaN."""

@@ -23,7 +23,10 @@ T0_NS = 1_700_000_000_000_000_000
 # calibration of the synthetic rig: the tracker base sits a few cm from the depth camera, slightly
 # rotated, and the colour camera is 3.2 cm beside the depth camera (Azure Kinect-like)
 BASE_T_DEPTH = (Rotation.from_euler("xyz", [2.0, -3.0, 1.5], degrees=True), np.array([0.035, -0.052, 0.081]))
-DEPTH_T_RGB = (Rotation.from_euler("xyz", [0.25, -0.1, 0.05], degrees=True), np.array([-0.032, -0.0021, 0.0039]))
+DEPTH_T_RGB = (
+    Rotation.from_euler("xyz", [0.25, -0.1, 0.05], degrees=True),
+    np.array([-0.032, -0.0021, 0.0039]),
+)
 
 
 def _T(rt) -> np.ndarray:
@@ -49,20 +52,38 @@ def camera_info(K: np.ndarray, size: tuple[int, int]) -> str:
     W, H = size
     P = np.zeros((3, 4))
     P[:, :3] = K
-    return "\n".join([
-        f"height: {H}", f"width: {W}", "distortion_model: plumb_bob", f"D: {_tuple([0.0] * 5)}",
-        f"K: {_tuple(K.ravel())}", f"R: {_tuple(np.eye(3).ravel())}", f"P: {_tuple(P.ravel())}", ""])
+    return "\n".join(
+        [
+            f"height: {H}",
+            f"width: {W}",
+            "distortion_model: plumb_bob",
+            f"D: {_tuple([0.0] * 5)}",
+            f"K: {_tuple(K.ravel())}",
+            f"R: {_tuple(np.eye(3).ravel())}",
+            f"P: {_tuple(P.ravel())}",
+            "",
+        ]
+    )
 
 
 def _tf(rt) -> dict:
     q = rt[0].as_quat()  # x, y, z, w
-    return {"rotation": dict(zip("xyzw", map(float, q), strict=True)),
-            "translation": dict(zip("xyz", map(float, rt[1]), strict=True))}
+    return {
+        "rotation": dict(zip("xyzw", map(float, q), strict=True)),
+        "translation": dict(zip("xyz", map(float, rt[1]), strict=True)),
+    }
 
 
 class SequenceWriter:
-    def __init__(self, out: Path, K: np.ndarray, size: tuple[int, int], fps: float, n_frames: int,
-                 jpeg_quality: int = 92):
+    def __init__(
+        self,
+        out: Path,
+        K: np.ndarray,
+        size: tuple[int, int],
+        fps: float,
+        n_frames: int,
+        jpeg_quality: int = 92,
+    ):
         self.out = Path(out)
         self.name = self.out.name
         self.ts = timestamps_ns(n_frames, fps)
@@ -84,10 +105,17 @@ class SequenceWriter:
     def frame(self, i: int, rgb: np.ndarray, depth_mm: np.ndarray, labels: np.ndarray) -> None:
         s = self.stem(i)
         jobs = [
-            (self.out / "rgb" / f"{s}.jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, self.q]),
+            (
+                self.out / "rgb" / f"{s}.jpg",
+                cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                [cv2.IMWRITE_JPEG_QUALITY, self.q],
+            ),
             (self.out / "depth" / f"{s}.png", depth_mm, [cv2.IMWRITE_PNG_COMPRESSION, 1]),
-            (self.out / "hand_masks" / f"{s}.png", np.where(labels == 255, 255, 0).astype(np.uint8),
-             [cv2.IMWRITE_PNG_COMPRESSION, 1]),
+            (
+                self.out / "hand_masks" / f"{s}.png",
+                np.where(labels == 255, 255, 0).astype(np.uint8),
+                [cv2.IMWRITE_PNG_COMPRESSION, 1],
+            ),
             (self.out / "labels" / f"{s}.png", labels, [cv2.IMWRITE_PNG_COMPRESSION, 1]),
         ]
         self.pending = [f for f in self.pending if not f.done()]
@@ -108,8 +136,14 @@ class SequenceWriter:
             q = Rotation.from_matrix(B[:3, :3]).as_quat()
             lines.append(f"{ts}," + ",".join(f"{v:.9f}" for v in (*B[:3, 3], *q)))
         (self.out / "odom" / f"{self.name}.csv").write_text("\n".join(lines) + "\n")
-        axes = {p.name: {"position": [float(v) for v in p.origin], "axis": [float(v) for v in p.axis],
-                         "type": p.type} for p in objects}
+        axes = {
+            p.name: {
+                "position": [float(v) for v in p.origin],
+                "axis": [float(v) for v in p.axis],
+                "type": p.type,
+            }
+            for p in objects
+        }
         (self.out / f"{self.name}.json").write_text(json.dumps(axes, indent=2))
         rows = ["CUE_START,CUE_END,VERIFICATION,OBJECT"] + [f"{s},{e},VERIFIED,{o}" for s, e, o in cues]
         (self.out / "matched_cues.csv").write_text("\n".join(rows) + "\n")
