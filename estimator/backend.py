@@ -31,7 +31,8 @@ MIN_ANCHOR_TRACKS = 6  # visible tracks for a row to serve as the anchor
 MIN_FRAMES = 5  # summarised frames before a first estimate
 MIN_MOTION_M = 0.005  # RMS landmark displacement (m) before the joint is observable at all
 MOTION_NOISE_FACTOR = 3.0  # ... and at least this many point-noise σ
-OUTLIER_FACTOR = 3.0  # a track is an outlier when its RMS residual exceeds this × the point σ
+OUTLIER_REL = 2.0  # a track is an outlier when its RMS residual exceeds this × the median track's
+HARD_CUTOFF = 3.5  # points beyond this × the robust residual scale get zero weight in a frame
 OUTLIER_MIN_FRAMES = 5
 SIGMA_FLOOR = 2e-4  # m: point σ never below this (quantised depth, numerics)
 HOLD_MARGIN = 50.0  # BIC units: beyond this the losing model is relinearised only every HOLD_EVERY
@@ -97,10 +98,13 @@ def robust_summaries(
         r = np.sqrt(((pz - pred) ** 2).sum(2))
         r = np.where(M, r, np.nan)
         s_frame = np.maximum(_row_median(r, M) / _NORM_MEDIAN_3D, SIGMA_FLOOR)
-        s = s_frame[:, None] if sigma is None else sigma
+        s = s_frame[:, None] if sigma is None else np.maximum(sigma, s_frame[:, None])
         thr = huber_k * s
         with np.errstate(divide="ignore", invalid="ignore"):
             W = np.where(M, np.minimum(1.0, thr / np.maximum(np.nan_to_num(r), 1e-12)), 0.0)
+        # Huber keeps a gross outlier's pull bounded but not zero; past HARD_CUTOFF·scale it is
+        # dropped from this frame (a redescending tail).
+        W = np.where(np.nan_to_num(r, nan=np.inf) > HARD_CUTOFF * s, 0.0, W)
     Z = np.tile(np.eye(4), (K, 1, 1))
     Z[:, :3, :3] = R
     Z[:, :3, 3] = t
@@ -166,6 +170,7 @@ class _Rigid:
     sums: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     counts: np.ndarray = field(default_factory=lambda: np.zeros(0))
     res2: np.ndarray = field(default_factory=lambda: np.zeros(0))  # Σ residual² per track
+    nres: np.ndarray = field(default_factory=lambda: np.zeros(0))  # frames in res2 per track
     outlier: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     rows: list = field(default_factory=list)  # rows with a summary
     Z: dict = field(default_factory=dict)  # row → (4,4) A_T_row
@@ -184,6 +189,7 @@ class _Rigid:
         self.sums = np.vstack([self.sums, np.zeros((pad, 3))])
         self.counts = np.concatenate([self.counts, np.zeros(pad)])
         self.res2 = np.concatenate([self.res2, np.zeros(pad)])
+        self.nres = np.concatenate([self.nres, np.zeros(pad)])
         self.outlier = np.concatenate([self.outlier, np.zeros(pad, bool)])
 
     def set_anchor(self, row: int, p_w: np.ndarray, mask: np.ndarray) -> None:
@@ -224,8 +230,9 @@ class _Rigid:
             sig = self.sigma if np.isfinite(self.sigma) else None
             Z, W, r, s_frame = robust_summaries(self.P, pa, m[idx], self.huber_k, sig)
             self._sig_samples.extend(float(x) for x in s_frame)
-            used = m[idx] & (W > 0)
+            used = m[idx]
             self.res2 += np.where(used, np.nan_to_num(r) ** 2, 0.0).sum(0)
+            self.nres += used.sum(0)
             Zi = np.linalg.inv(Z)
             q = np.einsum("kij,knj->kni", Zi[:, :3, :3], np.nan_to_num(pa)) + Zi[:, None, :3, 3]
             seen = masks[idx] & ~self.outlier[None]
@@ -280,14 +287,21 @@ class _Rigid:
             Pbar[ok] = Pbar[ok] @ R[0].T + t[0]
         self.P[ok] = Pbar[ok]
 
-    def flag_outliers(self, rows_seen: dict) -> np.ndarray:
-        """Tracks whose RMS residual over ≥ OUTLIER_MIN_FRAMES frames exceeds OUTLIER_FACTOR·σ√3
-        (the RMS of a 3-D residual norm is √3 σ). Returns the newly flagged mask."""
-        n = np.array([rows_seen.get(j, 0) for j in range(len(self.P))], dtype=float)
+    def flag_outliers(self) -> np.ndarray:
+        """Tracks that move with no rigid motion of the majority: RMS residual (over ≥
+        OUTLIER_MIN_FRAMES frames, every visible frame counted, down-weighted or not) above
+        OUTLIER_REL × the median track's RMS and above 2·√3·σ (the RMS of a 3-D residual norm is
+        √3·σ). Relative to the median track because the residual of a fitted pose is not the raw noise
+        and σ itself is estimated. Returns the newly flagged mask."""
+        n = self.nres
         with np.errstate(invalid="ignore", divide="ignore"):
             rms = np.sqrt(self.res2 / np.maximum(n, 1))
+        ok = (n >= OUTLIER_MIN_FRAMES) & ~self.outlier
+        if ok.sum() < 3:
+            return np.zeros(len(n), bool)
         s = self.sigma if np.isfinite(self.sigma) else self.estimate_sigma()
-        bad = (n >= OUTLIER_MIN_FRAMES) & (rms > OUTLIER_FACTOR * np.sqrt(3.0) * s) & ~self.outlier
+        thr = max(OUTLIER_REL * float(np.median(rms[ok])), 2.0 * np.sqrt(3.0) * s)
+        bad = ok & (rms > thr)
         # Never flag the majority: if most tracks disagree, the rigid model is what is wrong.
         if bad.sum() + self.outlier.sum() > 0.5 * max((n > 0).sum(), 1):
             return np.zeros_like(bad)
@@ -315,7 +329,6 @@ class SegmentEstimator:
         self._cols_done = 0
         self._rigid = _Rigid(huber_k=self.cfg.huber_k, point_sigma_max=self.cfg.point_sigma)
         self._graphs: dict[str, JointGraph] | None = None
-        self._obs_per_track: dict[int, int] = {}
         self._n_obs = 0.0
         self._graph_rows: list[int] = []
         self.first_estimate_frame = -1
@@ -324,6 +337,7 @@ class SegmentEstimator:
         self._stats = {"rebuilds": 0}
         self._losing: set[str] = set()
         self._n_updates = 0
+        self._track_ids = np.zeros(0, int)
         self._last_build = 0
         self._pending_outliers = np.zeros(0, bool)
 
@@ -336,8 +350,6 @@ class SegmentEstimator:
         )
 
     def _count_obs(self, W: np.ndarray) -> None:
-        for j in np.flatnonzero((W > 0).any(0)):
-            self._obs_per_track[int(j)] = self._obs_per_track.get(int(j), 0) + int((W[:, j] > 0).sum())
         self._n_obs += 3.0 * float((W > 0).sum())
 
     # -- the online API ---------------------------------------------------------------------------
@@ -357,6 +369,7 @@ class SegmentEstimator:
             masks[:, : self._cols_done] = False
             rig.add_backfill(old_rows, tracks.p_w[old_rows], masks)
         self._cols_done = N
+        self._track_ids = np.asarray(tracks.track_ids)
         new_rows = list(range(self._rows_done, T))
         if rig.anchor_row < 0:
             masks = _visible_masks(tracks, new_rows)
@@ -377,7 +390,7 @@ class SegmentEstimator:
             self._try_start(frame)
         elif rows_ok:
             self._extend(rows_ok)
-            newly = rig.flag_outliers(self._obs_per_track)
+            newly = rig.flag_outliers()
             if newly.any():
                 self._pending_outliers |= newly
             # Re-summarising every frame costs O(M): do it only when the outliers found since the
@@ -404,13 +417,8 @@ class SegmentEstimator:
         if moved < max(MIN_MOTION_M, MOTION_NOISE_FACTOR * rig.sigma):
             rig.sigma = float("nan")  # keep estimating σ until the graph starts
             return
-        rig.flag_outliers(self._per_track_counts())
+        rig.flag_outliers()
         self._build(init=None)
-
-    def _per_track_counts(self) -> dict:
-        rig = self._rigid
-        counts = (rig.weights(rig.rows) > 0).sum(0)
-        return {j: int(c) for j, c in enumerate(counts)}
 
     def _build(self, init: dict | None) -> None:
         """(Re)create both graphs from all stored summaries, batch-solved, iSAM2 seeded with the result."""
@@ -440,7 +448,6 @@ class SegmentEstimator:
         self._graph_rows = rows
         self._last_build = self._n_updates
         self._pending_outliers = np.zeros(len(rig.P), bool)
-        self._obs_per_track = {}
         self._n_obs = 0.0
         self._count_obs(W)
 
@@ -533,7 +540,12 @@ class SegmentEstimator:
         if self._graphs is None:
             return None
         return {"c": self._rigid.c.copy(), "params": {k: g.params() for k, g in self._graphs.items()},
-                "rows": list(self._graph_rows)}
+                "rows": list(self._graph_rows), "outlier_ids": self._outlier_ids()}
+
+    def _outlier_ids(self) -> np.ndarray:
+        ids = self._track_ids
+        out = self._rigid.outlier[: len(ids)]
+        return ids[out] if len(ids) else np.zeros(0, int)
 
 
 def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
@@ -552,8 +564,15 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
     rig = _Rigid(huber_k=cfg.huber_k, point_sigma_max=cfg.point_sigma)
     rig.grow(N)
     a = int(np.argmax(counts >= min(MIN_ANCHOR_TRACKS, counts.max())))
-    rig.set_anchor(a, tracks.p_w[a], masks[a])
+    if online is not None and len(online.get("outlier_ids", ())):
+        # Tracks the online pass already found inconsistent stay out (matched by track id).
+        rig.outlier |= np.isin(np.asarray(tracks.track_ids), online["outlier_ids"])
+    rig.set_anchor(a, tracks.p_w[a], masks[a] & ~rig.outlier)
     rig.summarise(rows[a:], tracks.p_w[a:], masks[a:])
+    # First outlier pass against the anchor landmarks, before averaging lets a wrong track's landmark
+    # drift to where it fits best (a static point on a slightly opened door hides that way).
+    rig.sigma = rig.estimate_sigma()
+    rig.flag_outliers()
     # Rigid bundle adjustment by alternation: landmarks ← their mean in A under the current poses;
     # poses ← robust Kabsch on the landmarks; tracks that fit no rigid motion are dropped.
     p_a = tracks.p_w - rig.c
@@ -585,9 +604,9 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
         rig._sig_samples = list(s_frame)
         res2 = np.nansum(np.where(m[keep], r, np.nan) ** 2, axis=0)
         nobs = m[keep].sum(0)
-        rig.res2 = res2
+        rig.res2, rig.nres = res2, nobs.astype(float)
         if it < 3:
-            rig.flag_outliers({j: int(nobs[j]) for j in range(N)})
+            rig.flag_outliers()
     sel = rig.rows
     if len(sel) < MIN_FRAMES:
         return None, int(dyn.sum()), f"too few frames with ≥ {MIN_TRACKS} tracks ({len(sel)})"
