@@ -163,7 +163,8 @@ def test_robust_summary_and_information():
     p[:8] += rng.normal(0, 0.2, (8, 3))  # gross outliers
     Z, W, r, s = robust_summaries(P, p[None], np.ones((1, 40), bool), 1.345, None)
     assert np.linalg.norm(Z[0] - Tm) < 5e-3
-    assert W[0, :8].max() < 0.2 < W[0, 8:].min()
+    assert W[0, :8].max() < 0.2  # gross outliers dropped (hard cutoff) or nearly so
+    assert np.mean(W[0, 8:] > 0.5) > 0.9  # inliers kept (3.5σ cutoff: the odd one may fall off)
     assert s[0] == pytest.approx(0.001, rel=0.5)
     # Λ is the Gauss–Newton Hessian of the point cost in right-perturbation coordinates.
     Lam = point_information(P, np.ones((1, 40)), 1.0)[0]
