@@ -13,10 +13,13 @@ browser download: the system chromium is used). Not needed by the tests or CI.
 from __future__ import annotations
 
 import argparse
+import functools
+import http.server
 import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.parse
 from pathlib import Path
@@ -47,6 +50,24 @@ def wait_port(port: int, proc: subprocess.Popen, timeout: float = 30.0) -> None:
     raise SystemExit(f"rerun server did not listen on 127.0.0.1:{port}")
 
 
+class _CorsHandler(http.server.SimpleHTTPRequestHandler):
+    """Static files for the viewer page on another localhost port: it fetches them cross-origin."""
+
+    def end_headers(self):
+        self.send_header("Access-Control-Allow-Origin", "*")
+        super().end_headers()
+
+    def log_message(self, *args):
+        pass
+
+
+def serve_file_dir(directory: Path) -> tuple[http.server.ThreadingHTTPServer, int]:
+    handler = functools.partial(_CorsHandler, directory=str(directory))
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    return httpd, httpd.server_address[1]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("rrd", type=Path)
@@ -64,15 +85,17 @@ def main(argv: list[str] | None = None) -> int:
     width, height = (int(v) for v in args.size.lower().split("x"))
     web, grpc = free_port(), free_port()
     env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    # The viewer downloads the .rrd over HTTP (one bulk read, much faster than replaying it through the
+    # gRPC proxy); `rerun --serve-web` only hosts the viewer page, on localhost.
+    httpd, file_port = serve_file_dir(args.rrd.resolve().parent)
     server = subprocess.Popen(
         [sys.executable, "-m", "rerun", "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web),
-         "--port", str(grpc), str(args.rrd)],
+         "--port", str(grpc)],
         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
     )
     try:
         wait_port(web, server)
-        wait_port(grpc, server)
-        source = f"rerun+http://127.0.0.1:{grpc}/proxy"
+        source = f"http://127.0.0.1:{file_port}/{urllib.parse.quote(args.rrd.name)}"
         url = f"http://127.0.0.1:{web}/?url={urllib.parse.quote(source, safe='')}"
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=args.chromium, args=CHROMIUM_ARGS)
@@ -92,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             page.screenshot(path=str(args.out))
             browser.close()
     finally:
+        httpd.shutdown()
         server.terminate()
         try:
             server.wait(timeout=10)

@@ -253,6 +253,7 @@ class RerunSink:
             )
         if self.gt.segments:
             self._gt_segment_curve(len(source) if hasattr(source, "__len__") else None)
+        self.rec.set_time("frame", sequence=0)  # so the line shows in the event log of the `frame` timeline
         self._text(
             f"start: {name or 'stream'} ({len(self.gt.axes)} ground-truth axes, "
             f"{len(self.gt.segments)} ground-truth segments)",
