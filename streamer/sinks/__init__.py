@@ -174,7 +174,9 @@ def open_sink(
         path = Path(opts["path"])
         path.parent.mkdir(parents=True, exist_ok=True)
         rec.save(path, default_blueprint=blueprint)
-        message = f"artistream: recording saved; open it with: rerun {path}"
+        viewer = Path(sys.executable).with_name("rerun")
+        viewer = viewer if viewer.exists() else "rerun"
+        message = f"artistream: recording saved; open it with: {viewer} {path}"
     elif mode == "spawn":
         rec.spawn(default_blueprint=blueprint)
     elif mode == "connect":
