@@ -194,53 +194,75 @@ def test_static_check_detects_a_wrong_pose(seq, reader):
     assert abs(np.median(dz)) > 2 * depth_sigma(float(np.median(zj[zj > 0])))
 
 
+def _part_check(reader, truth, axes, k, i, j, model_labels):
+    """Move part-k pixels of frame i to frame j with the ground truth (labels `model_labels` choose the
+    motion model: k = exp(ξθ), 0 = static) and compare with frame j. Returns (fraction landing on the
+    part, fraction seen at the predicted depth, fraction predicted in front of the seen surface, bias)."""
+    K = reader.K
+    fi, fj = reader[i], reader[j]
+    li, lj = truth.labels(i), truth.labels(j)
+    u, v, _ = _backproject(fi.depth, K, fi.T_wc, li == k)
+    z = fi.depth[v, u]
+    lab = np.full(len(u), model_labels, np.uint8)
+    uvj, zj_pred = move_pixels(np.stack([u, v], 1), z, lab, i, j, K, reader.gt.T_wc, axes, truth)
+    uj, vj = np.round(uvj[:, 0]).astype(int), np.round(uvj[:, 1]).astype(int)
+    ok = (uj >= 0) & (uj < SIZE[0]) & (vj >= 0) & (vj < SIZE[1])
+    ok[ok] = lj[vj[ok], uj[ok]] != 255  # hidden by the hand
+    # labels are exact: the moved points land on the part (a pixel of slack at its outline)
+    on_part = cv2.dilate((lj == k).astype(np.uint8), np.ones((3, 3), np.uint8))[vj[ok], uj[ok]] > 0
+    zj, spread = _sample_depth(fj.depth, uvj[ok])
+    fin = np.isfinite(zj)
+    dz, zj, spread = (zj_pred[ok] - zj)[fin], zj[fin], spread[fin]
+    tol = 3 * np.sqrt(2) * depth_sigma(float(np.median(zj))) + 0.003
+    # a z-buffer test: a moved point is either seen where predicted, or hidden behind a nearer surface
+    # (dz > 0: the part itself as it turns); never in front of what is seen. Slack: the depth change
+    # across one pixel (slanted surfaces seen at grazing angles).
+    seen = np.abs(dz) < tol + spread
+    in_front = dz < -(tol + spread)
+    bias = abs(np.median(dz[seen])) / tol if seen.any() else np.inf
+    return on_part.mean(), seen.mean(), in_front.mean(), bias
+
+
 def test_part_points_move_by_exp_xi_theta(seq, reader):
     truth = load_truth(seq)
     axes = load_axes(seq)
-    K = reader.K
-    moved = 0
+    checked = 0
     for s, e, obj in read_cues(seq):
         k = truth.names.index(obj) + 1
         th = truth.theta[:, k - 1]
-        d = np.abs(np.diff(th))
-        moving = np.flatnonzero(d > 1e-4) + 1
+        moving = np.flatnonzero(np.abs(np.diff(th)) > 1e-4) + 1
         moving = moving[(moving >= s) & (moving <= e)]
         if len(moving) < 8:
             continue
-        i, j = int(moving[len(moving) // 3]), int(moving[len(moving) // 3 + 5])
-        fi, fj = reader[i], reader[j]
-        li, lj = truth.labels(i), truth.labels(j)
-        u, v, _ = _backproject(fi.depth, K, fi.T_wc, li == k)
-        if len(u) < 200:
-            continue
-        z = fi.depth[v, u]
-        lab = li[v, u]
-        uvj, zj_pred = move_pixels(np.stack([u, v], 1), z, lab, i, j, K, reader.gt.T_wc, axes, truth)
-        uj, vj = np.round(uvj[:, 0]).astype(int), np.round(uvj[:, 1]).astype(int)
-        ok = (uj >= 0) & (uj < SIZE[0]) & (vj >= 0) & (vj < SIZE[1])
-        ok[ok] = lj[vj[ok], uj[ok]] != 255  # hidden by the hand
-        # labels are exact: the moved points land on the part (a pixel of slack at its outline)
-        on_part = cv2.dilate((lj == k).astype(np.uint8), np.ones((3, 3), np.uint8))[vj[ok], uj[ok]] > 0
-        assert on_part.mean() > 0.95, (obj, on_part.mean())
-        zj, spread = _sample_depth(fj.depth, uvj[ok])
-        fin = np.isfinite(zj)
-        dz, zj, spread = (zj_pred[ok] - zj)[fin], zj[fin], spread[fin]
-        tol = 3 * np.sqrt(2) * depth_sigma(float(np.median(zj))) + 0.003
-        # a z-buffer test: a moved point is either seen where predicted, or hidden behind a nearer
-        # surface (dz > 0: the hand, or the part itself as it turns); never in front of what is seen
-        # slack: the depth change across one pixel (slanted surfaces seen at grazing angles)
-        seen = np.abs(dz) < tol + spread
-        in_front = dz < -(tol + spread)
-        assert seen.mean() > 0.7, (obj, seen.mean())
-        assert in_front.mean() < 0.05, (obj, in_front.mean())
-        assert abs(np.median(dz[seen])) < tol / 3  # no bias: the motion is exact, only the sensor is noisy
-        # and the motion is real: without exp(ξθ) the same points land elsewhere
-        static = move_pixels(
-            np.stack([u, v], 1), z, np.zeros_like(lab), i, j, K, reader.gt.T_wc, axes, truth
-        )[0]
-        assert np.median(np.linalg.norm(static - uvj, axis=1)) > 3.0
-        moved += 1
-    assert moved >= 1
+        # pairs two frames apart in which the part's visible area hardly changes (little self-occlusion)
+        pairs = []
+        for i in moving[2:-3:3]:
+            i, j = int(i), int(i) + 2
+            ni, nj = np.count_nonzero(truth.labels(i) == k), np.count_nonzero(truth.labels(j) == k)
+            if ni > 300 and 0.85 < nj / ni < 1.2 and abs(th[j] - th[i]) > 1e-3:
+                pairs.append((i, j))
+        for i, j in pairs[:: max(1, len(pairs) // 2)][:2]:
+            on_part, seen, in_front, bias = _part_check(reader, truth, axes, k, i, j, k)
+            assert on_part > 0.95 and seen > 0.75 and in_front < 0.05 and bias < 1 / 3, (
+                obj,
+                i,
+                j,
+                on_part,
+                seen,
+                in_front,
+                bias,
+            )
+            # the check can fail: the same points under a static model do not fit frame j
+            on_s, seen_s, front_s, bias_s = _part_check(reader, truth, axes, k, i, j, 0)
+            assert seen_s < seen - 0.1 or front_s > 0.1 or bias_s > 1 / 3, (
+                obj,
+                on_s,
+                seen_s,
+                front_s,
+                bias_s,
+            )
+            checked += 1
+    assert checked >= 2
 
 
 def test_hand_masks_cover_the_rendered_hand(seq, reader):

@@ -52,11 +52,13 @@ def viewpoint(scene: Scene, part, rng, hard: bool) -> tuple[np.ndarray, np.ndarr
     mid = part.T(0.5 * part.limit)
     c_open = mid[:3, :3] @ part.center + mid[:3, 3]
     target = (part.center + c_open + part.handle) / 3
-    dist = rng.uniform(0.75, 1.0) if hard else rng.uniform(1.0, 1.35)
+    # close enough for the arm to reach the handle (the arm hangs from a shoulder beside the camera)
+    dist = rng.uniform(0.45, 0.6) if hard else rng.uniform(0.55, 0.72)
     n = part.normal
     lateral = np.cross([0.0, 0.0, 1.0], n)
-    pos = target + n * dist + lateral * rng.uniform(-0.25, 0.25)
-    pos[2] = np.clip(target[2] + rng.uniform(0.35, 0.6), 1.15, 1.7)
+    base = 0.5 * (part.handle + part.center)
+    pos = base + n * dist + lateral * rng.uniform(-0.12, 0.12)
+    pos[2] = np.clip(part.handle[2] + rng.uniform(0.3, 0.5), 0.8, 1.65)  # crouching for low drawers
     m = 0.45
     pos[0] = np.clip(pos[0], m, scene.room[0] - m)
     pos[1] = np.clip(pos[1], m, scene.room[1] - m)

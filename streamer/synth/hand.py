@@ -21,7 +21,7 @@ from .script import Script, min_jerk
 # and the shoulder of the person holding the camera
 ENTRY_C = np.array([0.34, 0.44, 0.22])
 REST_C = np.array([0.14, 0.2, 0.5])
-SHOULDER_C = np.array([0.21, 0.3, 0.07])  # just in front of the image plane, far outside the view
+SHOULDER_C = np.array([0.24, 0.3, 0.07])  # just in front of the image plane, far outside the view
 UPPER, FORE = 0.30, 0.27
 
 _FINGERS = [  # (y offset, length) index .. little; the thumb is on -y

@@ -73,6 +73,17 @@ def _opening(part, rng, hard: bool) -> float:
     return float(rng.uniform(min(lo, hi * 0.8), hi))
 
 
+def _next_part(scene: Scene, rest: list[int], prev: int | None, centers: np.ndarray, rng) -> int:
+    """The next object: near the last one (a short walk) and preferably of the other joint type, so a
+    sequence mixes doors, flaps, drawers and sliding panels; random among similar candidates."""
+    if prev is None:
+        return int(rng.choice(rest))
+    walk = np.linalg.norm(centers[rest, :2] - centers[prev, :2], axis=1)
+    same = np.array([scene.parts[q].type == scene.parts[prev].type for q in rest])
+    cost = walk + 0.8 * same + rng.uniform(0, 0.8, len(rest))
+    return int(rest[int(np.argmin(cost))])
+
+
 def make_script(
     scene: Scene, preset: str, frames: int, fps: float, rng: np.random.Generator, max_interactions: int = 8
 ) -> Script:
@@ -84,20 +95,7 @@ def make_script(
     state = np.zeros(P)
     keys: list[list[tuple[int, float]]] = [[] for _ in range(P)]
     interactions: list[Interaction] = []
-    order = list(rng.permutation(P))
-    # visit parts of the same furniture run one after another, as a person walking along a wall does
     centers = np.array([p.center for p in scene.parts])
-    first = order[0]
-    order = sorted(
-        order,
-        key=lambda k: (
-            (
-                np.arctan2(*(centers[k, :2] - scene.room[:2] / 2)[::-1])
-                - np.arctan2(*(centers[first, :2] - scene.room[:2] / 2)[::-1])
-            )
-            % (2 * np.pi)
-        ),
-    )
     used: list[int] = []
     prev_retract = True
     lo_t, hi_t = int(np.ceil(30 * fps / 15)), int(np.floor(90 * fps / 15))
@@ -106,10 +104,10 @@ def make_script(
         if hard and interactions and rng.random() < 0.35:
             k = interactions[-1].part
         else:
-            rest = [q for q in order if q not in used]
+            rest = [q for q in range(P) if q not in used]
             if not rest:
                 break
-            k = rest[0]
+            k = _next_part(scene, rest, interactions[-1].part if interactions else None, centers, rng)
         part = scene.parts[k]
         reach = sec(0.7, 1.0) if prev_retract else sec(0.4, 0.6)
         reach = max(1, int(reach * speed)) if not hard else reach
