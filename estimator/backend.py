@@ -35,7 +35,7 @@ OUTLIER_REL = 2.0  # a track is an outlier when its RMS residual exceeds this ×
 HARD_CUTOFF = 3.5  # points beyond this × the robust residual scale get zero weight in a frame
 OUTLIER_MIN_FRAMES = 5
 SIGMA_FLOOR = 2e-4  # m: point σ never below this (quantised depth, numerics)
-HOLD_MARGIN = 50.0  # BIC units: beyond this the losing model is relinearised only every HOLD_EVERY
+HOLD_MARGIN = 50.0  # BIC units: beyond this the losing model is updated only every HOLD_EVERY
 HOLD_EVERY = 8
 REBUILD_EVERY = 3  # updates between rebuilds at most
 REBUILD_SHARE = 0.03  # fraction of the graphs' point weight on newly found outlier tracks
@@ -47,13 +47,14 @@ _NORM_MEDIAN_3D = 1.5382  # median of ‖n‖ for n ~ N(0, I₃): converts media
 # ----------------------------------------------------------------------------------------------------
 
 
-def _kabsch_batch(P: np.ndarray, p: np.ndarray, W: np.ndarray):
+def _kabsch_batch(P: np.ndarray, p: np.ndarray, W: np.ndarray, finite: bool = False):
     """Weighted Kabsch for K frames at once: P (N,3) landmarks, p (K,N,3) observations, W (K,N) ≥ 0.
     Returns R (K,3,3), t (K,3) with p ≈ R P + t."""
     ws = W.sum(1)[:, None]
     ws = np.where(ws > 0, ws, 1.0)
-    Pz = np.nan_to_num(P)
-    pz = np.nan_to_num(p)
+    # Unused entries have zero weight; NaN there would still poison the sums.
+    Pz = P if finite else np.nan_to_num(P)
+    pz = p if finite else np.nan_to_num(p)
     mu_s = (W @ Pz) / ws
     mu_d = np.matmul(W[:, None, :], pz)[:, 0] / ws
     xs = Pz[None] - mu_s[:, None]
@@ -93,7 +94,7 @@ def robust_summaries(
     W = M.astype(float)
     Pz, pz = np.nan_to_num(P), np.nan_to_num(p)
     for _ in range(iters):
-        R, t = _kabsch_batch(P, p, W)
+        R, t = _kabsch_batch(Pz, pz, W, finite=True)
         pred = np.matmul(Pz[None], R.swapaxes(1, 2)) + t[:, None]
         r = np.sqrt(((pz - pred) ** 2).sum(2))
         r = np.where(M, r, np.nan)
@@ -336,6 +337,7 @@ class SegmentEstimator:
         self.last_kind: str | None = None
         self._stats = {"rebuilds": 0}
         self._losing: set[str] = set()
+        self._full_check = True
         self._n_updates = 0
         self._track_ids = np.zeros(0, int)
         self._last_build = 0
@@ -481,35 +483,39 @@ class SegmentEstimator:
         W[:, rig.outlier] = 0.0
         Lam = point_information(rig.P, W, rig.sigma)
         self._n_updates += 1
+        self._full_check = self._n_updates % HOLD_EVERY == 0 or not self._losing
         for kind, g in self._graphs.items():
-            p = g.params()
-            g.add(rows, Z, Lam, _theta_guess(kind, p, Z))
-            # The model losing the selection by far keeps its linearisation point, except every
-            # HOLD_EVERY-th update (so that it can still catch up if the evidence turns).
-            hold = kind in self._losing and self._n_updates % HOLD_EVERY != 0
-            g.update(hold=hold)
+            g.add(rows, Z, Lam, _theta_guess(kind, g.params(), Z))
+            # A model losing the selection by far is not worth an iSAM2 step per chunk: its chunks
+            # are staged and solved together every HOLD_EVERY-th update, when the selection is
+            # re-checked (so it can still win if the evidence turns).
+            if kind not in self._losing or self._full_check:
+                g.update()
         self._graph_rows.extend(rows)
         self._count_obs(W)
 
-    def _fits(self, with_cov_for: str | None = None) -> dict[str, ModelFit]:
+    def _fits(self) -> dict[str, ModelFit]:
         rows = self._graph_rows
         fits = {}
         for kind, g in self._graphs.items():
-            p = g.params(with_covariance=(kind == with_cov_for))
+            p = g.params()
             e = residuals(p, g.Z, g.Zinv)
             fits[kind] = ModelFit(kind, p, robust_chi2(e, g.Lam, None), num_params(kind, len(rows)), g)
         return fits
 
     def _estimate(self, frame: int, T: int) -> JointEstimate:
-        fits = self._fits()
-        kind = select(fits, self._n_obs)
-        bic = {k: f.bic(self._n_obs) for k, f in fits.items()}
-        self._losing = {k for k in bic if bic[k] - bic[kind] > HOLD_MARGIN}
-        fits[kind].params.dir_cov = self._graphs[kind].params(with_covariance=True).dir_cov
-        self.last_kind = kind
-        rows = np.arange(T)
-        th = np.interp(rows, fits[kind].params.frames, fits[kind].params.thetas)
-        return to_estimate(fits[kind], np.zeros(3), offset=self._rigid.c, frame=frame,
+        if self._full_check or self.last_kind is None:
+            fits = self._fits()
+            kind = select(fits, self._n_obs)
+            bic = {k: f.bic(self._n_obs) for k, f in fits.items()}
+            self._losing = {k for k in bic if bic[k] - bic[kind] > HOLD_MARGIN}
+            self.last_kind = kind
+        kind = self.last_kind
+        g = self._graphs[kind]
+        p = g.params(with_covariance=True)
+        fit = ModelFit(kind, p, float("nan"), num_params(kind, len(self._graph_rows)), g)
+        th = np.interp(np.arange(T), p.frames, p.thetas)
+        return to_estimate(fit, np.zeros(3), offset=self._rigid.c, frame=frame,
                            num_tracks=int(self._num_inliers()), thetas=th)
 
     def _num_inliers(self) -> int:

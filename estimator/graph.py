@@ -25,6 +25,7 @@ with analytic Jacobians.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,10 +33,13 @@ import numpy as np
 from estimator.geometry import se3_inv
 from estimator.types import PRISMATIC, REVOLUTE
 
+log = logging.getLogger(__name__)
+
 _Z_TWIST = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])  # rotation about L's own z-axis
 _GAUGE_SIGMA = 1e-4  # prior on the null directions of L and on θ_anchor
 _I6 = np.eye(6)
 CHUNK = 8  # frames per θ vector variable
+LIVE_CHUNKS = 16  # θ chunks iSAM2 keeps; older ones are marginalised into a linear factor on {J, B}
 
 
 def _gtsam():
@@ -231,6 +235,7 @@ class JointGraph:
         noise: GraphNoise | None = None,
         relinearize_threshold: float = 0.02,
         relinearize_skip: int = 4,
+        live_chunks: int | None = LIVE_CHUNKS,
     ):
         if kind not in (REVOLUTE, PRISMATIC):
             raise ValueError(f"unknown joint type {kind!r}")
@@ -245,6 +250,10 @@ class JointGraph:
         self._Zinv = _Grow((4, 4))
         self._slot: dict[int, tuple[int, int]] = {}  # frame → (θ chunk key, component)
         self._chunks: list[int] = []
+        self.live_chunks = live_chunks
+        self._n_marg = 0  # the oldest chunks, marginalised out of iSAM2
+        self._marg_thetas: list[np.ndarray] = []
+        self._marg_values = g.Values()  # their values at marginalisation, for batch re-solves
         self._graph = g.NonlinearFactorGraph()  # everything, for batch solves
         self._new_graph = g.NonlinearFactorGraph()
         self._new_values = g.Values()
@@ -368,6 +377,36 @@ class JointGraph:
         self._values = self._isam.calculateEstimate()
         self._cache = None
         self._isam_dirty = False
+        self._marginalise_old()
+
+    def _marginalise_old(self) -> None:
+        """Keep iSAM2's work per update flat on long interactions: every chunk is a leaf hanging off
+        the root {J, B}, and iSAM2 re-attaches all of them on each update, so chunks beyond the
+        newest `live_chunks` are marginalised into a linear factor on {J, B}. That also fixes J's and
+        B's linearisation point — by then (≥ live_chunks·CHUNK frames) the joint has converged; the
+        final refinement relinearises everything anyway. Their θ's keep the value they had."""
+        if not self.live_chunks:
+            return
+        live = len(self._chunks) - self._n_marg
+        if live <= self.live_chunks:
+            return
+        g = _gtsam()
+        old = self._chunks[self._n_marg : len(self._chunks) - self.live_chunks]
+        keys = g.KeyList()
+        for k in old:
+            keys.push_back(k)
+        try:
+            self._isam.marginalizeLeaves(keys)
+        except RuntimeError as e:  # not leaves after all: stop marginalising, stay exact
+            log.warning("iSAM2 marginalisation failed (%s); keeping all θ chunks", e)
+            self.live_chunks = None
+            return
+        for k in old:
+            v = self._values.atVector(k)
+            self._marg_thetas.append(v)
+            self._marg_values.insert(k, v)
+        self._n_marg += len(old)
+        self._values = self._isam.calculateEstimate()
 
     def start(self, max_iterations: int = 50) -> None:
         """Batch-solve what is staged (LM), then hand graph and solution to iSAM2 as its first update."""
@@ -401,7 +440,11 @@ class JointGraph:
         p.setMaxIterations(max_iterations)
         p.setRelativeErrorTol(1e-10)
         p.setAbsoluteErrorTol(1e-14)
-        self._values = g.LevenbergMarquardtOptimizer(self._graph, self._values, p).optimize()
+        init = g.Values(self._values)
+        for k in self._chunks[: self._n_marg]:
+            if not init.exists(k):
+                init.insert(k, self._marg_values.atVector(k))
+        self._values = g.LevenbergMarquardtOptimizer(self._graph, init, p).optimize()
         self._cache = None
 
     def params(self, with_covariance: bool = False, batch: bool = False) -> JointParams:
@@ -414,7 +457,11 @@ class JointGraph:
         v = self._values
         B = v.atPose3(self.kB).matrix()
         # Frames were added chunk by chunk, in order: the θ's are the chunks concatenated.
-        thetas = np.concatenate([v.atVector(k) for k in self._chunks]) if self._chunks else np.zeros(0)
+        live = [v.atVector(k) for k in self._chunks[self._n_marg :] if v.exists(k)]
+        parts = ([] if batch else self._marg_thetas[:]) + live
+        if batch:
+            parts = [v.atVector(k) for k in self._chunks]
+        thetas = np.concatenate(parts) if parts else np.zeros(0)
         if self.kind == REVOLUTE:
             jp = JointParams(REVOLUTE, v.atPose3(self.kJ).matrix(), None, B, np.array(self.frames), thetas)
         else:

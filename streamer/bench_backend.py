@@ -144,37 +144,46 @@ def backend_bench(lengths=(30, 90, 300, 900), points: int = 60, seed: int = 0, s
     """Total back-end time over an interaction of each length: iSAM2 updates per chunk (the online
     SegmentEstimator.update) vs. re-solving the whole graph with LM at every chunk (warm-started from
     the previous solution, which favours the batch side). `update_ms` is the per-update latency of the
-    online path on the longest run, with `points` tracks."""
+    online path on the longest run, with `points` tracks: wall time (`median`, `p95`) and the process's
+    CPU time (`cpu_median`, `cpu_p95`), which is what the wall time would be on an idle machine; the
+    2-core machine these run on is often shared, and then only the CPU figure is comparable."""
     from estimator.backend import SegmentEstimator
     from estimator.config import GraphConfig
 
     out: dict = {}
-    per_update = []
+    per_update, per_update_cpu = [], []
     for L in lengths:
         rng = np.random.default_rng(seed + L)
         prob = make_problem(rng, REVOLUTE, frames=L, points=points, sigma=0.005, outlier_frac=0.0,
                             opening=np.deg2rad(60), partial=False, late_frac=0.0)
         est = SegmentEstimator(GraphConfig(), 0)
-        t_inc = 0.0
-        t_batch = 0.0
-        times = []
+        t_inc = t_batch = c_inc = c_batch = 0.0
+        times, cpu = [], []
         for tracks, frame in stream(prob, step):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             est.update(tracks, frame)
-            dt = time.perf_counter() - t0
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
             t_inc += dt
+            c_inc += dc
             times.append(dt)
+            cpu.append(dc)
             if est._graphs is not None:
                 # Batch baseline: the same graph, every factor relinearised, solved by LM to convergence.
                 for g in est._graphs.values():
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     g.solve_batch(max_iterations=50)
                     t_batch += time.perf_counter() - t0
-        out[str(L)] = {"incremental_s": t_inc, "batch_s": t_batch, "ratio": t_batch / max(t_inc, 1e-12)}
+                    c_batch += time.process_time() - c0
+        out[str(L)] = {"incremental_s": t_inc, "batch_s": t_batch, "ratio": t_batch / max(t_inc, 1e-12),
+                       "incremental_cpu_s": c_inc, "batch_cpu_s": c_batch,
+                       "cpu_ratio": c_batch / max(c_inc, 1e-12)}
         if L == max(lengths):
-            per_update = times
+            per_update, per_update_cpu = times, cpu
     ms = np.array(per_update) * 1000.0
-    out["update_ms"] = {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))}
+    cms = np.array(per_update_cpu) * 1000.0
+    out["update_ms"] = {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95)),
+                        "cpu_median": float(np.median(cms)), "cpu_p95": float(np.percentile(cms, 95)),
+                        "frames": int(max(lengths)), "points": int(points)}
     return out
 
 
