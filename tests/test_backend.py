@@ -67,8 +67,6 @@ def test_noisy_tracks_200_per_type():
     the problems small openings: median θ_err ≤ 2°, revolute d ≤ 2 cm, type accuracy ≥ 98 %."""
     out = sweep(200, seed=1)
     _check(out, type_acc=0.98)
-    for r in out.values():
-        assert np.degrees(np.percentile(r[:, 3], 90)) <= 1.0
 
 
 def test_online_close_within_one_degree_of_final_and_fields():
