@@ -53,7 +53,7 @@ def viewpoint(scene: Scene, part, rng, hard: bool) -> tuple[np.ndarray, np.ndarr
     c_open = mid[:3, :3] @ part.center + mid[:3, 3]
     target = (part.center + c_open + part.handle) / 3
     # close enough for the arm to reach the handle (the arm hangs from a shoulder beside the camera)
-    dist = rng.uniform(0.45, 0.6) if hard else rng.uniform(0.55, 0.72)
+    dist = rng.uniform(0.45, 0.65) if hard else rng.uniform(0.62, 0.85)
     n = part.normal
     lateral = np.cross([0.0, 0.0, 1.0], n)
     base = 0.5 * (part.handle + part.center)

@@ -111,7 +111,12 @@ class Renderer:
             .reshape(-1, 3)
             .astype(np.float32)
         )
-        self.dn_c = np.sqrt((self.d_c**2).sum(1))
+        self.inv_dn = (1.0 / np.sqrt((self.d_c**2).sum(1))).astype(np.float32)
+        # Open3D puts pixel centres at +0.5; OpenCV (our K) at integers: shift the principal point
+        K5 = self.K.copy()
+        K5[0, 2] += 0.5
+        K5[1, 2] += 0.5
+        self.K_o3d = self.o3d.core.Tensor(K5)
         mats = scene.materials
         self.m_fit = np.array([m.fit for m in mats])
         self.m_scale = np.array([m.scale for m in mats], np.float32)
@@ -125,7 +130,7 @@ class Renderer:
         self.group_owner = np.array([STATIC] + list(range(len(scene.parts))), np.int16)
         self.tri_offset = np.cumsum([0] + [len(g.F) for g in self.groups[:-1]]).astype(np.int64)
         self.all_uv = _uv_basis(np.concatenate([g.uv for g in self.groups]))
-        self.all_mat = np.concatenate([g.mat for g in self.groups])
+        self.all_mat = np.concatenate([g.mat for g in self.groups]).astype(np.int64)
         self._cache = None
 
     def _build(self, meshes: list[tuple[np.ndarray, np.ndarray]]):
@@ -146,25 +151,31 @@ class Renderer:
         return self._cache[1]
 
     def render(self, T_wc: np.ndarray, thetas: np.ndarray, hand: list[Piece] | None) -> RenderOut:
+        """Everything is computed over the full frame (indoors nearly every ray hits something), which
+        avoids compacting and scattering back a dozen arrays."""
         o3d = self.o3d
         H, W = self.H, self.W
         rs = self._scene_for(thetas)
-        R, o = T_wc[:3, :3].astype(np.float32), T_wc[:3, 3].astype(np.float32)
-        # (BLAS matmul with a 3x3 is slow on 300 k rows; broadcasting is not)
-        d_w = self.d_c[:, 0:1] * R[:, 0] + self.d_c[:, 1:2] * R[:, 1] + R[:, 2]
-        rays = np.concatenate([np.broadcast_to(o, d_w.shape), d_w], 1)
-        res = rs.cast_rays(o3d.core.Tensor(rays))
-        t = res["t_hit"].numpy()
-        gid = res["geometry_ids"].numpy()
-        prim = res["primitive_ids"].numpy()
-        bary = res["primitive_uvs"].numpy()
-        nrm = res["primitive_normals"].numpy()
+        rays_t = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+            self.K_o3d, o3d.core.Tensor(np.linalg.inv(T_wc)), W, H
+        )
+        res = rs.cast_rays(rays_t)
+        rays = rays_t.numpy().reshape(-1, 6)
+        t = res["t_hit"].numpy().reshape(-1)
+        gid = res["geometry_ids"].numpy().reshape(-1).astype(np.int64)
+        prim = res["primitive_ids"].numpy().reshape(-1).astype(np.int64)
+        bary = res["primitive_uvs"].numpy().reshape(-1, 2)
+        nrm = res["primitive_normals"].numpy().reshape(-1, 3)
         hit = np.isfinite(t)
-        gid = np.where(hit, gid, 0).astype(np.int64)
-        owner = np.where(hit, self.group_owner[gid], -3).astype(np.int16)
+        miss = ~hit
+        any_miss = bool(miss.any())
+        if any_miss:  # invalid ids: point them at triangle 0 and mask the result afterwards
+            gid[miss] = 0
+            prim[miss] = 0
+        owner = self.group_owner[gid]
         behind = np.full(H * W, -3, np.int16)
-        hand_mesh = None
         hsel = np.zeros(0, np.int64)
+        hand_mesh = None
         if hand:
             hand_mesh = _merge(hand, self.m_fit, self.m_scale, smooth=True)
             hres = self._cast_hand(hand_mesh, T_wc, rays)
@@ -172,96 +183,78 @@ class Renderer:
                 idx, th, hp, hb = hres
                 closer = th < t[idx]
                 hsel = idx[closer]
-                behind[hsel] = owner[hsel]
+                behind[hsel] = np.where(hit[hsel], owner[hsel], -3)
                 t[hsel] = th[closer]
-                prim[hsel] = hp[closer]
+                hprim = hp[closer].astype(np.int64)
                 bary[hsel] = hb[closer]
-                owner[hsel] = HAND
                 hit[hsel] = True
-        hi = np.flatnonzero(hit)
-        is_hand = owner[hi] == HAND
-        # per hit: material, corner uvs, normal
-        mat = np.empty(len(hi), np.int16)
-        uvc = np.empty((len(hi), 6), np.float32)
-        n = nrm[hi]
-        sc = ~is_hand
-        tri = self.tri_offset[gid[hi[sc]]] + prim[hi[sc]]
-        mat[sc] = self.all_mat[tri]
-        uvc[sc] = self.all_uv[tri]
-        w = bary[hi]
-        if hand_mesh is not None and is_hand.any():
-            hsel_i = np.flatnonzero(is_hand)
-            tri = prim[hi[hsel_i]]
-            mat[hsel_i] = hand_mesh.mat[tri]
-            uvc[hsel_i] = _uv_basis(hand_mesh.uv[tri])
-            f = hand_mesh.F[tri]
-            w1, w2 = w[hsel_i, 0:1], w[hsel_i, 1:2]
-            ns = (1 - w1 - w2) * hand_mesh.N[f[:, 0]] + w1 * hand_mesh.N[f[:, 1]] + w2 * hand_mesh.N[f[:, 2]]
-            n[hsel_i] = ns / np.sqrt((ns * ns).sum(1, keepdims=True))
-        w1, w2 = w[:, 0:1], w[:, 1:2]
-        uv = uvc[:, 0:2] + w1 * uvc[:, 2:4] + w2 * uvc[:, 4:6]
-        mi = mat.astype(np.int64)
-        fit = self.m_fit[mi]
-        u = np.where(fit, np.clip(uv[:, 0], 0, 1), uv[:, 0] - np.floor(uv[:, 0]))
-        v = np.where(fit, np.clip(uv[:, 1], 0, 1), uv[:, 1] - np.floor(uv[:, 1]))
-        org = self.m_origin[mi]
-        # cv2.remap wants maps narrower than 32767: fold the pixel list into rows of 1024
-        m = len(hi)
-        rows = max(1, -(-m // 1024))
-        mx = np.zeros(rows * 1024, np.float32)
-        my = np.zeros(rows * 1024, np.float32)
-        mx[:m] = org[:, 0] + u * (TEX - 1)
-        my[:m] = org[:, 1] + v * (TEX - 1)
-        albedo = (
-            cv2.remap(
-                self.scene.atlas.image, mx.reshape(rows, 1024), my.reshape(rows, 1024), cv2.INTER_LINEAR
-            )
-            .reshape(-1, 3)[:m]
-            .astype(np.float32)
-        )
-        albedo *= 1.0 / 255.0
+                miss[hsel] = False
+                gid[hsel] = 0
+                prim[hsel] = 0
+        tri = self.tri_offset[gid] + prim
+        mat = self.all_mat[tri]
+        uvc = self.all_uv[tri]
+        if len(hsel):
+            owner[hsel] = HAND
+            mat[hsel] = hand_mesh.mat[hprim]
+            uvc[hsel] = _uv_basis(hand_mesh.uv[hprim])
+            f = hand_mesh.F[hprim]
+            w1, w2 = bary[hsel, 0:1], bary[hsel, 1:2]
+            N = hand_mesh.N
+            ns = (1 - w1 - w2) * N[f[:, 0]] + w1 * N[f[:, 1]] + w2 * N[f[:, 2]]
+            nrm[hsel] = ns / np.sqrt((ns * ns).sum(1, keepdims=True))
+        if any_miss:
+            owner[miss] = -3
+        uv = uvc[:, 0:2] + bary[:, 0:1] * uvc[:, 2:4] + bary[:, 1:2] * uvc[:, 4:6]
+        fit = self.m_fit[mat]
+        uv = np.where(fit[:, None], np.clip(uv, 0, 1), uv - np.floor(uv))
+        xy = self.m_origin[mat] + uv * np.float32(TEX - 1)
+        # cv2.remap wants maps narrower than 32767: the frame's own shape
+        albedo = cv2.remap(
+            self.scene.atlas.image, xy[:, 0].reshape(H, W), xy[:, 1].reshape(H, W), cv2.INTER_LINEAR
+        ).reshape(-1, 3)
         # shading: normals towards the viewer, point lights with soft falloff, ambient
-        th = t[hi]
-        d = d_w[hi]
-        p_w = o + d * th[:, None]
-        dn = self.dn_c[hi]
-        dot = np.einsum("ij,ij->i", n, d)
-        n[dot > 0] *= -1
-        cos_in = np.abs(dot) / dn
-        diff = np.full(m, self.scene.ambient, np.float32)
-        ks = self.m_spec[mi]
+        d = rays[:, 3:]
+        ts = np.where(hit, t, 0).astype(np.float32)
+        p_w = rays[:, :3] + d * ts[:, None]
+        dot = np.einsum("ij,ij->i", nrm, d)
+        nrm *= np.where(dot > 0, -1, 1).astype(np.float32)[:, None]
+        cos_in = np.abs(dot) * self.inv_dn
+        diff = np.float32(self.scene.ambient) + np.float32(self.scene.fill_power) * np.maximum(
+            nrm @ self.scene.fill_dir.astype(np.float32), 0
+        )
+        ks = self.m_spec[mat]
         shiny = np.flatnonzero(ks > 0)
         spec = np.zeros(len(shiny), np.float32)
-        sh = self.m_shin[mi[shiny]]
-        view = -d[shiny] / dn[shiny, None]
+        sh = self.m_shin[mat[shiny]]
+        view = -d[shiny] * self.inv_dn[shiny, None]
+        n_s = nrm[shiny]
         for Lp, pw in zip(self.scene.lights.astype(np.float32), self.scene.light_power, strict=True):
             lv = Lp - p_w
             r2 = np.einsum("ij,ij->i", lv, lv)
-            lv *= (1.0 / np.sqrt(r2))[:, None]
+            inv_r = 1.0 / np.sqrt(r2)
             fall = np.float32(pw * 1.7) / (1 + r2 / np.float32(6.25))
-            ndl = np.einsum("ij,ij->i", n, lv)
+            ndl = np.einsum("ij,ij->i", nrm, lv) * inv_r
             diff += fall * np.maximum(ndl, 0)
             if len(shiny):
-                hv = lv[shiny] + view
-                hv *= (1.0 / np.sqrt(np.einsum("ij,ij->i", hv, hv)))[:, None]
-                ndh = np.maximum(np.einsum("ij,ij->i", n[shiny], hv), 0)
-                spec += fall[shiny] * ndh**sh * (ndl[shiny] > 0)
-        col = albedo * diff[:, None]
+                hv = lv[shiny] * inv_r[shiny, None] + view
+                ndh = np.einsum("ij,ij->i", n_s, hv) / np.sqrt(np.einsum("ij,ij->i", hv, hv))
+                spec += fall[shiny] * np.maximum(ndh, 0) ** sh * (ndl[shiny] > 0)
+        color = albedo.astype(np.float32) * (diff * np.float32(1 / 255.0))[:, None]
         if len(shiny):
-            col[shiny] += (ks[shiny] * spec)[:, None]
-        color = np.zeros((H * W, 3), np.float32)
-        color[hi] = col
-        cos_full = np.zeros(H * W, np.float32)
-        cos_full[hi] = cos_in
-        material = np.full(H * W, -1, np.int16)
-        material[hi] = mat
-        t[~hit] = np.inf
+            color[shiny] += (self.m_spec[mat[shiny]] * spec)[:, None]
+        material = mat.astype(np.int16)
+        if any_miss:
+            color[miss] = 0
+            material[miss] = -1
+            cos_in[miss] = 0
+            t[miss] = np.inf
         return RenderOut(
             t.reshape(H, W),
             color.reshape(H, W, 3),
             owner.reshape(H, W),
             material.reshape(H, W),
-            cos_full.reshape(H, W),
+            cos_in.reshape(H, W).astype(np.float32),
             behind.reshape(H, W),
         )
 

@@ -78,7 +78,9 @@ class Scene:
     lights: np.ndarray  # (L, 3) point lights
     light_power: np.ndarray  # (L,)
     skin: int  # material index of the hand
-    ambient: float = 0.38
+    ambient: float = 0.3
+    fill_dir: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))  # towards the fill light
+    fill_power: float = 0.3
 
 
 # --------------------------------------------------------------------------------------------
@@ -104,7 +106,6 @@ def _palette(style: str, rng: np.random.Generator, ab: tx.AtlasBuilder, mats: li
                     n=int(rng.integers(0, 2)),
                 ),
                 fit=True,
-                spec=0.05,
             )
             for w in woods
         ]
@@ -112,7 +113,6 @@ def _palette(style: str, rng: np.random.Generator, ab: tx.AtlasBuilder, mats: li
             mat(
                 tx.printed_label(rng, tx.noise_paint(rng, jitter((232, 228, 215)), 10), n=1),
                 fit=True,
-                spec=0.1,
             )
         ]
         p["carcass"] = mat(tx.noise_paint(rng, jitter((225, 220, 205)), 8), scale=0.6)
@@ -125,7 +125,6 @@ def _palette(style: str, rng: np.random.Generator, ab: tx.AtlasBuilder, mats: li
             mat(
                 tx.printed_label(rng, tx.noise_paint(rng, jitter(c), 12), n=int(rng.integers(1, 3))),
                 fit=True,
-                spec=0.1,
             )
             for c in [(200, 205, 210), (120, 150, 185), (215, 210, 190)]
         ]
@@ -142,7 +141,6 @@ def _palette(style: str, rng: np.random.Generator, ab: tx.AtlasBuilder, mats: li
             mat(
                 tx.printed_label(rng, tx.wood(rng, jitter((180, 140, 95)), jitter((120, 85, 55))), n=1),
                 fit=True,
-                spec=0.05,
             ),
             mat(tx.printed_label(rng, tx.noise_paint(rng, jitter((90, 100, 115)), 14), n=1), fit=True),
             mat(tx.printed_label(rng, tx.noise_paint(rng, jitter((235, 235, 230)), 10), n=2), fit=True),
@@ -157,7 +155,6 @@ def _palette(style: str, rng: np.random.Generator, ab: tx.AtlasBuilder, mats: li
             mat(
                 tx.printed_label(rng, tx.noise_paint(rng, jitter(c), 16), n=int(rng.integers(1, 3))),
                 fit=True,
-                spec=0.1,
             )
             for c in [(70, 110, 150), (160, 160, 150), (150, 60, 50)]
         ]
@@ -540,9 +537,16 @@ def build_scene(style: str, seed: int, hard: bool = False) -> Scene:
         b.add_box(T, [dw - 0.05, 0.02, 0], [dw - 0.01, 0.68, 0.72], b.pal["carcass"])
         b.clutter_on(T, 0.05, dw - 0.1, 0.2, 0.65, 0.75, int(rng.integers(3, 6)))
         del ped
-        Tf = _wall_frame(room, "n", rng.uniform(2.4, 2.9), 0.6)
-        _base_run(b, Tf, [(0.5, _drawer_stack(4, 0.03, 0.98))], 0.6, 1.3, counter=True)
-        Te = _wall_frame(room, "e", rng.uniform(0.4, 1.0), 0.45)
+        Tf = _wall_frame(room, "n", rng.uniform(2.3, 2.6), 0.6)
+        _base_run(
+            b,
+            Tf,
+            [(0.5, _drawer_stack(4, 0.03, 0.98)), (rng.uniform(0.8, 1.0), [("door_pair", 0.06, 0.9)])],
+            0.6,
+            rng.uniform(0.8, 1.3),
+            counter=True,
+        )
+        Te = _wall_frame(room, "e", rng.uniform(0.7, 1.0), 0.45)
         _base_run(
             b,
             Te,
@@ -583,6 +587,21 @@ def build_scene(style: str, seed: int, hard: bool = False) -> Scene:
         b.clutter_on(Tw, 0.03, 1.15, 0.05, 0.35, level + 0.02, int(rng.integers(1, 4)))
     for x in (0.0, 1.18):
         b.add_box(Tw, [x, 0, 0], [x + 0.02, 0.4, 1.8], b.pal["carcass"])
-    lights = np.array([[Lx * 0.35, Ly * 0.5, room[2] - 0.05], [Lx * 0.7, Ly * 0.45, room[2] - 0.05]])
-    power = np.array([0.55, 0.45]) * rng.uniform(0.9, 1.1, 2)
-    return Scene(style, room, b.pieces, b.parts, b.mats, b.ab.build(), lights, power, b.pal["skin"])
+    # a ceiling lamp (point light with falloff) and daylight from a window side (directional fill)
+    lights = np.array([[Lx * rng.uniform(0.35, 0.65), Ly * rng.uniform(0.4, 0.6), room[2] - 0.05]])
+    power = np.array([0.75]) * rng.uniform(0.9, 1.1)
+    fill = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), 0.6])
+    fill /= np.linalg.norm(fill)
+    return Scene(
+        style,
+        room,
+        b.pieces,
+        b.parts,
+        b.mats,
+        b.ab.build(),
+        lights,
+        power,
+        b.pal["skin"],
+        fill_dir=fill,
+        fill_power=float(rng.uniform(0.25, 0.4)),
+    )
