@@ -1,0 +1,250 @@
+"""The online front-end: SPEC §2 steps 2–6 for one frame at a time.
+
+    frame → hand mask → d_t, d̄_t → segment events → (inside a segment) tracking, keyframe queries
+          → on chunk updates: lifting to the world, filters, smoothing → `StepOutput.world`
+          → on segment close: the final filtered and smoothed tracks → `StepOutput.closed_tracks`
+
+Memory is bounded by the interaction, not the stream: a pre-roll ring buffer of w_h frames (a segment's
+start is moved back by w_h − 1 frames, so those frames must still be at hand when it opens), and while a
+segment is open its frame buffer (grey pyramid in the tracker; depth in millimetres, pose, intrinsics
+here) — at most T_max frames, since the segmenter drops longer segments as soon as they exceed T_max.
+
+A frame without a pose (T_wc None) is still tracked in 2-D, so tracks survive it, but none of its points
+is lifted: it is shown, not used for estimation.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from estimator.config import EstimatorConfig
+from estimator.filtering import filter_tracks
+from estimator.frame import Frame
+from estimator.hands import HandDetector, hand_signal
+from estimator.lifting import lift
+from estimator.queries import MaskSource, QuerySelector
+from estimator.segments import Segmenter
+from estimator.smoothing import smooth_tracks
+from estimator.tracking.base import PointTracker
+from estimator.types import StepOutput, WorldTracks
+
+STAGES = ("hands", "segments", "tracking", "queries", "lifting", "filtering", "frontend")
+
+
+@dataclass
+class _Pre:
+    """A frame in the pre-roll ring: everything a segment needs if it turns out to start here."""
+
+    frame: Frame
+    gray: np.ndarray
+    hand: np.ndarray  # (H, W) bool
+
+
+@dataclass
+class _Rec:
+    """A frame of the open segment, compact: what lifting needs later (backward-tracked rows)."""
+
+    index: int
+    depth_mm: np.ndarray  # (H, W) uint16
+    K: np.ndarray
+    T_wc: np.ndarray | None
+
+
+@dataclass
+class _Segment:
+    id: int
+    start: int
+    recs: list[_Rec] = field(default_factory=list)
+    p_w: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
+    vis3: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
+    T_done: int = 0  # rows × columns already lifted
+    N_done: int = 0
+    dynamic: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    world: WorldTracks | None = None
+
+
+def _depth_mm(depth: np.ndarray) -> np.ndarray:
+    d = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    return np.clip(np.rint(d * 1000.0), 0, 65535).astype(np.uint16)
+
+
+class FrontEnd:
+    def __init__(self, cfg: EstimatorConfig, hands: HandDetector, tracker: PointTracker,
+                 mask_source: MaskSource | None = None):
+        self.cfg = cfg
+        self.hands = hands
+        self.tracker = tracker
+        self.segmenter = Segmenter(cfg.hands.window, cfg.hands.threshold, cfg.segments.min_frames,
+                                   cfg.segments.max_frames)
+        self.selector = QuerySelector(cfg.queries, cfg.hands.dilate_kernel, cfg.depth.min, cfg.depth.max,
+                                      mask_source=mask_source)
+        k = max(1, int(cfg.hands.dilate_kernel))
+        self._dilate = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+        self._ring: deque[_Pre] = deque(maxlen=max(1, cfg.hands.window))
+        self._seg: _Segment | None = None
+        self._timing: dict[str, float] = {}
+
+    # -- per frame --------------------------------------------------------------------------------
+    def step(self, frame: Frame) -> StepOutput:
+        t0 = time.perf_counter()
+        self._timing = dict.fromkeys(STAGES, 0.0)
+        mask = np.asarray(self.hands(frame), dtype=bool)
+        t1 = time.perf_counter()
+        d_t = hand_signal(mask, self.cfg.hands.min_area)
+        st = self.segmenter.update(frame.index, d_t)
+        t2 = time.perf_counter()
+        self._timing["hands"] = (t1 - t0) * 1e3
+        self._timing["segments"] = (t2 - t1) * 1e3
+        gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+        pre = _Pre(frame, gray, mask)
+        self._ring.append(pre)
+        out = StepOutput(frame=frame.index, timestamp=frame.timestamp, hand_mask=mask, hand_raw=float(d_t),
+                         hand_avg=float(st.avg), hand_threshold=self.cfg.hands.threshold,
+                         segment_id=st.segment_id, events=list(st.events),
+                         used_for_estimation=frame.T_wc is not None)
+        handled = False
+        for ev in st.events:
+            if ev.kind == "opened":
+                self._open(ev.segment_id, ev.start, out)
+                handled = True
+            elif ev.kind == "closed":
+                out.closed_tracks = self._close()
+            elif ev.kind == "discarded":
+                self._drop()
+        if self._seg is not None and not handled:
+            self._advance(pre, out)
+        if self._seg is not None:
+            self._fill_current(frame.index, out)
+        self._timing["frontend"] = (time.perf_counter() - t0) * 1e3
+        out.timings_ms = dict(self._timing)
+        return out
+
+    def finish(self) -> list[StepOutput]:
+        """End of stream: close a segment still open (same duration filter as a close). Returns the
+        outputs this produces (none when no segment was open)."""
+        events = self.segmenter.finish()
+        if not events:
+            return []
+        last = self._ring[-1].frame if self._ring else None
+        out = StepOutput(frame=last.index if last else -1, timestamp=last.timestamp if last else 0.0,
+                         events=events)
+        for ev in events:
+            if ev.kind == "closed":
+                out.closed_tracks = self._close()
+            else:
+                self._drop()
+        return [out]
+
+    # -- segment life -----------------------------------------------------------------------------
+    def _open(self, seg_id: int, start: int, out: StepOutput) -> None:
+        self.tracker.start()
+        self._seg = _Segment(seg_id, start)
+        # Replay the pre-roll from the corrected start: tracking really begins at t_start.
+        for pre in [p for p in self._ring if p.frame.index >= start]:
+            self._advance(pre, out)
+
+    def _drop(self) -> None:
+        self._seg = None
+        self.tracker.start()
+
+    def _close(self) -> WorldTracks | None:
+        seg = self._seg
+        if seg is None:
+            return None
+        tt = time.perf_counter()
+        self.tracker.flush()
+        self._timing["tracking"] += (time.perf_counter() - tt) * 1e3
+        world = self._update_world(final=True)
+        self._seg = None
+        self.tracker.start()
+        return world
+
+    def _advance(self, pre: _Pre, out: StepOutput) -> None:
+        seg = self._seg
+        f = pre.frame
+        seg.recs.append(_Rec(f.index, _depth_mm(f.depth), np.asarray(f.K, dtype=float),
+                             None if f.T_wc is None else np.asarray(f.T_wc, dtype=float)))
+        occ = cv2.dilate(pre.hand.astype(np.uint8), self._dilate).astype(bool) if pre.hand.any() else None
+        tt = time.perf_counter()
+        chunk = self.tracker.feed(f.index, pre.gray, occluder=occ)
+        tq = time.perf_counter()
+        self._timing["tracking"] += (tq - tt) * 1e3
+        local = len(seg.recs) - 1
+        if local % self.cfg.queries.keyframe_stride == 0 and pre.hand.any():
+            budget = self.cfg.queries.max_queries - self.tracker.num_tracks
+            latest = self.tracker.latest()
+            existing = None
+            if latest is not None and latest[0] == f.index:
+                existing = latest[1][latest[2]]
+            q = self.selector.select(f, pre.gray, pre.hand, budget, existing)
+            tq2 = time.perf_counter()
+            self._timing["queries"] += (tq2 - tq) * 1e3
+            if len(q.points):
+                self.tracker.add_queries(f.index, q.points)
+            self._timing["tracking"] += (time.perf_counter() - tq2) * 1e3
+        if chunk is not None:
+            out.world = self._update_world(final=False)
+
+    # -- 3-D evidence -----------------------------------------------------------------------------
+    def _lift_rows(self, seg: _Segment, uv: np.ndarray, vis: np.ndarray, rows, cols: slice) -> None:
+        d = self.cfg.depth
+        for r in rows:
+            rec = seg.recs[r]
+            p, v = lift(uv[r, cols], vis[r, cols], rec.depth_mm, rec.K, rec.T_wc, d.min, d.max,
+                        depth_scale=1e-3)
+            seg.p_w[r, cols] = p
+            seg.vis3[r, cols] = v
+
+    def _update_world(self, final: bool) -> WorldTracks | None:
+        seg = self._seg
+        tl = time.perf_counter()
+        tw = self.tracker.tracks()
+        T, N = tw.uv.shape[:2]
+        if T != len(seg.recs):
+            raise RuntimeError(f"tracker holds {T} frames, the segment {len(seg.recs)}")
+        # Grow the 3-D arrays, then lift what is new: new columns on every row (backward tracking
+        # filled old rows of new queries), and every column on the rows the tracker may have revised
+        # (its last window; for LK only rows after the previous update change).
+        p_w = np.full((T, N, 3), np.nan)
+        vis3 = np.zeros((T, N), dtype=bool)
+        p_w[: seg.p_w.shape[0], : seg.p_w.shape[1]] = seg.p_w
+        vis3[: seg.vis3.shape[0], : seg.vis3.shape[1]] = seg.vis3
+        seg.p_w, seg.vis3 = p_w, vis3
+        revised_from = max(0, min(seg.T_done, T - self.tracker.window))
+        if seg.N_done < N:
+            self._lift_rows(seg, tw.uv, tw.visible, range(0, revised_from), slice(seg.N_done, N))
+        self._lift_rows(seg, tw.uv, tw.visible, range(revised_from, T), slice(0, N))
+        seg.T_done, seg.N_done = T, N
+        tf = time.perf_counter()
+        self._timing["lifting"] += (tf - tl) * 1e3
+        fcfg = self.cfg.filter
+        uv2 = np.where(tw.visible[..., None], tw.uv, np.nan)
+        res = filter_tracks(seg.p_w, seg.vis3, uv2, fcfg)
+        keep = res.keep
+        out_p = seg.p_w.copy()
+        if np.any(keep):
+            out_p[:, keep] = smooth_tracks(seg.p_w[:, keep], seg.vis3[:, keep], fcfg.lambda_vel,
+                                           fcfg.lambda_jerk)
+        seg.dynamic = keep
+        self._timing["filtering"] += (time.perf_counter() - tf) * 1e3
+        seg.world = WorldTracks(seg.id, np.array([r.index for r in seg.recs]), out_p, seg.vis3.copy(),
+                                np.arange(N), keep.copy())
+        return seg.world
+
+    def _fill_current(self, index: int, out: StepOutput) -> None:
+        latest = self.tracker.latest()
+        if latest is None or latest[0] != index:
+            return
+        _, uv, vis = latest
+        N = len(uv)
+        dyn = np.zeros(N, dtype=bool)
+        dyn[: len(self._seg.dynamic)] = self._seg.dynamic[:N]
+        out.tracks_uv = np.asarray(uv, dtype=np.float32).copy()
+        out.tracks_visible = np.asarray(vis, dtype=bool).copy()
+        out.tracks_dynamic = dyn
+        out.track_ids = np.arange(N)

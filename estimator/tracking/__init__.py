@@ -1,0 +1,21 @@
+"""Point trackers behind `estimator.tracking.base.PointTracker`: `lk` (CPU) and `cotracker3` (optional)."""
+
+from __future__ import annotations
+
+from estimator.config import TrackingConfig
+from estimator.tracking.base import PointTracker, TrackWindow
+from estimator.tracking.lk import LKTracker
+
+__all__ = ["LKTracker", "PointTracker", "TrackWindow", "make_tracker"]
+
+
+def make_tracker(cfg: TrackingConfig, device: str = "cpu") -> PointTracker:
+    """`tracking.backend`: lk | cotracker3 (needs the extra `artistream[cotracker]` and a checkpoint)."""
+    if cfg.backend == "lk":
+        return LKTracker(window=cfg.window, step=cfg.step, backward=cfg.backward)
+    if cfg.backend == "cotracker3":
+        from estimator.tracking.cotracker import CoTrackerOnline
+
+        return CoTrackerOnline(checkpoint=cfg.checkpoint, window=cfg.window, step=cfg.step,
+                               backward=cfg.backward, device=device)
+    raise ValueError(f"tracking.backend: unknown {cfg.backend!r} (lk | cotracker3)")

@@ -1,0 +1,68 @@
+"""The point-tracker protocol: online chunks over one interaction segment (SPEC §2.4).
+
+A tracker lives for one segment at a time. The front-end `start`s it at the segment's (corrected) start,
+`feed`s the segment's frames in order and `add_queries` on keyframes; every `step` frames the tracker
+completes a chunk and returns the tracks of the last `window` frames (CoTracker3's online mode: window
+16, step 8). Queries added after the segment start are tracked backwards to it over the segment's frame
+buffer when `backward` is set, so every track covers the whole segment where its point was visible.
+`tracks()` returns the whole segment so far; `flush()` completes a last, partial chunk at segment close.
+
+Conventions: pixels (u, v); uv is NaN where a point has no position; `visible` is the tracker's own
+verdict (found and not occluded). Track ids are the column indices, stable within the segment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass
+class TrackWindow:
+    """Tracks over a span of the segment: frames (T,), uv (T, N, 2), visible (T, N)."""
+
+    frames: np.ndarray
+    uv: np.ndarray
+    visible: np.ndarray
+
+    @property
+    def num_tracks(self) -> int:
+        return self.uv.shape[1]
+
+
+class PointTracker(Protocol):
+    window: int
+    step: int
+
+    def start(self) -> None:
+        """Forget the previous segment; the next `feed` is the new segment's first frame."""
+        ...
+
+    def feed(self, frame_index: int, gray: np.ndarray,
+             occluder: np.ndarray | None = None) -> TrackWindow | None:
+        """Append the segment's next frame ((H, W) uint8); returns the window when a chunk completes.
+
+        `occluder` ((H, W) bool, e.g. the dilated hand mask) marks pixels known to hide the scene: a
+        point found there is not visible in this frame."""
+        ...
+
+    def add_queries(self, frame_index: int, points: np.ndarray) -> np.ndarray:
+        """Query points (Q, 2) on an already fed frame; returns their track ids (Q,)."""
+        ...
+
+    def flush(self) -> TrackWindow | None:
+        """Complete the pending partial chunk (segment close); None when nothing was pending."""
+        ...
+
+    def tracks(self) -> TrackWindow:
+        """The whole segment so far, every track (backward-tracked parts included)."""
+        ...
+
+    def latest(self) -> tuple[int, np.ndarray, np.ndarray] | None:
+        """(frame index, uv (N, 2), visible (N,)) of the most recent frame with known positions."""
+        ...
+
+    @property
+    def num_tracks(self) -> int: ...

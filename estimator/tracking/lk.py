@@ -1,0 +1,349 @@
+"""Pyramidal Lucas–Kanade point tracking in CoTracker-style online chunks (SPEC §2.4).
+
+LK is causal and frame-to-frame, so each fed frame is tracked at once (flat per-frame cost, positions
+for the viewer without a chunk of latency); the chunk structure is kept for the consumers: every `step`
+frames a chunk completes, the late queries collected since the last chunk are tracked backwards to the
+segment start together (one pass over the frame buffer per chunk, not per keyframe), and the last
+`window` frames are returned — the same shape of update CoTracker3's online mode gives.
+
+Visibility is the forward–backward check (Kalal et al. 2010): a point tracked a → b and back b → a
+must land within `fb_thresh` px of where it started; the two patches must correlate (ZNCC ≥ `min_ncc`,
+insensitive to exposure changes); its flow must be shared by one of its nearest neighbours; and it must
+not land on the `occluder` mask (the hand). Occlusion, the image border or a patch that changes break
+these. A point that fails is not dropped at once: for up to `max_gap` frames it is searched for again
+from its last sighting, around where its neighbours' motion puts it (`_recover`), which bridges
+one-frame glitches and short occlusions; the frames in between are interpolated and marked not
+visible. Points unseen for longer are dropped; fresh queries on later keyframes replace them.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from estimator.tracking.base import TrackWindow
+
+
+def patch_zncc(img_a: np.ndarray, pa: np.ndarray, img_b: np.ndarray, pb: np.ndarray,
+               radius: int = 5) -> np.ndarray:
+    """Zero-mean normalised cross-correlation of the (2r+1)² patches around pa in img_a and pb in img_b
+    (bilinear, sub-pixel), (N,) in [−1, 1]; 0 for flat patches."""
+    r = np.arange(-radius, radius + 1, dtype=np.float32)
+    dy, dx = np.meshgrid(r, r, indexing="ij")
+    dx, dy = dx.ravel(), dy.ravel()
+
+    def sample(img, p):
+        mx = (p[:, 0:1] + dx[None]).astype(np.float32)
+        my = (p[:, 1:2] + dy[None]).astype(np.float32)
+        return cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+
+    a, b = sample(img_a, pa), sample(img_b, pb)
+    a -= a.mean(axis=1, keepdims=True)
+    b -= b.mean(axis=1, keepdims=True)
+    den = np.sqrt((a * a).sum(1) * (b * b).sum(1))
+    return np.where(den > 1e-6, (a * b).sum(1) / np.maximum(den, 1e-6), 0.0)
+
+
+def _motion_support(p0: np.ndarray, p1: np.ndarray, ok: np.ndarray, tol: float, k: int = 6) -> np.ndarray:
+    """A point's frame-to-frame displacement must agree (within `tol` px, or a tenth of its own length)
+    with the displacement of at least one of its k nearest tracked neighbours. Surfaces move coherently
+    — a drawer's points with the drawer, the wall's with the camera — so a point whose flow nobody near
+    it shares has jumped onto other texture, which the FB and patch checks can miss on smooth texture."""
+    idx = np.flatnonzero(ok)
+    keep = ok.copy()
+    flow = p1[idx] - p0[idx]
+    kk = min(k + 1, len(idx))
+    _, nb = cKDTree(p0[idx]).query(p0[idx], k=kk)
+    nb = nb[:, 1:]
+    dev = np.linalg.norm(flow[nb] - flow[:, None, :], axis=2).min(axis=1)
+    tol_i = np.maximum(tol, 0.1 * np.linalg.norm(flow, axis=1))
+    keep[idx[dev > tol_i]] = False
+    return keep
+
+
+class LKTracker:
+    name = "lk"
+
+    def __init__(
+        self,
+        window: int = 16,
+        step: int = 8,
+        backward: bool = True,
+        win_size: int = 21,
+        max_level: int = 3,
+        fb_thresh: float = 1.0,
+        min_ncc: float = 0.8,
+        motion_tol: float = 2.0,
+        max_gap: int = 8,
+        recover_radius: float = 4.0,
+        iters: int = 30,
+    ):
+        self.window, self.step, self.backward = int(window), int(step), bool(backward)
+        self.win = (int(win_size), int(win_size))
+        self.max_level = int(max_level)
+        self.fb_thresh = float(fb_thresh)
+        self.min_ncc = float(min_ncc)
+        self.motion_tol = float(motion_tol)
+        self.max_gap, self.recover_radius = int(max_gap), float(recover_radius)
+        self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(iters), 0.01)
+        self.start()
+
+    # -- state -----------------------------------------------------------------------------------
+    def start(self) -> None:
+        self._frames: list[int] = []
+        # The segment's frame buffer. (OpenCV 5's Python binding takes images, not prebuilt pyramids.)
+        self._img: list[np.ndarray] = []
+        self._occ: list[np.ndarray | None] = []
+        self._uv = np.full((0, 0, 2), np.nan, dtype=np.float32)
+        self._vis = np.zeros((0, 0), dtype=bool)
+        self._T = 0
+        self._N = 0
+        self._alive = np.zeros(0, dtype=bool)
+        self._last = np.zeros(0, dtype=int)  # per track: last local frame it was seen in
+        self._query_local: list[int] = []  # per track: the local frame it was queried on
+        self._pending: list[tuple[int, np.ndarray]] = []  # (local frame, ids) awaiting backward tracking
+        self._since_chunk = 0
+        self._shape: tuple[int, int] | None = None
+
+    @property
+    def num_tracks(self) -> int:
+        return self._N
+
+    @property
+    def num_frames(self) -> int:
+        return self._T
+
+    def _grow(self, T: int, N: int) -> None:
+        cT, cN = self._uv.shape[:2]
+        if T <= cT and N <= cN:
+            return
+        nT, nN = max(T, cT, 1), max(N, cN, 1)
+        if T > cT:
+            nT = max(T, 2 * cT, 16)
+        if N > cN:
+            nN = max(N, 2 * cN, 64)
+        uv = np.full((nT, nN, 2), np.nan, dtype=np.float32)
+        vis = np.zeros((nT, nN), dtype=bool)
+        uv[:cT, :cN] = self._uv
+        vis[:cT, :cN] = self._vis
+        self._uv, self._vis = uv, vis
+        alive = np.zeros(nN, dtype=bool)
+        alive[: len(self._alive)] = self._alive
+        self._alive = alive
+        last = np.full(nN, -1, dtype=int)
+        last[: len(self._last)] = self._last
+        self._last = last
+
+    # -- LK ---------------------------------------------------------------------------------------
+    def _velocity(self, a: int, c: int, ids: np.ndarray) -> np.ndarray | None:
+        """Displacement c → a of points `ids` (both frames known), NaN-free: each point's own, else the
+        median over the points that have one; None when no point has both positions."""
+        if c < 0 or c >= self._T:
+            return None
+        d = self._uv[a, ids] - self._uv[c, ids]
+        good = np.all(np.isfinite(d), axis=1)
+        if not np.any(good):
+            return None
+        d[~good] = np.median(d[good], axis=0)
+        return d
+
+    def _track(self, a: int, b: int, pts: np.ndarray, guess: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Track (Q, 2) points from local frame a to b with the forward–backward check. `guess` (Q, 2) is
+        a predicted displacement: LK then searches around pts + guess, so fast but smooth motion (a
+        turning head moves the image 20 px and more per frame at 15 Hz) stays within its basin."""
+        if len(pts) == 0:
+            return pts.reshape(0, 2), np.zeros(0, dtype=bool)
+        p0 = np.ascontiguousarray(pts, dtype=np.float32).reshape(-1, 1, 2)
+        if guess is None:
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self._img[a], self._img[b], p0, None, winSize=self.win,
+                                                  maxLevel=self.max_level, criteria=self.criteria)
+            init_back = None
+        else:
+            g = np.ascontiguousarray(guess, dtype=np.float32).reshape(-1, 1, 2)
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self._img[a], self._img[b], p0, p0 + g, winSize=self.win,
+                                                  maxLevel=self.max_level, criteria=self.criteria,
+                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+            init_back = p1 - g
+        if init_back is None:
+            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(self._img[b], self._img[a], p1, None, winSize=self.win,
+                                                   maxLevel=self.max_level, criteria=self.criteria)
+        else:
+            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(self._img[b], self._img[a], p1, init_back.copy(),
+                                                   winSize=self.win, maxLevel=self.max_level,
+                                                   criteria=self.criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        p1 = p1.reshape(-1, 2)
+        fb = np.linalg.norm(p0r.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
+        H, W = self._shape
+        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_thresh)
+        ok &= (p1[:, 0] >= 0) & (p1[:, 0] <= W - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= H - 1)
+        if self.min_ncc > -1.0 and np.any(ok):
+            # The FB check alone passes ~20 % of points whose surface was replaced (LK converges
+            # consistently on the new texture both ways); the patches must also look alike.
+            idx = np.flatnonzero(ok)
+            ncc = patch_zncc(self._img[a], p0.reshape(-1, 2)[idx], self._img[b], p1[idx])
+            ok[idx[ncc < self.min_ncc]] = False
+        if self.motion_tol > 0 and np.count_nonzero(ok) >= 4:
+            ok &= _motion_support(p0.reshape(-1, 2), p1, ok, self.motion_tol)
+        occ = self._occ[b]
+        if occ is not None and np.any(ok):
+            iu = np.rint(p1[ok, 0]).astype(int)
+            iv = np.rint(p1[ok, 1]).astype(int)
+            hidden = occ[iv, iu]
+            idx = np.flatnonzero(ok)
+            ok[idx[hidden]] = False
+        return p1, ok
+
+    # -- protocol ---------------------------------------------------------------------------------
+    def feed(self, frame_index: int, gray: np.ndarray,
+             occluder: np.ndarray | None = None) -> TrackWindow | None:
+        if self._shape is None:
+            self._shape = gray.shape[:2]
+        elif gray.shape[:2] != self._shape:
+            raise ValueError(f"frame {frame_index}: size {gray.shape[:2]} differs from the segment's "
+                             f"{self._shape}")
+        self._frames.append(int(frame_index))
+        self._img.append(np.ascontiguousarray(gray, dtype=np.uint8))
+        self._occ.append(None if occluder is None else np.asarray(occluder, dtype=bool))
+        t = self._T
+        self._grow(t + 1, self._N)
+        self._T = t + 1
+        if t > 0:
+            alive = np.flatnonzero(self._alive[: self._N])
+            last = self._last[alive]
+            ids = alive[last == t - 1]
+            if len(ids):
+                p1, ok = self._track(t - 1, t, self._uv[t - 1, ids], self._velocity(t - 1, t - 2, ids))
+                self._accept(t, ids[ok], p1[ok])
+            self._recover(t, np.flatnonzero(self._alive[: self._N] & (self._last[: self._N] < t)))
+        self._since_chunk += 1
+        if self._since_chunk >= self.step:
+            return self._complete_chunk()
+        return None
+
+    def _accept(self, t: int, ids: np.ndarray, uv: np.ndarray) -> None:
+        """Points `ids` found at local frame t; a gap since their last sighting gets interpolated
+        positions (not visible: they were not seen there)."""
+        if len(ids) == 0:
+            return
+        last = self._last[ids]
+        for g in np.unique(last[last < t - 1]):
+            sel = last == g
+            a, b = self._uv[g, ids[sel]], uv[sel]
+            for r in range(g + 1, t):
+                w = (r - g) / (t - g)
+                self._uv[r, ids[sel]] = (1 - w) * a + w * b
+        self._uv[t, ids] = uv
+        self._vis[t, ids] = True
+        self._last[ids] = t
+
+    def _neighbour_flow(self, g: int, t: int, ids: np.ndarray) -> np.ndarray | None:
+        """Displacement g → t predicted for points `ids` from their k nearest points seen in both frames
+        (median: a surface moves coherently), None when fewer than 3 such points exist."""
+        both = np.flatnonzero(self._vis[g, : self._N] & self._vis[t, : self._N])
+        if len(both) < 3:
+            return None
+        k = min(6, len(both))
+        _, nb = cKDTree(self._uv[g, both]).query(self._uv[g, ids], k=k)
+        nb = np.asarray(nb).reshape(len(ids), k)
+        disp = self._uv[t, both] - self._uv[g, both]
+        return np.median(disp[nb], axis=1)
+
+    def _recover(self, t: int, ids: np.ndarray) -> None:
+        """Points lost since their last sighting g < t are searched for again, from frame g, around
+        where their neighbours' motion puts them. Most losses are one-frame glitches (aliasing on fine
+        print, a window clipped by the hand's edge, JPEG blocks); a 1 % loss per frame would otherwise
+        kill half the tracks over a 60-frame interaction. After `max_gap` frames unseen a point is dead."""
+        if len(ids) == 0:
+            return
+        last = self._last[ids]
+        dead = ids[t - last > self.max_gap]
+        self._alive[dead] = False
+        ids, last = ids[t - last <= self.max_gap], last[t - last <= self.max_gap]
+        for g in np.unique(last):
+            sel = ids[last == g]
+            guess = self._neighbour_flow(g, t, sel)
+            if guess is None:
+                continue
+            p1, ok = self._track(int(g), t, self._uv[g, sel], guess)
+            # The found point must be where the neighbours predict (the search may land elsewhere).
+            ok &= np.linalg.norm(p1 - (self._uv[g, sel] + guess), axis=1) <= self.recover_radius
+            self._accept(t, sel[ok], p1[ok])
+
+    def add_queries(self, frame_index: int, points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points, dtype=np.float32).reshape(-1, 2)
+        if len(pts) == 0:
+            return np.zeros(0, dtype=int)
+        try:
+            f = len(self._frames) - 1 - self._frames[::-1].index(int(frame_index))
+        except ValueError:
+            raise ValueError(f"add_queries: frame {frame_index} was not fed to this segment") from None
+        ids = np.arange(self._N, self._N + len(pts))
+        self._grow(self._T, self._N + len(pts))
+        self._N += len(pts)
+        self._uv[f, ids] = pts
+        self._vis[f, ids] = True
+        self._alive[ids] = True
+        self._last[ids] = f
+        self._query_local += [f] * len(ids)
+        # A query on an earlier frame catches up to the latest one now.
+        cur = ids
+        for b in range(f + 1, self._T):
+            p1, ok = self._track(b - 1, b, self._uv[b - 1, cur], self._velocity(b - 1, b - 2, cur))
+            self._uv[b, cur[ok]] = p1[ok]
+            self._vis[b, cur[ok]] = True
+            self._last[cur[ok]] = b
+            self._alive[cur[~ok]] = False
+            cur = cur[ok]
+            if len(cur) == 0:
+                break
+        if self.backward and f > 0:
+            self._pending.append((f, ids))
+        return ids
+
+    def _backward(self) -> None:
+        """Track all pending late queries back to the segment start in one pass over the buffer."""
+        if not self._pending:
+            return
+        starts = {}
+        for f, ids in self._pending:
+            starts.setdefault(f, []).append(ids)
+        self._pending = []
+        active = np.zeros(0, dtype=int)
+        for b in range(max(starts), 0, -1):
+            if b in starts:
+                active = np.concatenate([active, *starts[b]])
+            if len(active) == 0:
+                continue
+            p0, ok = self._track(b, b - 1, self._uv[b, active], self._velocity(b, b + 1, active))
+            self._uv[b - 1, active[ok]] = p0[ok]
+            self._vis[b - 1, active[ok]] = True
+            active = active[ok]
+
+    def _complete_chunk(self) -> TrackWindow:
+        self._backward()
+        self._since_chunk = 0
+        a = max(0, self._T - self.window)
+        return TrackWindow(np.asarray(self._frames[a:]), self._uv[a : self._T, : self._N].copy(),
+                           self._vis[a : self._T, : self._N].copy())
+
+    def flush(self) -> TrackWindow | None:
+        if self._since_chunk == 0 and not self._pending:
+            return None
+        return self._complete_chunk()
+
+    def tracks(self) -> TrackWindow:
+        return TrackWindow(np.asarray(self._frames), self._uv[: self._T, : self._N].copy(),
+                           self._vis[: self._T, : self._N].copy())
+
+    def query_frames(self) -> np.ndarray:
+        """(N,) the frame index each track was queried on."""
+        fr = np.asarray(self._frames, dtype=int)
+        return fr[np.asarray(self._query_local, dtype=int)] if self._query_local else np.zeros(0, dtype=int)
+
+    def latest(self) -> tuple[int, np.ndarray, np.ndarray] | None:
+        if self._T == 0:
+            return None
+        t = self._T - 1
+        return self._frames[t], self._uv[t, : self._N], self._vis[t, : self._N]

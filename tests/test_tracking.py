@@ -1,0 +1,157 @@
+"""LK tracker in online chunks: a textured plane under known homographies, occlusion, late queries."""
+
+import cv2
+import numpy as np
+import pytest
+
+from estimator.config import TrackingConfig
+from estimator.queries import gftt_in_mask
+from estimator.tracking import LKTracker, make_tracker
+
+W, H = 320, 240
+
+
+def texture(seed=0, size=(480, 640)):
+    rng = np.random.default_rng(seed)
+    base = rng.random((size[0] // 8, size[1] // 8)).astype(np.float32)
+    img = cv2.resize(base, (size[1], size[0]), interpolation=cv2.INTER_CUBIC)
+    img += 0.3 * cv2.GaussianBlur(rng.random(size).astype(np.float32), (0, 0), 1.5)
+    img = (img - img.min()) / (img.max() - img.min())
+    return (40 + 180 * img).astype(np.uint8)
+
+
+def homography(t):
+    """A smooth motion: translation, rotation about the centre and a little zoom/perspective."""
+    a = np.deg2rad(0.4 * t)
+    s = 1.0 + 0.003 * t
+    c, si = np.cos(a) * s, np.sin(a) * s
+    cx, cy = W / 2, H / 2
+    Hm = np.array([[c, -si, cx - c * cx + si * cy + 1.1 * t], [si, c, cy - si * cx - c * cy + 0.6 * t],
+                   [1e-6 * t, 0, 1]])
+    return Hm
+
+
+def frames(n, tex):
+    # The texture is larger than the view and offset so that warped views stay textured.
+    off = np.array([[1, 0, 160], [0, 1, 120], [0, 0, 1.0]])
+    for t in range(n):
+        M = off @ np.linalg.inv(homography(t))  # view pixel -> texture pixel
+        yield cv2.warpPerspective(tex, M, (W, H), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+
+
+def apply_h(Hm, p):
+    q = np.c_[p, np.ones(len(p))] @ Hm.T
+    return q[:, :2] / q[:, 2:]
+
+
+def test_tracks_follow_homography_in_chunks():
+    tex = texture()
+    imgs = list(frames(40, tex))
+    trk = LKTracker(window=16, step=8)
+    trk.start()
+    chunks = []
+    q = None
+    for t, g in enumerate(imgs):
+        out = trk.feed(t, g)
+        if t == 0:
+            mask = np.zeros((H, W), bool)
+            mask[30:-30, 30:-30] = True
+            q = gftt_in_mask(g, mask, 150)
+            trk.add_queries(0, q)
+        if out is not None:
+            chunks.append(out)
+    assert [len(c.frames) for c in chunks] == [8, 16, 16, 16, 16]  # first chunk has 8 frames
+    assert chunks[-1].frames.tolist() == list(range(24, 40))
+    tw = trk.tracks()
+    errs = []
+    for t in range(40):
+        gt = apply_h(homography(t), q)
+        inside = (gt[:, 0] > 12) & (gt[:, 0] < W - 12) & (gt[:, 1] > 12) & (gt[:, 1] < H - 12)
+        v = tw.visible[t] & inside
+        errs.append(np.linalg.norm(tw.uv[t, v] - gt[v], axis=1))
+        # Nearly all in-view points stay tracked on a clean texture.
+        assert tw.visible[t][inside].mean() > 0.9
+    e = np.concatenate(errs)
+    # Translation-only LK lags a rotating patch a little each frame (≈0.02 px at 0.4°/frame here).
+    assert np.median(e) < 0.5 and np.percentile(e, 95) < 1.5
+
+
+def test_late_queries_are_tracked_backwards():
+    tex = texture(1)
+    imgs = list(frames(24, tex))
+    trk = LKTracker(window=16, step=8, backward=True)
+    trk.start()
+    q = None
+    for t, g in enumerate(imgs):
+        trk.feed(t, g)
+        if t == 13:
+            mask = np.zeros((H, W), bool)
+            mask[50:-50, 50:-50] = True
+            q = gftt_in_mask(g, mask, 60)
+            ids = trk.add_queries(13, q)
+            assert ids.tolist() == list(range(len(q)))
+    tw = trk.tracks()
+    q0 = apply_h(homography(0) @ np.linalg.inv(homography(13)), q)
+    v = tw.visible[0]
+    assert v.mean() > 0.9
+    assert np.median(np.linalg.norm(tw.uv[0, v] - q0[v], axis=1)) < 0.3
+    # Without backward tracking, the earlier frames stay empty.
+    trk = LKTracker(window=16, step=8, backward=False)
+    trk.start()
+    for t, g in enumerate(imgs):
+        trk.feed(t, g)
+        if t == 13:
+            trk.add_queries(13, q)
+    assert not trk.tracks().visible[:13].any()
+
+
+def test_occlusion_and_fb_check():
+    tex = texture(2)
+    imgs = list(frames(20, tex))
+    trk = LKTracker(window=16, step=8)
+    trk.start()
+    mask = np.zeros((H, W), bool)
+    mask[40:-40, 40:-40] = True
+    q = gftt_in_mask(imgs[0], mask, 100)
+    for t, g in enumerate(imgs):
+        if t == 10:
+            g = g.copy()
+            g[:, : W // 2] = texture(99)[:H, : W // 2]  # the left half changes completely (occluder)
+        occ = None
+        if t == 12:
+            occ = np.zeros((H, W), bool)
+            occ[:, -80:] = True  # a known occluder (the hand mask) over the right side
+        trk.feed(t, g, occluder=occ)
+        if t == 0:
+            trk.add_queries(0, q)
+    tw = trk.tracks()
+    left = q[:, 0] < W / 2 - 25
+    assert tw.visible[9, left].mean() > 0.9
+    assert tw.visible[10, left].mean() < 0.1  # appearance change breaks the forward–backward check
+    gt12 = apply_h(homography(12), q)
+    under = gt12[:, 0] > W - 75
+    assert under.sum() > 3 and not tw.visible[12, under].any()
+    assert np.all(np.isnan(tw.uv[15, left & ~tw.visible[15]]))
+
+
+def test_flush_and_restart():
+    tex = texture(3)
+    imgs = list(frames(11, tex))
+    trk = make_tracker(TrackingConfig(window=16, step=8))
+    trk.start()
+    for t, g in enumerate(imgs):
+        trk.feed(100 + t, g)
+        if t == 0:
+            trk.add_queries(100, gftt_in_mask(g, np.ones((H, W), bool), 20))
+    last = trk.flush()
+    assert last is not None and last.frames[-1] == 110 and len(last.frames) == 11
+    assert trk.flush() is None
+    with pytest.raises(ValueError):
+        trk.add_queries(5, np.zeros((1, 2)))
+    trk.start()
+    assert trk.num_tracks == 0 and trk.latest() is None
+
+
+def test_unknown_backend():
+    with pytest.raises(ValueError):
+        make_tracker(TrackingConfig(backend="nope"))
