@@ -24,7 +24,7 @@ tracking:
   checkpoint: ""
 filter:
   sigma_reliable: 0.5
-  static_method: variance2d   # variance2d (paper) | metric
+  static_method: metric       # metric (world-frame motion; measured better) | variance2d (paper)
   static_percentile: 80
   static_min_motion: 0.02
   lambda_vel: 0.5

@@ -51,7 +51,7 @@ class TrackingConfig:
 @dataclass
 class FilterConfig:
     sigma_reliable: float = _f(0.5, min=0.0, max=1.0, help="max fraction of frames a track may be occluded")
-    static_method: str = _f("variance2d", choices=("variance2d", "metric"), help="static-track test")
+    static_method: str = _f("metric", choices=("variance2d", "metric"), help="static-track test")
     static_percentile: float = _f(80.0, min=0.0, max=100.0, help="percentile of the 2-D variance")
     static_min_motion: float = _f(0.02, min=0.0, help="m: metric test, min world displacement")
     lambda_vel: float = _f(0.5, min=0.0, help="smoothing: velocity weight")
