@@ -356,6 +356,19 @@ class SegmentEstimator:
 
     # -- the online API ---------------------------------------------------------------------------
     def update(self, tracks: WorldTracks, frame: int) -> JointEstimate | None:
+        """Add the rows (and columns) that are new since the last call; the live estimate, or None
+        until the part has moved enough. A numerical breakdown is logged, never raised: the graphs
+        are dropped and rebuilt from the stored summaries at the next update."""
+        try:
+            return self._update(tracks, frame)
+        except (RuntimeError, np.linalg.LinAlgError, ValueError) as e:
+            log.warning("segment %d: back-end update at frame %d failed (%s: %s); restarting the graphs",
+                        self.segment_id, frame, type(e).__name__, e)
+            self._graphs = None
+            self._rows_done = max(self._rows_done, len(tracks.frames))
+            return self.last_estimate
+
+    def _update(self, tracks: WorldTracks, frame: int) -> JointEstimate | None:
         T, N = tracks.visible.shape
         rig = self._rigid
         rig.grow(N)

@@ -195,3 +195,31 @@ def test_object_fusion():
     assert f.add(failed) == -1 and failed.object_id == -1
     assert f.objects[a].members == [0, 1, 4]
     assert abs(f.objects[a].axis[2]) > 0.999
+
+
+def test_numerical_failure_in_update_is_not_raised(monkeypatch):
+    from estimator import graph
+
+    rng = np.random.default_rng(12)
+    prob = make_problem(rng, REVOLUTE, frames=48, points=40, sigma=0.004, outlier_frac=0.0)
+    est = SegmentEstimator(GraphConfig(), 0)
+    chunks = list(stream(prob))
+    for tracks, frame in chunks[:3]:
+        est.update(tracks, frame)
+    before = est.last_estimate
+    calls = {"n": 0}
+    real = graph.JointGraph.update
+
+    def broken(self, *a, **k):
+        calls["n"] += 1
+        raise RuntimeError("Indeterminant linear system")
+
+    monkeypatch.setattr(graph.JointGraph, "update", broken)
+    tracks, frame = chunks[3]
+    assert est.update(tracks, frame) is before  # logged, the last estimate stands
+    assert calls["n"] >= 1
+    monkeypatch.setattr(graph.JointGraph, "update", real)
+    for tracks, frame in chunks[4:]:
+        est.update(tracks, frame)
+    res = est.finalize(prob.tracks)
+    assert res.status == "ok" and res.joint.type == REVOLUTE
