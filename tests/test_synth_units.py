@@ -156,3 +156,92 @@ def test_schedule_hard_has_repeats_and_hands_left_in_view():
     assert repeats > 0 and not_retracted > 0
     kinds = {p.kind for s in range(4) for p in build_scene("kitchen", s, hard=True).parts}
     assert kinds & {"dark", "metal", "glass"}
+
+
+def _read_all(d):
+    import cv2
+
+    out = {}
+    for p in sorted(d.rglob("*")):
+        if p.is_file():
+            rel = str(p.relative_to(d))
+            out[rel] = (
+                cv2.imread(str(p), cv2.IMREAD_UNCHANGED) if p.suffix in (".png", ".jpg") else p.read_bytes()
+            )
+    return out
+
+
+def test_generation_is_deterministic_per_seed(tmp_path):
+    from streamer.synth import generate
+
+    a = generate(
+        tmp_path / "a" / "seq",
+        scene="storage",
+        preset="hard",
+        seed=4,
+        frames=70,
+        size=(64, 48),
+        progress=False,
+    )
+    b = generate(
+        tmp_path / "b" / "seq",
+        scene="storage",
+        preset="hard",
+        seed=4,
+        frames=70,
+        size=(64, 48),
+        progress=False,
+    )
+    c = generate(
+        tmp_path / "c" / "seq",
+        scene="storage",
+        preset="hard",
+        seed=5,
+        frames=70,
+        size=(64, 48),
+        progress=False,
+    )
+    fa, fb, fc = _read_all(a), _read_all(b), _read_all(c)
+    assert (
+        any(not np.array_equal(fa[k], fc[k]) for k in fa if k.startswith("depth/") and k in fc)
+        or fa.keys() != fc.keys()
+    )
+    assert fa.keys() == fb.keys() and len(fa) > 4 * 70
+    for k in fa:
+        assert np.array_equal(fa[k], fb[k]) if isinstance(fa[k], np.ndarray) else fa[k] == fb[k], k
+    assert (a / "odom" / "seq.csv").read_bytes() != (c / "odom" / "seq.csv").read_bytes()
+
+
+def test_cli_writes_a_sequence_and_rejects_bad_input(tmp_path, capsys):
+    from streamer.cli import main
+
+    out = tmp_path / "lab_q"
+    assert (
+        main(
+            [
+                "synth",
+                str(out),
+                "--scene",
+                "lab",
+                "--frames",
+                "20",
+                "--size",
+                "48x36",
+                "--quiet",
+                "--preview",
+                str(tmp_path / "img"),
+            ]
+        )
+        == 0
+    )
+    assert len(list((out / "rgb").glob("lab_q_*.jpg"))) == 20 and (out / "odom" / "lab_q.csv").is_file()
+    assert sorted(p.name for p in (tmp_path / "img").iterdir()) == [
+        "synth_depth.png",
+        "synth_hand_mask.png",
+        "synth_rgb.png",
+    ]
+    for bad in (["--size", "640"], ["--scene", "garage"], ["--preset", "medium"], ["--frames", "1"]):
+        with pytest.raises(SystemExit) as e:
+            main(["synth", str(tmp_path / "x"), *bad])
+        assert e.value.code == 2
+    assert main(["synth", str(tmp_path / "y"), "--fps", "0.5", "--frames", "5", "--size", "48x36"]) == 2

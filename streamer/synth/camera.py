@@ -58,7 +58,8 @@ def viewpoint(scene: Scene, part, rng, hard: bool) -> tuple[np.ndarray, np.ndarr
     lateral = np.cross([0.0, 0.0, 1.0], n)
     base = 0.5 * (part.handle + part.center)
     pos = base + n * dist + lateral * rng.uniform(-0.12, 0.12)
-    pos[2] = np.clip(part.handle[2] + rng.uniform(0.3, 0.5), 0.8, 1.65)  # crouching for low drawers
+    # crouch for low drawers, stand for wall cabinets
+    pos[2] = np.clip(max(part.handle[2], target[2]) + rng.uniform(0.3, 0.5), 0.8, 1.65)
     m = 0.45
     pos[0] = np.clip(pos[0], m, scene.room[0] - m)
     pos[1] = np.clip(pos[1], m, scene.room[1] - m)
@@ -99,7 +100,7 @@ def trajectory(scene: Scene, script: Script, rng: np.random.Generator) -> np.nda
             for t in range(a.start, a.end + 1):
                 T = part.T(script.theta[t, a.part])
                 h = T[:3, :3] @ part.handle + T[:3, 3]
-                tgt[t] = 0.6 * views[i][1] + 0.4 * h
+                tgt[t] = 0.3 * views[i][1] + 0.7 * h
         nxt = bounds[i + 1][0] if i + 1 < len(bounds) else N
         if i + 1 < len(bounds):
             g = np.arange(e + 1, nxt)

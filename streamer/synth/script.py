@@ -80,7 +80,7 @@ def _next_part(scene: Scene, rest: list[int], prev: int | None, centers: np.ndar
         return int(rng.choice(rest))
     walk = np.linalg.norm(centers[rest, :2] - centers[prev, :2], axis=1)
     same = np.array([scene.parts[q].type == scene.parts[prev].type for q in rest])
-    cost = walk + 1.5 * same + rng.uniform(0, 0.8, len(rest))
+    cost = walk + 2.5 * same + rng.uniform(0, 0.8, len(rest))
     return int(rest[int(np.argmin(cost))])
 
 
