@@ -438,8 +438,8 @@ class JointGraph:
         g = _gtsam()
         p = g.LevenbergMarquardtParams()
         p.setMaxIterations(max_iterations)
-        p.setRelativeErrorTol(1e-10)
-        p.setAbsoluteErrorTol(1e-14)
+        p.setRelativeErrorTol(1e-8)
+        p.setAbsoluteErrorTol(1e-12)
         init = g.Values(self._values)
         for k in self._chunks[: self._n_marg]:
             if not init.exists(k):

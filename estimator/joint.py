@@ -23,6 +23,7 @@ from estimator.graph import GraphNoise, JointGraph, JointParams, residuals
 from estimator.types import PRISMATIC, REVOLUTE, JointEstimate
 
 _MIN_POSES = 3
+MAX_LM_ITERATIONS = 15
 
 
 def line_frame(axis: np.ndarray, point: np.ndarray) -> np.ndarray:
@@ -212,7 +213,10 @@ def fit_poses(T_wp: np.ndarray, cfg: GraphConfig | None = None) -> JointEstimate
     fits: dict[str, ModelFit] = {}
     for _ in range(3):
         Lam = _pose_information(sig_r, sig_t, M)
-        fits = {k: fit_model(k, frames, T, Lam, 0, anchor, noise, init=fits.get(k).params if fits else None)
+        # A revolute model on a drawer walks off towards an infinite radius (its χ² only approaches
+        # the prismatic one): a bounded number of LM steps is enough for the comparison.
+        fits = {k: fit_model(k, frames, T, Lam, 0, anchor, noise, init=fits[k].params if fits else None,
+                             max_iterations=MAX_LM_ITERATIONS)
                 for k in (REVOLUTE, PRISMATIC)}
         best = min(fits.values(), key=lambda f: f.rho2)
         e = residuals(best.params, T)
