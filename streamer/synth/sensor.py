@@ -74,13 +74,26 @@ class Sensor:
         self.vignette = (1 - 0.22 * r2)[..., None].astype(np.float32)
         self.gain = 1.0
         self.drift = 0.0
+        # white-noise banks, read at a random offset each frame (drawing 10⁶ normals per frame costs
+        # more than rendering); offsets come from the seeded generator, so output stays deterministic
+        pad = 64
+        self._n1 = rng.standard_normal((self.H + pad, self.W + pad)).astype(np.float32)
+        self._n3 = rng.standard_normal((self.H + pad, self.W + pad, 3)).astype(np.float32)
+        self._u1 = rng.random((self.H + pad, self.W + pad)).astype(np.float32)
+        self._pad = pad
+
+    def _bank(self, bank: np.ndarray) -> np.ndarray:
+        oy, ox = self.rng.integers(0, self._pad, 2)
+        flip = self.rng.random() < 0.5
+        b = bank[oy : oy + self.H, ox : ox + self.W]
+        return b[::-1] if flip else b
 
     # -- depth
     def depth_mm(self, z: np.ndarray, material: np.ndarray, cos_in: np.ndarray) -> np.ndarray:
         rng = self.rng
         finite = np.isfinite(z)
         zc = np.where(finite, z, 0).astype(np.float32)
-        noisy = zc + rng.standard_normal(z.shape).astype(np.float32) * depth_sigma(zc)
+        noisy = zc + self._bank(self._n1) * depth_sigma(zc)
         valid = finite & (zc >= Z_MIN) & (zc <= Z_MAX)
         # discontinuities: a 4-neighbour differs by more than 2 cm + 3 % of the depth
         zp = np.where(finite, zc, 1e3)
@@ -95,7 +108,7 @@ class Sensor:
             jump[dy:, dx:] |= j & (b >= a)
         if self.p.edge_dilate:
             jump = cv2.dilate(jump.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        valid &= ~(jump & (rng.random(z.shape) < self.p.edge_drop))
+        valid &= ~(jump & (self._bank(self._u1) < self.p.edge_drop))
         valid &= cos_in >= self.p.grazing_cos
         # dark / specular / glass materials: blobs of missing depth covering `dropout` of their pixels
         drop = self.dropout[np.maximum(material, 0)] * (material >= 0)
@@ -104,7 +117,7 @@ class Sensor:
             ox = int(rng.integers(0, self.blobs.shape[1] - self.W))
             field = self.blobs[oy : oy + self.H, ox : ox + self.W]
             valid &= ~(field < drop)
-        valid &= rng.random(z.shape) >= self.p.random_drop
+        valid &= self._bank(self._u1) >= self.p.random_drop
         mm = np.where(valid, np.round(noisy * 1000.0), 0)
         return np.clip(mm, 0, 65535).astype(np.uint16)
 
@@ -130,8 +143,9 @@ class Sensor:
         mean = float(img.mean()) + 1e-3
         target = (0.45 / mean) ** self.p.exposure_react
         self.gain += 0.25 * (target - self.gain)
-        img = img * (self.gain * np.exp(self.drift))
-        out = np.clip(img, 0, 1) ** (1 / 1.1) * 255.0
-        sigma = self.p.rgb_noise + 0.012 * out
-        out = out + rng.standard_normal(out.shape).astype(np.float32) * sigma
-        return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+        out = img * np.float32(255.0 * self.gain * np.exp(self.drift))
+        np.clip(out, 0, 255, out=out)
+        # signal-dependent noise: read noise plus a shot-noise-like term growing with intensity
+        out += self._bank(self._n3) * (np.float32(self.p.rgb_noise) + np.float32(0.012) * out)
+        out += 0.5
+        return np.clip(out, 0, 255).astype(np.uint8)

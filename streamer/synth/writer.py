@@ -19,6 +19,8 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 T0_NS = 1_700_000_000_000_000_000
+_PNG_DEPTH = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
+_PNG_MASK = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
 
 # calibration of the synthetic rig: the tracker base sits a few cm from the depth camera, slightly
 # rotated, and the colour camera is 3.2 cm beside the depth camera (Azure Kinect-like)
@@ -110,13 +112,14 @@ class SequenceWriter:
                 cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
                 [cv2.IMWRITE_JPEG_QUALITY, self.q],
             ),
-            (self.out / "depth" / f"{s}.png", depth_mm, [cv2.IMWRITE_PNG_COMPRESSION, 1]),
+            # noisy depth hardly compresses with LZ77: Huffman-only is faster and no larger
+            (self.out / "depth" / f"{s}.png", depth_mm, _PNG_DEPTH),
             (
                 self.out / "hand_masks" / f"{s}.png",
-                np.where(labels == 255, 255, 0).astype(np.uint8),
-                [cv2.IMWRITE_PNG_COMPRESSION, 1],
+                (labels == 255).view(np.uint8) * np.uint8(255),
+                _PNG_MASK,
             ),
-            (self.out / "labels" / f"{s}.png", labels, [cv2.IMWRITE_PNG_COMPRESSION, 1]),
+            (self.out / "labels" / f"{s}.png", labels, _PNG_MASK),
         ]
         self.pending = [f for f in self.pending if not f.done()]
         while len(self.pending) > 16:  # bounded queue: memory stays flat
