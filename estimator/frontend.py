@@ -26,7 +26,7 @@ from estimator.config import EstimatorConfig
 from estimator.filtering import filter_tracks
 from estimator.frame import Frame
 from estimator.hands import HandDetector, hand_signal
-from estimator.lifting import lift
+from estimator.lifting import backproject, lift, project, sample_depth, transform
 from estimator.queries import MaskSource, QuerySelector
 from estimator.segments import Segmenter
 from estimator.smoothing import smooth_tracks
@@ -88,6 +88,8 @@ class FrontEnd:
         self._ring: deque[_Pre] = deque(maxlen=max(1, cfg.hands.window))
         self._seg: _Segment | None = None
         self._timing: dict[str, float] = {}
+        if hasattr(tracker, "motion_prior"):
+            tracker.motion_prior = self._camera_flow
 
     # -- per frame --------------------------------------------------------------------------------
     def step(self, frame: Frame) -> StepOutput:
@@ -95,7 +97,7 @@ class FrontEnd:
         self._timing = dict.fromkeys(STAGES, 0.0)
         mask = np.asarray(self.hands(frame), dtype=bool)
         t1 = time.perf_counter()
-        d_t = hand_signal(mask, self.cfg.hands.min_area)
+        d_t = hand_signal(mask, self.cfg.hands.min_area, self.cfg.hands.min_reach)
         st = self.segmenter.update(frame.index, d_t)
         t2 = time.perf_counter()
         self._timing["hands"] = (t1 - t0) * 1e3
@@ -189,6 +191,29 @@ class FrontEnd:
             self._timing["tracking"] += (time.perf_counter() - tq2) * 1e3
         if chunk is not None:
             out.world = self._update_world(final=False)
+
+    def _camera_flow(self, frame_a: int, frame_b: int, uv: np.ndarray) -> np.ndarray:
+        """Where pixels uv of segment frame a would be in frame b if the scene were static: lifted with
+        a's depth and pose, moved into b's camera, projected. NaN without depth or poses."""
+        seg = self._seg
+        out = np.full((len(uv), 2), np.nan)
+        if seg is None or not seg.recs:
+            return out
+        first = seg.recs[0].index
+        ra, rb = seg.recs[frame_a - first], seg.recs[frame_b - first]
+        if ra.index != frame_a or rb.index != frame_b:  # frame indices with gaps: search
+            by = {r.index: r for r in seg.recs}
+            ra, rb = by.get(frame_a), by.get(frame_b)
+        if ra is None or rb is None or ra.T_wc is None or rb.T_wc is None:
+            return out
+        d = self.cfg.depth
+        z, ok = sample_depth(ra.depth_mm, uv, d.min, d.max, scale=1e-3)
+        if np.any(ok):
+            p_w = transform(ra.T_wc, backproject(uv[ok], z[ok], ra.K))
+            uv_b, z_b = project(rb.K, transform(np.linalg.inv(rb.T_wc), p_w))
+            uv_b[z_b <= 0] = np.nan
+            out[ok] = uv_b
+        return out
 
     # -- 3-D evidence -----------------------------------------------------------------------------
     def _lift_rows(self, seg: _Segment, uv: np.ndarray, vis: np.ndarray, rows, cols: slice) -> None:

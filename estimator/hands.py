@@ -137,6 +137,24 @@ def make_hand_detector(name: str, has_masks: bool, params: SkinParams | None = N
     raise ValueError(f"hands.detector: unknown {name!r} (auto | oracle | skin)")
 
 
-def hand_signal(mask: np.ndarray, min_area: float) -> bool:
-    """d_t: the hand is visible when its mask covers at least `min_area` of the image."""
-    return bool(mask.mean() >= min_area) if mask.size else False
+_BORDER_DIST: dict[tuple[int, int], np.ndarray] = {}
+
+
+def border_distance(shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) distance of each pixel to the image border, in units of the shorter side (cached)."""
+    if shape not in _BORDER_DIST:
+        H, W = shape
+        r = np.minimum(np.arange(H)[:, None], np.arange(H)[::-1, None])
+        c = np.minimum(np.arange(W)[None, :], np.arange(W)[None, ::-1])
+        _BORDER_DIST[shape] = (np.minimum(r, c) / max(1, min(H, W))).astype(np.float32)
+    return _BORDER_DIST[shape]
+
+
+def hand_signal(mask: np.ndarray, min_area: float, min_reach: float = 0.0) -> bool:
+    """d_t: the hand is visible when its mask covers at least `min_area` of the image and reaches at
+    least `min_reach` (fraction of the shorter side) in from the image border. The second test tells a
+    hand reaching into the scene from a forearm resting at the edge of the view between two
+    interactions, which would otherwise join them into one (and usually over-long) segment."""
+    if not mask.size or mask.mean() < min_area:
+        return False
+    return min_reach <= 0 or float(border_distance(mask.shape)[mask].max()) >= min_reach

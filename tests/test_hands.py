@@ -61,3 +61,11 @@ def test_factory():
         make_hand_detector("oracle", False)
     with pytest.raises(ValueError, match="auto | oracle | skin"):
         make_hand_detector("learned", True)
+
+
+def test_signal_needs_the_hand_to_reach_into_the_view():
+    m = np.zeros((240, 320), bool)
+    m[200:240, 200:320] = True  # a forearm resting along the lower edge: 6 % of the image
+    assert hand_signal(m, 0.002, 0.0) and not hand_signal(m, 0.002, 0.2)
+    m[120:200, 150:200] = True  # ... now reaching up into the scene
+    assert hand_signal(m, 0.002, 0.2)

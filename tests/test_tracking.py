@@ -155,3 +155,31 @@ def test_flush_and_restart():
 def test_unknown_backend():
     with pytest.raises(ValueError):
         make_tracker(TrackingConfig(backend="nope"))
+
+
+def test_motion_prior_lets_lk_follow_fast_motion():
+    tex = texture(4)
+    off = np.array([[1, 0, 160], [0, 1, 120], [0, 0, 1.0]])
+
+    def shift(t):
+        return np.array([[1, 0, 45.0 * t], [0, 1, 0], [0, 0, 1.0]])  # 45 px per frame: beyond LK's reach
+
+    imgs = [cv2.warpPerspective(tex, off @ np.linalg.inv(shift(t)), (W, H),
+                                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP) for t in range(4)]
+    mask = np.zeros((H, W), bool)
+    mask[40:-40, 20:120] = True
+    q = gftt_in_mask(imgs[0], mask, 60)
+    results = {}
+    for prior in (None, lambda a, b, uv: uv + np.array([45.0 * (b - a), 0])):
+        trk = LKTracker(window=16, step=8, motion_prior=prior)
+        trk.start()
+        for t, g in enumerate(imgs):
+            trk.feed(t, g)
+            if t == 0:
+                trk.add_queries(0, q)
+        tw = trk.tracks()
+        gt = apply_h(shift(3), q)
+        v = tw.visible[3]
+        results[prior is None] = (v.mean(), np.median(np.linalg.norm(tw.uv[3, v] - gt[v], axis=1)) if v.any() else 99)
+    assert results[False][0] > 0.8 and results[False][1] < 0.3  # with the prior
+    assert results[True][0] < 0.5  # without it most points are lost

@@ -13,6 +13,7 @@ verdict (found and not occluded). Track ids are the column indices, stable withi
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -35,6 +36,9 @@ class TrackWindow:
 class PointTracker(Protocol):
     window: int
     step: int
+    # Optional hint set by the front-end: (frame_a, frame_b, uv_a (N, 2)) -> predicted uv_b (N, 2), NaN
+    # where unknown — where static points go under the camera's motion. A tracker may ignore it.
+    motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None
 
     def start(self) -> None:
         """Forget the previous segment; the next `feed` is the new segment's first frame."""

@@ -18,6 +18,8 @@ visible. Points unseen for longer are dropped; fresh queries on later keyframes 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
@@ -78,6 +80,7 @@ class LKTracker:
         max_gap: int = 8,
         recover_radius: float = 4.0,
         iters: int = 30,
+        motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = None,
     ):
         self.window, self.step, self.backward = int(window), int(step), bool(backward)
         self.win = (int(win_size), int(win_size))
@@ -86,6 +89,9 @@ class LKTracker:
         self.min_ncc = float(min_ncc)
         self.motion_tol = float(motion_tol)
         self.max_gap, self.recover_radius = int(max_gap), float(recover_radius)
+        # Optional (frame_a, frame_b, uv_a (N, 2)) -> predicted uv_b (N, 2), NaN where unknown: the
+        # front-end sets it from poses and depth, so fast camera motion starts LK near the answer.
+        self.motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = motion_prior
         self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(iters), 0.01)
         self.start()
 
@@ -136,6 +142,19 @@ class LKTracker:
         self._last = last
 
     # -- LK ---------------------------------------------------------------------------------------
+    def _guess(self, a: int, b: int, ids: np.ndarray, c: int) -> np.ndarray | None:
+        """Predicted displacement a → b of points `ids`: the `motion_prior` (the camera's motion, from
+        poses and depth) when set, else constant velocity from frame c (c → a repeated)."""
+        if self.motion_prior is not None:
+            uv = self._uv[a, ids]
+            pred = np.asarray(self.motion_prior(self._frames[a], self._frames[b], uv), dtype=float)
+            d = pred - uv
+            good = np.all(np.isfinite(d), axis=1)
+            if np.any(good):
+                d[~good] = np.median(d[good], axis=0)
+                return d
+        return self._velocity(a, c, ids)
+
     def _velocity(self, a: int, c: int, ids: np.ndarray) -> np.ndarray | None:
         """Displacement c → a of points `ids` (both frames known), NaN-free: each point's own, else the
         median over the points that have one; None when no point has both positions."""
@@ -214,7 +233,7 @@ class LKTracker:
             last = self._last[alive]
             ids = alive[last == t - 1]
             if len(ids):
-                p1, ok = self._track(t - 1, t, self._uv[t - 1, ids], self._velocity(t - 1, t - 2, ids))
+                p1, ok = self._track(t - 1, t, self._uv[t - 1, ids], self._guess(t - 1, t, ids, t - 2))
                 self._accept(t, ids[ok], p1[ok])
             self._recover(t, np.flatnonzero(self._alive[: self._N] & (self._last[: self._N] < t)))
         self._since_chunk += 1
@@ -290,7 +309,7 @@ class LKTracker:
         # A query on an earlier frame catches up to the latest one now.
         cur = ids
         for b in range(f + 1, self._T):
-            p1, ok = self._track(b - 1, b, self._uv[b - 1, cur], self._velocity(b - 1, b - 2, cur))
+            p1, ok = self._track(b - 1, b, self._uv[b - 1, cur], self._guess(b - 1, b, cur, b - 2))
             self._uv[b, cur[ok]] = p1[ok]
             self._vis[b, cur[ok]] = True
             self._last[cur[ok]] = b
@@ -316,7 +335,7 @@ class LKTracker:
                 active = np.concatenate([active, *starts[b]])
             if len(active) == 0:
                 continue
-            p0, ok = self._track(b, b - 1, self._uv[b, active], self._velocity(b, b + 1, active))
+            p0, ok = self._track(b, b - 1, self._uv[b, active], self._guess(b, b - 1, active, b + 1))
             self._uv[b - 1, active[ok]] = p0[ok]
             self._vis[b - 1, active[ok]] = True
             active = active[ok]
