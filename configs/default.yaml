@@ -6,6 +6,7 @@ hands:
   threshold: 0.5        # tau_h
   dilate_kernel: 5
   min_area: 0.002
+  min_reach: 0.2        # hand must reach this far into the image (x shorter side); 0 disables
 segments:
   min_frames: 30        # T_min
   max_frames: 90        # T_max
