@@ -245,3 +245,12 @@ def test_cli_writes_a_sequence_and_rejects_bad_input(tmp_path, capsys):
             main(["synth", str(tmp_path / "x"), *bad])
         assert e.value.code == 2
     assert main(["synth", str(tmp_path / "y"), "--fps", "0.5", "--frames", "5", "--size", "48x36"]) == 2
+    # never deletes a directory it did not write
+    keep = tmp_path / "mine"
+    keep.mkdir()
+    (keep / "notes.txt").write_text("precious")
+    assert main(["synth", str(keep), "--frames", "5", "--size", "48x36", "--quiet"]) == 2
+    assert (keep / "notes.txt").read_text() == "precious"
+    # but overwrites its own output
+    assert main(["synth", str(out), "--frames", "5", "--size", "48x36", "--quiet"]) == 0
+    assert len(list((out / "rgb").glob("*.jpg"))) == 5

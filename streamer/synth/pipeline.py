@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from streamer.errors import InputError
+
 from . import HARD_RULE
 from .camera import intrinsics, trajectory
 from .geometry import HAND, inv
@@ -30,6 +32,19 @@ def _flow(K, T_prev, T_cur, z: float) -> np.ndarray:
     p_p = q[:3, :3] @ p_w + q[:3, 3]
     uv = K[:2, :2] @ (p_p[:2] / p_p[2]) + K[:2, 2]
     return c - uv
+
+
+def _clear(out: Path) -> None:
+    """Overwrite a previous synthetic sequence; refuse to delete anything else."""
+    if not out.exists():
+        return
+    if out.is_dir() and not any(out.iterdir()):
+        return
+    meta = out / "metadata.yaml"
+    if out.is_dir() and meta.is_file() and "generator: artistream synth" in meta.read_text(errors="replace"):
+        shutil.rmtree(out)
+        return
+    raise InputError(f"{out}: exists and is not a sequence written by artistream synth; choose another OUT")
 
 
 def run(out: Path, style: str, preset: str, seed: int, frames: int, size, fps: float, progress: bool) -> Path:
@@ -55,8 +70,7 @@ def run(out: Path, style: str, preset: str, seed: int, frames: int, size, fps: f
     for j, k in enumerate(obj_parts):
         label_of[k + 3] = j + 1
     label_of[HAND + 3] = 255
-    if out.exists():
-        shutil.rmtree(out)
+    _clear(out)
     writer = SequenceWriter(out, K, size, fps, frames)
     renderer = Renderer(scene, K, size)
     sensor = Sensor(params_for(preset), np.array([m.dropout for m in scene.materials]), size, fps, rng)
