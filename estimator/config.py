@@ -21,8 +21,9 @@ class HandsConfig:
     threshold: float = _f(0.5, min=0.0, max=1.0, help="tau_h: a segment is open while avg(d_t) >= tau_h")
     dilate_kernel: int = _f(5, min=1, help="dilation of the hand mask (px) before excluding hand pixels")
     min_area: float = _f(0.002, min=0.0, max=1.0, help="fraction of the image a mask must cover for d_t=1")
-    min_reach: float = _f(0.2, min=0.0, max=0.5, help="d_t=1 needs the hand this far in from the image border "
-                          "(fraction of the shorter side): a forearm resting at the edge is no interaction")
+    min_reach: float = _f(0.2, min=0.0, max=0.5,
+                          help="d_t=1 needs the hand this far in from the image border (fraction of the "
+                          "shorter side): a forearm resting at the edge is no interaction")
 
 
 @dataclass

@@ -180,6 +180,7 @@ def test_motion_prior_lets_lk_follow_fast_motion():
         tw = trk.tracks()
         gt = apply_h(shift(3), q)
         v = tw.visible[3]
-        results[prior is None] = (v.mean(), np.median(np.linalg.norm(tw.uv[3, v] - gt[v], axis=1)) if v.any() else 99)
+        err = np.median(np.linalg.norm(tw.uv[3, v] - gt[v], axis=1)) if v.any() else 99.0
+        results[prior is None] = (v.mean(), err)
     assert results[False][0] > 0.8 and results[False][1] < 0.3  # with the prior
     assert results[True][0] < 0.5  # without it most points are lost
