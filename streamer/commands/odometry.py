@@ -1,13 +1,99 @@
-"""`artistream odometry`: not implemented yet."""
+"""`artistream odometry SEQ --method kiss-icp|open3d --out PATH`: the camera trajectory estimated by an
+odometry provider, written in TUM format (`t x y z qx qy qz qw`, one line per frame with a pose), with
+ATE (after SE(3) Umeyama alignment; also as % of the ground-truth path length) and RPE printed when the
+sequence has ground-truth poses.
+
+The hand is masked out of the odometry with the sequence's ground-truth hand masks when it has them
+(`hand_masks/`); the moving part is not known here (the estimator supplies it during `run`), so the
+providers' robust alignment has to cope with it.
+"""
 
 from __future__ import annotations
 
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
 from streamer.cli import add_config_arguments
+
+log = logging.getLogger("artistream.odometry")
 
 
 def add_arguments(p) -> None:
+    p.add_argument("seq", metavar="SEQ", help="sequence directory (Arti4D raw layout or TUM RGB-D)")
+    p.add_argument("--method", choices=("kiss-icp", "open3d"), default="kiss-icp", help="odometry backend")
+    p.add_argument("--out", metavar="PATH", required=True, help="trajectory file to write (TUM format)")
+    p.add_argument("--start", type=int, default=0, help="first frame")
+    p.add_argument("--frames", type=int, default=None, help="process at most N frames")
     add_config_arguments(p)
 
 
+def estimate_trajectory(source, provider, start: int = 0, stop: int | None = None, quiet: bool = True):
+    """Run `provider` over source[start:stop]. Returns (indices, T_wc (N,4,4) NaN where unknown,
+    per-frame milliseconds). A frame that cannot be decoded is skipped with a warning."""
+    from streamer.errors import FrameError
+
+    stop = len(source) if stop is None else min(stop, len(source))
+    indices, T, ms = [], [], []
+    unknown = 0
+    for i in tqdm(range(start, stop), unit="frame", disable=quiet, desc=getattr(source, "name", "")):
+        try:
+            frame = source[i]
+        except FrameError as e:
+            log.warning("%s (frame %d skipped)", e, i)
+            continue
+        t0 = time.perf_counter()
+        est = provider(frame, exclude=frame.hand_mask)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        indices.append(i)
+        if est.T_wc is None:
+            unknown += 1
+            if unknown <= 3:
+                log.warning("frame %d: no pose (%s)", i, est.reason)
+        T.append(est.T_wc if est.T_wc is not None else np.full((4, 4), np.nan))
+    return np.array(indices, dtype=int), np.array(T).reshape(-1, 4, 4), np.array(ms)
+
+
 def main(args) -> int:
-    raise NotImplementedError("artistream odometry is not implemented yet")
+    from streamer.config import load_config
+    from streamer.errors import InputError
+    from streamer.formats import write_tum
+    from streamer.poses import make_pose_provider
+    from streamer.poses.metrics import ate, rpe
+    from streamer.sources import open_source
+
+    cfg = load_config(args.config, args.overrides)  # validated before any data is read
+    source = open_source(args.seq)
+    if not 0 <= args.start < len(source):
+        raise InputError(f"--start {args.start}: the sequence has {len(source)} frames")
+    stop = None if args.frames is None else args.start + args.frames
+    provider = make_pose_provider(args.method, source, cfg)
+    idx, T_wc, ms = estimate_trajectory(source, provider, args.start, stop, quiet=args.quiet)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_tum(out, np.asarray(source.timestamps)[idx], T_wc)
+    known = np.isfinite(T_wc.reshape(len(T_wc), -1)).all(axis=1)
+    print(f"{args.method}: {known.sum()} of {len(idx)} frames with a pose, written to {out}; "
+          f"{np.median(ms):.1f} ms/frame median, {np.percentile(ms, 95):.1f} ms p95")
+    T_gt = getattr(source.gt, "T_wc", None)
+    if T_gt is None:
+        print("no ground-truth poses: no ATE")
+        return 0
+    T_gt = np.asarray(T_gt)[idx]
+    both = known & np.isfinite(T_gt.reshape(len(T_gt), -1)).all(axis=1)
+    if both.sum() < 2:
+        print("fewer than 2 frames with both an estimated and a ground-truth pose: no ATE")
+        return 0
+    a = ate(T_wc, T_gt)
+    r1 = rpe(T_wc, T_gt, delta=1)
+    fps = 1.0 / np.median(np.diff(source.timestamps)) if len(source.timestamps) > 1 else 15.0
+    d = max(1, int(round(fps)))
+    r_s = rpe(T_wc, T_gt, delta=d)
+    print(f"ATE {a.rmse * 100:.2f} cm RMSE ({a.percent:.2f} % of the {a.path_length:.2f} m path; "
+          f"max {a.max * 100:.2f} cm) after SE(3) alignment, {a.frames} frames")
+    print(f"RPE per frame {r1.trans_rmse * 1000:.2f} mm, {r1.rot_rmse_deg:.3f} deg; "
+          f"per {d} frames {r_s.trans_rmse * 1000:.1f} mm, {r_s.rot_rmse_deg:.2f} deg")
+    return 0

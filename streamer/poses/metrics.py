@@ -1,0 +1,142 @@
+"""Trajectory accuracy (ATE, RPE) and the world-frame alignment used to score results on estimated poses.
+
+An odometry provider's world is its own: the first camera pose anchors it (at the first ground-truth
+pose when one is given, else at identity), so it agrees with the ground-truth world only up to the
+drift of that first frame. Evaluation therefore registers the estimated world to the ground-truth world
+with one rigid SE(3) transform fitted over the whole trajectory (Umeyama on camera centres), exactly as
+the paper registers DROID-SLAM maps before scoring. The same transform then carries the articulation
+axes and origins estimated in the odometry world into the ground-truth world (`axis_to_gt`).
+
+Rows that are unknown (NaN, e.g. frames the provider could not track) are left out of every figure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator.geometry import se3_inv, umeyama
+
+
+@dataclass
+class AteResult:
+    rmse: float  # m, camera-centre error after alignment
+    mean: float
+    median: float
+    max: float
+    path_length: float  # m, ground-truth camera path over the frames scored
+    frames: int  # frames scored (both poses known)
+    T_gt_est: np.ndarray  # (4, 4) the alignment: p_gt ≈ T_gt_est · p_est
+
+    @property
+    def percent(self) -> float:
+        """RMSE as a percentage of the ground-truth path length."""
+        return 100.0 * self.rmse / self.path_length if self.path_length > 0 else float("nan")
+
+
+@dataclass
+class RpeResult:
+    trans_rmse: float  # m per `delta` frames
+    rot_rmse_deg: float  # degrees per `delta` frames
+    delta: int
+    pairs: int
+
+
+def _known(T: np.ndarray) -> np.ndarray:
+    T = np.asarray(T, dtype=float)
+    return np.isfinite(T.reshape(len(T), -1)).all(axis=1)
+
+
+def path_length(T: np.ndarray) -> float:
+    """Length of the polyline through the known camera centres (m)."""
+    T = np.asarray(T, dtype=float)
+    c = T[_known(T), :3, 3]
+    return float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum()) if len(c) > 1 else 0.0
+
+
+def align_se3(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
+    """T_gt_est (4, 4), the rigid transform that best maps estimated camera centres onto ground truth.
+
+    Scale is fixed at 1: a depth camera measures metric scale, and a scale fit would hide scale drift.
+    Needs ≥ 3 frames with both poses known; with a (near-)collinear path the rotation about the path's
+    line is not observable from centres alone, so then the orientation of the frames is used instead.
+    """
+    T_est, T_gt = np.asarray(T_est, dtype=float), np.asarray(T_gt, dtype=float)
+    if T_est.shape != T_gt.shape:
+        raise ValueError(f"align_se3: shapes differ, {T_est.shape} vs {T_gt.shape}")
+    ok = _known(T_est) & _known(T_gt)
+    if ok.sum() < 1:
+        raise ValueError("align_se3: no frame has both an estimated and a ground-truth pose")
+    p_est, p_gt = T_est[ok, :3, 3], T_gt[ok, :3, 3]
+    spread = np.linalg.svd(p_gt - p_gt.mean(0), compute_uv=False) if len(p_gt) >= 3 else np.zeros(3)
+    if len(p_gt) >= 3 and spread[1] > 1e-3 * max(spread[0], 1e-9) and spread[1] > 1e-4:
+        R, t, _ = umeyama(p_est, p_gt, with_scale=False)
+    else:
+        # Centres alone leave a rotation free: average the frame-wise rotations R_gt R_estᵀ instead.
+        M = np.einsum("nij,nkj->ik", T_gt[ok, :3, :3], T_est[ok, :3, :3])
+        U, _, Vt = np.linalg.svd(M)
+        R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+        t = p_gt.mean(0) - R @ p_est.mean(0)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def ate(T_est: np.ndarray, T_gt: np.ndarray, align: bool = True) -> AteResult:
+    """Absolute trajectory error of camera centres, after SE(3) alignment unless `align` is False."""
+    T_est, T_gt = np.asarray(T_est, dtype=float), np.asarray(T_gt, dtype=float)
+    T_gt_est = align_se3(T_est, T_gt) if align else np.eye(4)
+    ok = _known(T_est) & _known(T_gt)
+    p_est = T_est[ok, :3, 3] @ T_gt_est[:3, :3].T + T_gt_est[:3, 3]
+    err = np.linalg.norm(p_est - T_gt[ok, :3, 3], axis=1)
+    return AteResult(
+        rmse=float(np.sqrt(np.mean(err**2))),
+        mean=float(err.mean()),
+        median=float(np.median(err)),
+        max=float(err.max()),
+        path_length=path_length(T_gt[ok]),
+        frames=int(ok.sum()),
+        T_gt_est=T_gt_est,
+    )
+
+
+def rpe(T_est: np.ndarray, T_gt: np.ndarray, delta: int = 1) -> RpeResult:
+    """Relative pose error over `delta` frames: E_i = (Q_i⁻¹ Q_{i+Δ})⁻¹ (P_i⁻¹ P_{i+Δ}) (Sturm et al.).
+
+    Independent of the world frame, so no alignment. Pairs with an unknown pose are skipped.
+    """
+    T_est, T_gt = np.asarray(T_est, dtype=float), np.asarray(T_gt, dtype=float)
+    if delta < 1:
+        raise ValueError("rpe: delta must be >= 1")
+    ok = _known(T_est) & _known(T_gt)
+    i = np.flatnonzero(ok[:-delta] & ok[delta:]) if len(ok) > delta else np.zeros(0, int)
+    if len(i) == 0:
+        return RpeResult(float("nan"), float("nan"), delta, 0)
+    d_est = se3_inv(T_est[i]) @ T_est[i + delta]
+    d_gt = se3_inv(T_gt[i]) @ T_gt[i + delta]
+    E = se3_inv(d_gt) @ d_est
+    trans = np.linalg.norm(E[:, :3, 3], axis=1)
+    cos = np.clip((np.trace(E[:, :3, :3], axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    rot = np.degrees(np.arccos(cos))
+    return RpeResult(float(np.sqrt(np.mean(trans**2))), float(np.sqrt(np.mean(rot**2))), delta, len(i))
+
+
+def axis_to_gt(T_gt_est: np.ndarray, axis: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """An articulation axis (direction, point on it) from the estimated world into the ground-truth world.
+
+    Directions rotate only; points take the full rigid transform.
+    """
+    T = np.asarray(T_gt_est, dtype=float)
+    a = T[:3, :3] @ np.asarray(axis, dtype=float)
+    o = T[:3, :3] @ np.asarray(origin, dtype=float) + T[:3, 3]
+    return a, o
+
+
+def twist_to_gt(T_gt_est: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    """A world-frame twist ξ = (ω, v) from the estimated world into the ground-truth world (adjoint map)."""
+    T = np.asarray(T_gt_est, dtype=float)
+    R, t = T[:3, :3], T[:3, 3]
+    w, v = np.asarray(twist[:3], dtype=float), np.asarray(twist[3:], dtype=float)
+    w2 = R @ w
+    return np.concatenate([w2, R @ v + np.cross(t, w2)])

@@ -1,0 +1,205 @@
+"""Open3D RGB-D odometry: dense, multi-scale, hybrid photometric + geometric alignment (Park et al.
+2017: intensity residuals plus point-to-plane depth residuals, robust Huber losses), frame to keyframe.
+
+Why hybrid: handheld indoor views are often dominated by a few planes (a cabinet front, a wall) on
+which geometry alone slides; the photometric term pins the in-plane motion wherever there is texture,
+the geometric term keeps it stable where there is none.
+
+Why keyframes: chaining frame-to-frame estimates integrates every frame's error. Each frame is instead
+aligned to the current keyframe, so error grows only when the keyframe changes — when the camera has
+moved or turned far enough from it, or when the overlap with it drops. Each alignment starts from the
+constant-velocity prediction; a result that jumps away from it (a wrong basin: repetitive tiles, a
+large occluder) is re-solved against the previous frame, which then becomes the keyframe.
+
+Backend: `o3d.pipelines.odometry.compute_rgbd_odometry` with `RGBDOdometryJacobianFromHybridTerm`.
+Open3D's tensor pipeline (`o3d.t.pipelines.odometry.rgbd_odometry_multi_scale`, `Method.Hybrid`) is
+about 3× cheaper per alignment here, but its basin of convergence was far narrower on the synthetic
+sequences (from rest, 4 cm of motion: 40–70 mm error against < 1 mm for this one), so it is not used.
+
+Each image's gain is normalised (mean intensity over the pixels used) so that auto-exposure changes
+are not read as motion. Frames are aligned at a reduced resolution (`downscale`) with a 3-level
+pyramid on top; the hand and the moving part (`exclude`) are removed by zeroing their depth, which
+removes them from both terms. Poses are in the OpenCV camera frame; the world is anchored at the
+first frame's pose (its ground-truth pose when it has one, else identity).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from estimator.frame import Frame
+from estimator.geometry import se3_inv, so3_log
+from streamer.config import OdometryConfig
+from streamer.poses.base import PoseEstimate
+from streamer.poses.kiss_icp import anchor
+
+
+def _open3d():
+    try:
+        import open3d as o3d
+    except ImportError as e:
+        raise ImportError(
+            "--poses open3d needs open3d (pip install 'open3d>=0.19'; on Debian it also needs the system "
+            "library libusb-1.0: apt-get install libusb-1.0-0)"
+        ) from e
+    return o3d
+
+
+def _motion(T: np.ndarray) -> tuple[float, float]:
+    """(translation m, rotation rad) of a rigid transform."""
+    return float(np.linalg.norm(T[:3, 3])), float(np.linalg.norm(so3_log(T[:3, :3])))
+
+
+class Open3dPoses:
+    """Online Open3D RGB-D odometry: `provider(frame, exclude)` → T_wc of this frame.
+
+    cfg: the `odometry` section (min/max range bound the depth used); T_w_c0: the first frame's pose in
+    the world (None: the first frame's own `T_wc` — its ground truth — when it has one, else identity).
+    downscale: integer image reduction before alignment; iterations: per
+    pyramid level, coarse to fine. The keyframe changes when the camera is `kf_translation` m or
+    `kf_rotation_deg` from it, or its fitness drops below `kf_min_fitness`. A result more than
+    `jump_translation` m / `jump_rotation_deg` from the constant-velocity prediction is distrusted.
+    """
+
+    name = "open3d"
+
+    def __init__(
+        self,
+        cfg: OdometryConfig | None = None,
+        T_w_c0: np.ndarray | None = None,
+        downscale: int = 2,
+        iterations: tuple[int, ...] = (20, 10, 5),
+        depth_outlier: float = 0.03,
+        kf_translation: float = 0.10,
+        kf_rotation_deg: float = 8.0,
+        kf_min_fitness: float = 0.6,
+        jump_translation: float = 0.03,
+        jump_rotation_deg: float = 3.0,
+        min_fitness: float = 0.2,
+        two_starts: bool = True,
+    ):
+        self.o3d = _open3d()
+        self.cfg = cfg or OdometryConfig()
+        self.T_w_c0 = None if T_w_c0 is None else np.asarray(T_w_c0, dtype=float)
+        self.downscale = int(max(1, downscale))
+        odo = self.o3d.pipelines.odometry
+        self._jacobian = odo.RGBDOdometryJacobianFromHybridTerm()
+        # Open3D reads the iteration counts coarse to fine, like `iterations`.
+        self._option = odo.OdometryOption(
+            iteration_number_per_pyramid_level=self.o3d.utility.IntVector([int(n) for n in iterations]),
+            depth_diff_max=depth_outlier,
+            depth_min=self.cfg.min_range,
+            depth_max=self.cfg.max_range,
+        )
+        self.kf_translation, self.kf_rotation = kf_translation, np.radians(kf_rotation_deg)
+        self.kf_min_fitness = kf_min_fitness
+        self.jump_translation, self.jump_rotation = jump_translation, np.radians(jump_rotation_deg)
+        self.min_fitness = min_fitness
+        self.two_starts = two_starts
+        self._intrinsic = None
+        self._kf = None  # (rgbd, T_w_k)
+        self._prev = None  # (rgbd, T_w_c) of the last tracked frame
+        self._T_k_prev = np.eye(4)
+        self._velocity = np.eye(4)  # T_prev_c of the last step: the constant-velocity prediction
+        self.keyframes = 0
+        self.recoveries = 0
+
+    def _rgbd(self, frame: Frame, exclude: np.ndarray | None):
+        o3d, s = self.o3d, self.downscale
+        depth = np.asarray(frame.depth, dtype=np.float32).copy()
+        depth[~np.isfinite(depth)] = 0.0
+        if exclude is not None:
+            depth[np.asarray(exclude, dtype=bool)] = 0.0
+        depth[(depth < self.cfg.min_range) | (depth > self.cfg.max_range)] = 0.0
+        rgb = np.asarray(frame.rgb)
+        if s > 1:
+            h, w = depth.shape[0] // s, depth.shape[1] // s
+            rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+            # Nearest keeps depth edges sharp (no mixed foreground/background depths).
+            depth = depth[s // 2 :: s, s // 2 :: s][:h, :w]
+        if self._intrinsic is None:
+            K = np.asarray(frame.K, dtype=float)
+            h, w = depth.shape
+            # Pixel centres of a block-averaged image: u' = (u + 0.5)/s − 0.5.
+            self._intrinsic = o3d.camera.PinholeCameraIntrinsic(
+                w, h, K[0, 0] / s, K[1, 1] / s, (K[0, 2] + 0.5) / s - 0.5, (K[1, 2] + 0.5) / s - 0.5)
+        gray = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY).astype(np.float32)
+        # Auto-exposure rescales the whole image as the hand or a dark part enters the view, which the
+        # photometric term would read as motion: normalise the gain by the mean over the pixels used.
+        valid = depth > 0
+        gray *= 0.5 / max(float(gray[valid].mean()) if valid.any() else float(gray.mean()), 1.0)
+        rgbd = o3d.geometry.RGBDImage()
+        rgbd.color = o3d.geometry.Image(gray)
+        rgbd.depth = o3d.geometry.Image(np.ascontiguousarray(depth))
+        return rgbd, int((depth > 0).sum())
+
+    def _align(self, source, target, T_init: np.ndarray) -> tuple[np.ndarray, float]:
+        """T_target_source and its fitness: the fraction of the target's valid pixels with a
+        correspondence (0 when the alignment failed)."""
+        ok, T, info = self.o3d.pipelines.odometry.compute_rgbd_odometry(
+            source[0], target[0], self._intrinsic, np.asarray(T_init, dtype=float),
+            self._jacobian, self._option,
+        )
+        T = np.asarray(T)
+        if not ok or not np.isfinite(T).all():
+            return np.asarray(T_init, dtype=float), 0.0
+        # The information matrix is Σ GᵀG over the correspondences, with a 1 in the z-translation
+        # entry of one row per correspondence: entry (5, 5) counts them.
+        return T, float(np.asarray(info)[5, 5]) / max(target[1], 1)
+
+    def _plausible(self, step: np.ndarray) -> bool:
+        """Is `step` (T_prev_c) within the jump bounds of the constant-velocity prediction?"""
+        t, r = _motion(se3_inv(self._velocity) @ step)
+        return t <= self.jump_translation and r <= self.jump_rotation
+
+    def __call__(self, frame: Frame, exclude: np.ndarray | None = None) -> PoseEstimate:
+        if exclude is None and frame.hand_mask is not None:
+            exclude = frame.hand_mask
+        cur = self._rgbd(frame, exclude)
+        n_valid = cur[1]
+        if n_valid < 500:
+            return PoseEstimate(None, f"open3d: only {n_valid} valid depth pixels")
+        if self._kf is None:
+            if self.T_w_c0 is None:
+                self.T_w_c0 = anchor(frame)
+            self._kf = (cur, self.T_w_c0.copy())
+            self._prev = (cur, self.T_w_c0.copy())
+            self.keyframes = 1
+            return PoseEstimate(self.T_w_c0.copy())
+        kf_rgbd, T_w_k = self._kf
+        # Two starts, the constant-velocity prediction and "no motion since the previous frame": the
+        # hybrid cost has shallow local minima near the truth on planar, repetitively textured views,
+        # and handheld motion is too jerky for either start to be always the nearer. The higher
+        # fitness (more inlier correspondences) picks the basin.
+        T_k_c, fitness = self._align(cur, kf_rgbd, self._T_k_prev @ self._velocity)
+        if self.two_starts:
+            T_k_c2, fitness2 = self._align(cur, kf_rgbd, self._T_k_prev)
+            if fitness2 > fitness:
+                T_k_c, fitness = T_k_c2, fitness2
+        if fitness < self.min_fitness or not self._plausible(se3_inv(self._T_k_prev) @ T_k_c):
+            # Wrong basin or lost overlap with the keyframe: re-solve against the previous frame,
+            # from the prediction and from rest, and keep the better-fitting answer.
+            prev_rgbd, T_w_p = self._prev
+            best = None
+            for init in (self._velocity, np.eye(4)):
+                T_p_c, fit = self._align(cur, prev_rgbd, init)
+                if fit >= self.min_fitness and (best is None or fit > best[1]):
+                    best = (T_p_c, fit)
+            if best is None:
+                return PoseEstimate(None, "open3d: RGB-D odometry found no consistent alignment")
+            self.recoveries += 1
+            self._kf = (prev_rgbd, T_w_p)
+            self.keyframes += 1
+            T_w_k, (T_k_c, fitness) = T_w_p, best
+        T_w_c = T_w_k @ T_k_c
+        self._velocity = se3_inv(self._prev[1]) @ T_w_c
+        self._prev = (cur, T_w_c)
+        self._T_k_prev = T_k_c
+        t, r = _motion(T_k_c)
+        if t > self.kf_translation or r > self.kf_rotation or fitness < self.kf_min_fitness:
+            # This frame, well registered, becomes the new reference.
+            self._kf = (cur, T_w_c)
+            self._T_k_prev = np.eye(4)
+            self.keyframes += 1
+        return PoseEstimate(T_w_c)
