@@ -287,3 +287,33 @@ def test_hand_masks_cover_the_rendered_hand(seq, reader):
         assert r > g > b
         z = f.depth[m & (f.depth > 0)]
         assert np.median(z) < 0.9
+
+
+def test_hard_preset_missing_depth_repeats_and_hand_left_in_view(tmp_path):
+    """kitchen/hard/seed 9 (240 frames): a dark drawer operated twice with the hand left in view in
+    between, then a glass door twice. The data shows it: little depth on those parts, the hand mask
+    non-empty between the two drawer interactions, both objects HARD with the rule's reasons."""
+    out = generate(
+        tmp_path / "kitchen_h9",
+        scene="kitchen",
+        preset="hard",
+        seed=9,
+        frames=240,
+        size=(160, 120),
+        progress=False,
+    )
+    cues = read_cues(out)
+    objs = [o for _, _, o in cues]
+    assert len(objs) > len(set(objs))  # repeated interactions with one object
+    meta = yaml.safe_load((out / "metadata.yaml").read_text())
+    poor = [d for d in meta["interactions"] if d["depth_coverage"] < 0.6]
+    assert poor and all(meta["objects"][d["object"]]["difficulty"] == "HARD" for d in poor)
+    assert {meta["objects"][d["object"]]["appearance"] for d in poor} <= {"dark", "metal", "glass"}
+    truth = load_truth(out)
+    left_in_view = [d for d in meta["interactions"][:-1] if not d["retracted"]]
+    assert left_in_view
+    # a frame between the first interaction and the next: the resting hand is in view
+    (_, e0, _), (s1, _, _) = cues[0], cues[1]
+    gap = range(e0 + 1, s1)
+    assert not meta["interactions"][0]["retracted"] and len(gap) > 0
+    assert all(np.any(truth.labels(i) == 255) for i in gap)

@@ -254,3 +254,31 @@ def test_cli_writes_a_sequence_and_rejects_bad_input(tmp_path, capsys):
     # but overwrites its own output
     assert main(["synth", str(out), "--frames", "5", "--size", "48x36", "--quiet"]) == 0
     assert len(list((out / "rgb").glob("*.jpg"))) == 5
+
+
+def _strong_corners(img) -> int:
+    """Local maxima of the Shi-Tomasi response (min eigenvalue) above an absolute threshold, with the
+    texture seen at about the scale it has in a 640x480 frame (a 0.4 m front at 1 m: ~130 px)."""
+    import cv2
+
+    g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255
+    g = cv2.resize(g, (128, 128), interpolation=cv2.INTER_AREA)
+    e = cv2.cornerMinEigenVal(g, 5, 3)
+    return int(np.sum((e == cv2.dilate(e, np.ones((7, 7)))) & (e > 5e-4)))
+
+
+def test_textures_give_shi_tomasi_corners_and_flat_ones_do_not():
+    from streamer.synth import textures as tx
+
+    rng = np.random.default_rng(1)
+    textured = {
+        "wood": tx.wood(rng),
+        "paint + label": tx.printed_label(rng, tx.noise_paint(rng, (200, 200, 190)), n=1),
+        "tiles": tx.tiles(rng),
+        "bricks": tx.bricks(rng),
+        "poster": tx.poster(rng),
+        "metal + label": tx.printed_label(rng, tx.brushed_metal(rng), n=1),
+    }
+    for name, img in textured.items():
+        assert _strong_corners(img) >= 15, name
+    assert _strong_corners(tx.flat(rng, (200, 200, 200))) <= 2

@@ -4,14 +4,21 @@ Kinect-like sensor model, written in the Arti4D raw layout (SPEC §5) so one rea
 
     from streamer.synth import generate
     seq_dir = generate("out/kitchen_0", scene="kitchen", preset="easy", seed=0, frames=600)
+
+Besides SPEC §5 (with the synthetic additions) a sequence carries `labels/NAME_<ts>.png` (0 static,
+k = 1..K the k-th object of NAME.json, 255 hand and arm) and `joint_states.csv` (`frame,object,theta`);
+`streamer.synth.truth` loads them and predicts the exact motion of any pixel.
+
+Presets: `easy` — textured parts, the hand leaves the view between interactions, each object operated
+once, moderate camera motion; `hard` — dark / metal / glass parts without depth and textureless ones,
+the hand sometimes left in view between interactions, repeated interactions with one object, faster
+motions, closer views (more hand occlusion), stronger tremor, motion blur and exposure changes.
 """
 
 from __future__ import annotations
 
 import logging
 from pathlib import Path
-
-import numpy as np
 
 from .scene import STYLES
 
@@ -55,4 +62,3 @@ def generate(
 
 
 __all__ = ["generate", "STYLES", "PRESETS", "HARD_RULE"]
-del np
