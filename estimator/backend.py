@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from estimator.config import GraphConfig
-from estimator.graph import GraphNoise, JointGraph, JointParams, residuals
+from estimator.graph import GraphNoise, JointGraph, JointParams, chi2, residuals
 from estimator.joint import ModelFit, closed_form, fit_model, num_params, robust_chi2, select, to_estimate
 from estimator.metrics import axis_angle_error
 from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, JointEstimate, WorldTracks
@@ -30,13 +30,14 @@ MIN_TRACKS = 4  # per frame, for a pose summary (3 is the bare minimum; 4 leaves
 MIN_ANCHOR_TRACKS = 6  # visible tracks for a row to serve as the anchor
 MIN_FRAMES = 5  # summarised frames before a first estimate
 MIN_MOTION_M = 0.005  # RMS landmark displacement (m) before the joint is observable at all
-MOTION_NOISE_FACTOR = 3.0  # ... and at least this many point-noise σ
+MOTION_NOISE_FACTOR = 3.0  # ... and this many σ of a frame's pose (point σ / √tracks) beyond noise
 OUTLIER_REL = 2.0  # a track is an outlier when its RMS residual exceeds this × the median track's
 HARD_CUTOFF = 3.5  # points beyond this × the robust residual scale get zero weight in a frame
 OUTLIER_MIN_FRAMES = 5
 SIGMA_FLOOR = 2e-4  # m: point σ never below this (quantised depth, numerics)
 HOLD_MARGIN = 50.0  # BIC units: beyond this the losing model is updated only every HOLD_EVERY
 HOLD_EVERY = 8
+RESEED_FACTOR = 2.0  # re-seed both models each time the part's motion doubles
 REBUILD_EVERY = 3  # updates between rebuilds at most
 REBUILD_SHARE = 0.03  # fraction of the graphs' point weight on newly found outlier tracks
 _NORM_MEDIAN_3D = 1.5382  # median of ‖n‖ for n ~ N(0, I₃): converts median residual norm to σ
@@ -315,6 +316,12 @@ class _Rigid:
 # ----------------------------------------------------------------------------------------------------
 
 
+def _motion_threshold(sigma: float, n_tracks: int) -> float:
+    """RMS landmark displacement below which the part has not visibly moved: the noise of a
+    frame's rigid fit is about σ/√n, the floor keeps sub-centimetre jitter from opening a joint."""
+    return max(MIN_MOTION_M, MOTION_NOISE_FACTOR * sigma / np.sqrt(max(n_tracks, 1)))
+
+
 def _visible_masks(tracks: WorldTracks, rows) -> np.ndarray:
     vis = np.asarray(tracks.visible[rows], dtype=bool) & np.asarray(tracks.dynamic, dtype=bool)[None]
     return vis & np.all(np.isfinite(tracks.p_w[rows]), axis=2)
@@ -338,6 +345,7 @@ class SegmentEstimator:
         self._stats = {"rebuilds": 0}
         self._losing: set[str] = set()
         self._full_check = True
+        self._seed_motion = np.inf
         self._n_updates = 0
         self._track_ids = np.zeros(0, int)
         self._last_build = 0
@@ -405,6 +413,10 @@ class SegmentEstimator:
             self._try_start(frame)
         elif rows_ok:
             self._extend(rows_ok)
+            moved = max(rig.motion[r] for r in rows_ok)
+            if moved >= RESEED_FACTOR * self._seed_motion:
+                self._seed_motion = moved
+                self._rebuild(tracks, reseed=True)
             newly = rig.flag_outliers()
             if newly.any():
                 self._pending_outliers |= newly
@@ -429,11 +441,12 @@ class SegmentEstimator:
             return
         rig.sigma = rig.estimate_sigma()
         moved = max(rig.motion.values())
-        if moved < max(MIN_MOTION_M, MOTION_NOISE_FACTOR * rig.sigma):
+        if moved < _motion_threshold(rig.sigma, self._num_inliers()):
             rig.sigma = float("nan")  # keep estimating σ until the graph starts
             return
         rig.flag_outliers()
         self._build(init=None)
+        self._seed_motion = moved
 
     def _build(self, init: dict | None) -> None:
         """(Re)create both graphs from all stored summaries, batch-solved, iSAM2 seeded with the result."""
@@ -446,7 +459,8 @@ class SegmentEstimator:
         a = rows.index(rig.anchor_row) if rig.anchor_row in rows else 0
         self._graphs = {}
         for kind in (REVOLUTE, PRISMATIC):
-            if init is not None and kind in init:
+            warm = init is not None and init.get(kind) is not None
+            if warm:
                 p = init[kind]
                 J0, B0 = (p.L if kind == REVOLUTE else p.d), p.B
                 th0 = np.interp(rows, p.frames, p.thetas)
@@ -455,7 +469,7 @@ class SegmentEstimator:
             g = JointGraph(kind, J0, B0, anchor_frame=rows[a], noise=self._noise())
             g.add(rows, Z, Lam, th0)
             # From the closed form: LM to convergence; warm (a rebuild): iSAM2's own GN step suffices.
-            if init is None:
+            if not warm:
                 g.start(max_iterations=20)
             else:
                 g.update()
@@ -471,9 +485,12 @@ class SegmentEstimator:
         tot = W.sum()
         return float(W[:, cols[: W.shape[1]]].sum() / tot) if tot > 0 else 0.0
 
-    def _rebuild(self, tracks: WorldTracks) -> None:
-        """Outlier tracks were found after their frames were summarised: re-summarise every row with
-        the refined landmarks and without them, and rebuild both graphs warm-started."""
+    def _rebuild(self, tracks: WorldTracks, reseed: bool = False) -> None:
+        """Re-summarise every row with the refined landmarks and without the outlier tracks, and
+        rebuild both graphs warm-started. reseed: also try each model's closed form on the new
+        summaries and keep whichever of it and the current estimate fits better — a model started
+        on a few millimetres of motion (the revolute one, typically) can sit in a poor basin with
+        its twist prior centred there; re-seeding recentres it as the motion grows."""
         rig = self._rigid
         init = {k: g.params() for k, g in self._graphs.items()}
         rows = list(rig.rows)
@@ -486,6 +503,17 @@ class SegmentEstimator:
         rig.Wsum = dict(zip(rows, W, strict=True))
         if rig.anchor_row not in rows:
             rig.anchor_row = rows[0]
+        if reseed:
+            a = rows.index(rig.anchor_row)
+            Lam = point_information(rig.P, W * ~rig.outlier[None], rig.sigma)
+            for kind, p in list(init.items()):
+                warm = JointParams(kind, p.L, p.d, p.B, np.array(rows), np.interp(rows, p.frames, p.thetas))
+                J0, B0, th0 = closed_form(kind, Z, a, np.zeros(3))
+                cold = JointParams(kind, J0 if kind == REVOLUTE else None, None if kind == REVOLUTE else J0,
+                                   B0, np.array(rows), th0)
+                if chi2(cold, Z, Lam) < chi2(warm, Z, Lam):
+                    init[kind] = None  # _build: closed form + LM
+            self._stats["reseeds"] = self._stats.get("reseeds", 0) + 1
         self._build(init)
         self._stats["rebuilds"] += 1
 
@@ -634,7 +662,7 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
     W[:, rig.outlier] = 0.0
     n_tracks = int(((W > 0).any(0)).sum())
     moved = float(_rms_motion(Z, rig.P, W).max())
-    if moved < max(MIN_MOTION_M, MOTION_NOISE_FACTOR * rig.sigma):
+    if moved < _motion_threshold(rig.sigma, n_tracks):
         return None, n_tracks, f"no motion (part moved {moved * 1000:.1f} mm RMS)"
     Lam = point_information(rig.P, W, rig.sigma)
     a_idx = sel.index(rig.anchor_row) if rig.anchor_row in sel else 0
