@@ -673,10 +673,14 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
         init = None
         if online is not None and kind in online["params"]:
             init = _shift_params(online["params"][kind], online["c"] - rig.c)
+        # Warm from the online solution a few LM steps converge (1e-5 relative change in χ² is far
+        # below what moves the axis by a hundredth of a degree).
         fits[kind] = fit_model(kind, np.array(sel), Z, Lam, a_idx, np.zeros(3), noise, init=init,
-                               max_iterations=20)
+                               max_iterations=10 if init is not None else 20, rel_tol=1e-5,
+                               with_covariance=False)
     n_obs = 3.0 * float((W > 0).sum())
     kind = select(fits, n_obs)
+    fits[kind].params = fits[kind].graph.params(with_covariance=True, batch=True)
     th = np.interp(np.arange(T), fits[kind].params.frames, fits[kind].params.thetas)
     est = to_estimate(fits[kind], np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)
     return est, n_tracks, ""

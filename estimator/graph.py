@@ -433,12 +433,12 @@ class JointGraph:
                 out.insert(k, v.atVector(k))
         return out
 
-    def solve_batch(self, max_iterations: int = 50) -> None:
+    def solve_batch(self, max_iterations: int = 50, rel_tol: float = 1e-8) -> None:
         """Levenberg–Marquardt over the whole graph from the current values (does not touch iSAM2)."""
         g = _gtsam()
         p = g.LevenbergMarquardtParams()
         p.setMaxIterations(max_iterations)
-        p.setRelativeErrorTol(1e-8)
+        p.setRelativeErrorTol(rel_tol)
         p.setAbsoluteErrorTol(1e-12)
         init = g.Values(self._values)
         for k in self._chunks[: self._n_marg]:

@@ -106,6 +106,8 @@ def fit_model(
     noise: GraphNoise,
     init: JointParams | None = None,
     max_iterations: int = 50,
+    rel_tol: float = 1e-8,
+    with_covariance: bool = True,
 ) -> ModelFit:
     """Batch fit of one joint type to pose summaries (Z_m, Λ_m); `a` indexes the θ = 0 frame."""
     if init is not None and init.kind == kind:
@@ -116,8 +118,8 @@ def fit_model(
         J0, B0, th0 = closed_form(kind, Z, a, anchor_point)
     g = JointGraph(kind, J0, B0, anchor_frame=int(frames[a]), noise=noise)
     g.add(frames, Z, Lam, th0)
-    g.solve_batch(max_iterations)
-    p = g.params(with_covariance=True, batch=True)
+    g.solve_batch(max_iterations, rel_tol)
+    p = g.params(with_covariance=with_covariance, batch=True)
     rho2 = robust_chi2(residuals(p, Z), Lam, noise.huber_k)
     return ModelFit(kind, p, rho2, num_params(kind, len(frames)), g)
 
