@@ -75,9 +75,9 @@ class LKTracker:
         win_size: int = 21,
         max_level: int = 3,
         fb_thresh: float = 1.0,
-        min_ncc: float = 0.8,
+        min_ncc: float = 0.5,
         motion_tol: float = 2.0,
-        max_gap: int = 8,
+        max_gap: int = 16,
         recover_radius: float = 4.0,
         iters: int = 30,
         motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = None,
@@ -322,23 +322,49 @@ class LKTracker:
         return ids
 
     def _backward(self) -> None:
-        """Track all pending late queries back to the segment start in one pass over the buffer."""
+        """Track all pending late queries back to the segment start in one pass over the buffer, with
+        the same short-gap recovery as forward tracking (a point lost going back is searched for again
+        from where it was last seen, for up to `max_gap` frames)."""
         if not self._pending:
             return
-        starts = {}
+        starts: dict[int, list[np.ndarray]] = {}
         for f, ids in self._pending:
             starts.setdefault(f, []).append(ids)
         self._pending = []
         active = np.zeros(0, dtype=int)
+        lost: dict[int, np.ndarray] = {}  # frame last seen (going back) -> ids
         for b in range(max(starts), 0, -1):
             if b in starts:
                 active = np.concatenate([active, *starts[b]])
-            if len(active) == 0:
-                continue
-            p0, ok = self._track(b, b - 1, self._uv[b, active], self._guess(b, b - 1, active, b + 1))
-            self._uv[b - 1, active[ok]] = p0[ok]
-            self._vis[b - 1, active[ok]] = True
-            active = active[ok]
+            t = b - 1
+            if len(active):
+                p0, ok = self._track(b, t, self._uv[b, active], self._guess(b, t, active, b + 1))
+                self._uv[t, active[ok]] = p0[ok]
+                self._vis[t, active[ok]] = True
+                if np.any(~ok):
+                    lost[b] = np.concatenate([lost.get(b, np.zeros(0, dtype=int)), active[~ok]])
+                active = active[ok]
+            for g in sorted(lost):
+                ids = lost[g]
+                if g - t > self.max_gap or len(ids) == 0:
+                    del lost[g]
+                    continue
+                if g == b:  # just lost from b: the plain attempt above failed, wait for the next frame
+                    continue
+                guess = self._neighbour_flow(g, t, ids)
+                if guess is None:
+                    continue
+                p1, ok = self._track(g, t, self._uv[g, ids], guess)
+                ok &= np.linalg.norm(p1 - (self._uv[g, ids] + guess), axis=1) <= self.recover_radius
+                if np.any(ok):
+                    found = ids[ok]
+                    for r in range(t + 1, g):  # the gap: interpolated, not visible
+                        w = (r - t) / (g - t)
+                        self._uv[r, found] = (1 - w) * p1[ok] + w * self._uv[g, found]
+                    self._uv[t, found] = p1[ok]
+                    self._vis[t, found] = True
+                    active = np.concatenate([active, found])
+                    lost[g] = ids[~ok]
 
     def _complete_chunk(self) -> TrackWindow:
         self._backward()
