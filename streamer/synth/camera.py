@@ -77,11 +77,8 @@ def trajectory(scene: Scene, script: Script, rng: np.random.Generator) -> np.nda
     if not views:  # no interaction fits: look at the first part
         views = [viewpoint(scene, scene.parts[0], rng, hard)]
     # station i is held from (start_i - settle) to end_i; walk in between
-    bounds = []
-    for i, a in enumerate(acts):
-        settle = int(0.3 * fps)
-        bounds.append((max(a.start - settle, 0), a.end))
-        del i
+    settle = int(0.3 * fps)
+    bounds = [(max(a.start - settle, 0), a.end) for a in acts]
     if not bounds:
         bounds = [(0, N - 1)]
     p0 = views[0][0] + np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), 0.0])

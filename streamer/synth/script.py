@@ -109,8 +109,8 @@ def make_script(
                 break
             k = _next_part(scene, rest, interactions[-1].part if interactions else None, centers, rng)
         part = scene.parts[k]
-        reach = sec(0.7, 1.0) if prev_retract else sec(0.4, 0.6)
-        reach = max(1, int(reach * speed)) if not hard else reach
+        # reaching from outside the view, or from the resting pose (shorter)
+        reach = max(2, int((sec(0.7, 1.0) if prev_retract else sec(0.4, 0.6)) * speed))
         close = sec(0.25, 0.4)
         if state[k] > 1e-6:
             motion = [0.0]  # it is open: close it
@@ -124,7 +124,7 @@ def make_script(
         ]
         hold = sec(0.2, 0.5)
         release = sec(0.25, 0.4)
-        retract = not (hard and rng.random() < 0.4)
+        retract = not (hard and rng.random() < 0.25)
         leave = sec(0.6, 0.9) if retract else sec(0.3, 0.5)
         total = reach + close + sum(seg_len) + hold * (len(motion) - 1) + release + leave
         if total < lo_t:
@@ -133,6 +133,9 @@ def make_script(
         if total > hi_t:  # too long for one interaction (T_max): drop the return motion
             motion, seg_len = motion[:1], seg_len[:1]
             total = reach + close + seg_len[0] + release + leave
+        if total > hi_t:  # still too long: a quicker motion
+            seg_len[0] -= total - hi_t
+            total = hi_t
         if f + total + 1 > frames:
             break
         start = f
