@@ -76,11 +76,137 @@ def bench_frontend(source=None, cfg: EstimatorConfig | None = None, tracks: int 
     }
 
 
-if __name__ == "__main__":  # python -m streamer.bench_frontend SEQ_DIR
+
+
+# -- accuracy against the generator's ground truth (issue 4 acceptance) --------------------------------
+def _iou(a, b) -> float:
+    return max(0, min(a[1], b[1]) - max(a[0], b[0]) + 1) / (max(a[1], b[1]) - min(a[0], b[0]) + 1)
+
+
+def _prf(tv: np.ndarray, gv: np.ndarray, mask: np.ndarray) -> tuple[float, float, float]:
+    """Precision, recall, F1 of predicted visibility tv against ground truth gv within mask."""
+    tp = np.sum(tv & gv & mask)
+    p = tp / max(1, np.sum(tv & mask))
+    r = tp / max(1, np.sum(gv & mask))
+    return float(p), float(r), float(2 * p * r / max(1e-12, p + r))
+
+
+def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = None) -> dict:
+    """Run the front-end (LK) on a synthetic sequence and score it against `streamer.synth.truth`:
+
+    - detection: recall / precision of the closed segments against the verified cues (IoU > 0.5);
+    - per closed segment: median 2-D error of the tracks the tracker calls visible where the ground
+      truth does too; visibility precision / recall / F1 against ground-truth visibility (the point
+      projects into the image onto its own part, label image), over all the segment's frames and over
+      each track's lifetime (first to last frame it has a position); the fraction of the tracks that
+      survive the filters (`dynamic`) lying on the interacted part.
+    """
+    from pathlib import Path
+
+    from streamer.sources.arti4d import Arti4DSequence
+    from streamer.synth.truth import load_axes, load_truth, move_pixels, read_cues
+
+    seq_dir = Path(seq_dir)
+    src = Arti4DSequence(seq_dir)
+    truth, axes = load_truth(seq_dir), load_axes(seq_dir)
+    cues = read_cues(seq_dir)
+    cfg = cfg or EstimatorConfig()
+    trk = make_tracker(cfg.tracking)
+    snaps = []
+    start = trk.start
+
+    def snapshot_then_start():  # keep the segment's 2-D tracks before the front-end resets the tracker
+        if trk.num_frames:
+            snaps.append((trk.tracks(), trk.query_frames()))
+        start()
+
+    trk.start = snapshot_then_start
+    fe = FrontEnd(cfg, make_hand_detector(hands, src.gt.has_hand_masks), trk)
+    closed = []
+    for i in range(len(src)):
+        out = fe.step(src[i])
+        if out.closed_tracks is not None:
+            closed.append((out.closed_tracks, *snaps[-1]))
+    for out in fe.finish():
+        if out.closed_tracks is not None:
+            closed.append((out.closed_tracks, *snaps[-1]))
+    pred = [(int(w.frames[0]), int(w.frames[-1])) for w, _, _ in closed]
+    gt = [(a, b) for a, b, _ in cues]
+    hit_gt = [any(_iou(p, g) > 0.5 for p in pred) for g in gt]
+    hit_pred = [any(_iou(p, g) > 0.5 for g in gt) for p in pred]
+    det = {"recall": float(np.mean(hit_gt)) if gt else float("nan"),
+           "precision": float(np.mean(hit_pred)) if pred else 0.0, "cues": gt, "segments": pred}
+    K = src[0].K
+    T_wc = src.gt.T_wc
+    segs = []
+    for world, tw, qf in closed:
+        fr = tw.frames
+        T, N = tw.visible.shape
+        if N == 0:
+            continue
+        gvis = np.zeros((T, N), bool)
+        gt_uv = np.full((T, N, 2), np.nan)
+        part = np.full(N, -1)
+        for f_q in np.unique(qf):
+            ids = np.flatnonzero(qf == f_q)
+            q = int(np.flatnonzero(fr == f_q)[0])
+            uv = tw.uv[q, ids].astype(float)
+            lab_q = truth.labels(int(f_q))
+            depth_q = src[int(f_q)].depth
+            iu, iv = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+            lab = lab_q[iv, iu].astype(int)
+            z = depth_q[iv, iu].astype(float)
+            part[ids] = lab
+            ok = (lab != 255) & (z > 0)
+            for r in range(T):
+                uv_r, z_r = move_pixels(uv[ok], z[ok], lab[ok], int(f_q), int(fr[r]), K, T_wc, axes, truth)
+                sel = ids[ok]
+                gt_uv[r, sel] = uv_r
+                H, W = lab_q.shape
+                inside = ((z_r > 0) & (uv_r[:, 0] >= 0) & (uv_r[:, 0] <= W - 1)
+                          & (uv_r[:, 1] >= 0) & (uv_r[:, 1] <= H - 1))
+                vis = np.zeros(len(sel), bool)
+                if np.any(inside):
+                    lab_r = truth.labels(int(fr[r]))
+                    ju = np.rint(uv_r[inside, 0]).astype(int)
+                    jv = np.rint(uv_r[inside, 1]).astype(int)
+                    vis[inside] = lab_r[jv, ju] == lab[ok][inside]
+                gvis[r, sel] = vis
+        scored = part != 255
+        tv = tw.visible & scored[None]
+        gv = gvis & scored[None]
+        has = np.isfinite(tw.uv[..., 0])
+        rows = np.arange(T)[:, None]
+        first = np.where(has.any(0), has.argmax(0), T)
+        last = np.where(has.any(0), T - 1 - has[::-1].argmax(0), -1)
+        life = (rows >= first[None]) & (rows <= last[None])
+
+
+        both = tv & gv
+        err = np.linalg.norm(tw.uv - gt_uv, axis=2)[both]
+        best = max(cues, key=lambda c: min(c[1], fr[-1]) - max(c[0], fr[0]))
+        k = truth.names.index(best[2]) + 1
+        dyn = world.dynamic
+        segs.append({
+            "segment": [int(fr[0]), int(fr[-1])], "object": best[2], "tracks": int(N),
+            "dynamic": int(dyn.sum()),
+            "median_err_px": float(np.median(err)) if len(err) else float("nan"),
+            "p90_err_px": float(np.percentile(err, 90)) if len(err) else float("nan"),
+            "vis_prf_segment": _prf(tv, gv, np.ones_like(tv)), "vis_prf_lifetime": _prf(tv, gv, life),
+            "dynamic_on_part": float(np.mean(part[dyn] == k)) if dyn.any() else float("nan"),
+            "tracks_on_part": float(np.mean(part[scored] == k)) if scored.any() else float("nan"),
+        })
+    return {"sequence": seq_dir.name, "hands": hands, "detection": det, "segments": segs}
+
+
+if __name__ == "__main__":  # python -m streamer.bench_frontend bench|eval SEQ_DIR [oracle|skin]
     import json
     import sys
 
     from streamer.sources.arti4d import Arti4DSequence
 
-    src = Arti4DSequence(sys.argv[1]) if len(sys.argv) > 1 else None
-    print(json.dumps(bench_frontend(src), indent=1))
+    if len(sys.argv) > 2 and sys.argv[1] == "eval":
+        print(json.dumps(eval_frontend(sys.argv[2], sys.argv[3] if len(sys.argv) > 3 else "oracle")))
+    else:
+        src = Arti4DSequence(sys.argv[2]) if len(sys.argv) > 2 else None
+        print(json.dumps(bench_frontend(src), indent=1))
