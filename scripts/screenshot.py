@@ -68,13 +68,32 @@ def serve_file_dir(directory: Path) -> tuple[http.server.ThreadingHTTPServer, in
     return httpd, httpd.server_address[1]
 
 
+def wait_until_loaded(page, width: int, height: int, timeout: float, every: float = 5.0) -> None:
+    """While the recording streams in, the viewer follows it: the time cursor at the bottom keeps moving.
+    Two identical pictures of the time bar `every` seconds apart mean it has all the data."""
+    clip = {"x": 0, "y": height - 28, "width": width, "height": 28}
+    last, deadline = None, time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        now = page.screenshot(clip=clip)
+        if now == last:
+            return
+        last = now
+        page.wait_for_timeout(every * 1000)
+    print(f"warning: the recording was still loading after {timeout:.0f} s", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("rrd", type=Path)
     ap.add_argument("--out", type=Path, default=Path("docs/images/viewer.png"))
     ap.add_argument("--frame", type=int, default=None, help="frame to show (default: the last one)")
     ap.add_argument("--size", default="1600x1000", help="viewport WxH in CSS pixels")
-    ap.add_argument("--wait", type=float, default=40.0, help="seconds to let the wasm viewer load and render")
+    ap.add_argument("--wait", type=float, default=40.0, help="seconds to let the wasm viewer start")
+    ap.add_argument("--max-wait", type=float, default=600.0,
+                    help="at most this long for the recording to finish loading")
+    ap.add_argument("--settle", type=float, default=20.0,
+                    help="seconds after moving the time cursor: JPEG frames decode in the page, and "
+                         "until they do the viewer shows the previous one faded")
     ap.add_argument("--chromium", default="/usr/bin/chromium")
     args = ap.parse_args(argv)
 
@@ -102,6 +121,7 @@ def main(argv: list[str] | None = None) -> int:
             page = browser.new_page(viewport={"width": width, "height": height})
             page.goto(url)
             page.wait_for_timeout(args.wait * 1000)
+            wait_until_loaded(page, width, height, args.max_wait)
             if args.frame is not None:
                 # The time cursor opens at the end, and the viewer URL's #when= works only for server
                 # datasets: type the frame into the time field at the right end of the collapsed time panel.
@@ -110,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
                 page.keyboard.type(str(args.frame))
                 page.keyboard.press("Enter")
                 page.mouse.move(width // 4, 12)  # off the views: no hover tooltip in the picture
-                page.wait_for_timeout(5000)
+                page.wait_for_timeout(args.settle * 1000)
             args.out.parent.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(args.out))
             browser.close()

@@ -636,8 +636,16 @@ class RerunSink:
         err, d = self._errors(joint, gt)
         self._scalar(f"{bp.PLOTS_ESTIMATE}/theta_err_deg", err)
         self._scalar(f"{bp.PLOTS_ESTIMATE}/d_m", d)
-        arrow = self._axis_arrow(gt.position, gt.axis, gt.type, GT_COLOUR, f"GT {gt.name}")
-        self.rec.log(f"{root}/gt_axis", arrow)
+        # Drawn beside the estimate: a revolute axis at the point of its line nearest the estimated
+        # origin (the file's point may be anywhere on it, e.g. on the floor); a prismatic one, whose
+        # position means nothing, from the estimated origin, so the two directions compare at a glance.
+        a = np.asarray(gt.axis, float) / np.linalg.norm(gt.axis)
+        o_hat = np.asarray(joint.origin, float)
+        if (gt.type or joint.type) == REVOLUTE:
+            at = gt.position + a * float((o_hat - gt.position) @ a)
+        else:
+            at = o_hat
+        self.rec.log(f"{root}/gt_axis", self._axis_arrow(at, a, gt.type, GT_COLOUR, f"GT {gt.name}"))
         return f", θ_err {err:.1f}°" + (f", d {d:.3f} m" if math.isfinite(d) else "")
 
     def _estimate(self, f: int, seg_id: int, est: JointEstimate) -> None:
