@@ -199,9 +199,11 @@ class FrontEnd:
         out = np.full((len(uv), 2), np.nan)
         if seg is None or not seg.recs:
             return out
-        first = seg.recs[0].index
-        ra, rb = seg.recs[frame_a - first], seg.recs[frame_b - first]
-        if ra.index != frame_a or rb.index != frame_b:  # frame indices with gaps: search
+        first, n = seg.recs[0].index, len(seg.recs)
+        ia, ib = frame_a - first, frame_b - first
+        ra = seg.recs[ia] if 0 <= ia < n else None
+        rb = seg.recs[ib] if 0 <= ib < n else None
+        if ra is None or rb is None or ra.index != frame_a or rb.index != frame_b:  # skipped frames: search
             by = {r.index: r for r in seg.recs}
             ra, rb = by.get(frame_a), by.get(frame_b)
         if ra is None or rb is None or ra.T_wc is None or rb.T_wc is None:
