@@ -57,9 +57,13 @@ def viewpoint(scene: Scene, part, rng, hard: bool) -> tuple[np.ndarray, np.ndarr
     n = part.normal
     lateral = np.cross([0.0, 0.0, 1.0], n)
     base = 0.5 * (part.handle + part.center)
-    pos = base + n * dist + lateral * rng.uniform(-0.12, 0.12)
+    side, above = rng.uniform(-0.12, 0.12), rng.uniform(0.3, 0.5)
+    if hard and rng.random() < 0.3:
+        # standing right of the handle and low: the arm (from the right shoulder) crosses the part
+        side, above = rng.uniform(0.15, 0.28), rng.uniform(0.12, 0.25)
+    pos = base + n * dist + lateral * side  # lateral: the camera's right
     # crouch for low drawers, stand for wall cabinets
-    pos[2] = np.clip(max(part.handle[2], target[2]) + rng.uniform(0.3, 0.5), 0.8, 1.65)
+    pos[2] = np.clip(max(part.handle[2], target[2]) + above, 0.8, 1.65)
     m = 0.45
     pos[0] = np.clip(pos[0], m, scene.room[0] - m)
     pos[1] = np.clip(pos[1], m, scene.room[1] - m)
