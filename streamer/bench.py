@@ -1,0 +1,79 @@
+"""Benchmarks behind `artistream bench` (SPEC §8): throughput, latency, memory, incremental vs batch.
+
+Every figure comes from one run on this machine; speed is never asserted in tests."""
+
+from __future__ import annotations
+
+import os
+import re
+import resource
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def rss_mb() -> float:
+    """Current resident set size (MB), from /proc."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def stats(samples) -> dict[str, float]:
+    a = np.asarray(samples, float)
+    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95))} if a.size else {}
+
+
+_STAMP = re.compile(r"_(\d+)$")
+
+
+def loop_sequence(src: Path, dst: Path, frames: int) -> Path:
+    """A long sequence made by replaying `src` (Arti4D layout) over and over with fresh timestamps:
+    the files are hard links, so a 3000-frame sequence costs no disk. Ground truth beyond the poses is
+    dropped (it would not loop consistently)."""
+    if dst.exists():
+        shutil.rmtree(dst)
+    for sub in ("rgb", "depth", "odom"):
+        (dst / sub).mkdir(parents=True)
+    for sub in ("rgb", "depth"):
+        shutil.copy(src / sub / "camera_info.txt", dst / sub / "camera_info.txt")
+    shutil.copy(src / "azure_tf.json", dst / "azure_tf.json")
+    rgb = sorted((src / "rgb").glob("*.jpg"))
+    depth = sorted((src / "depth").glob("*.png"))
+    odom = (src / "odom" / f"{src.name}.csv").read_text().splitlines()
+    header, rows = odom[0], odom[1:]
+    t0 = int(_STAMP.search(rgb[0].stem).group(1))
+    period = int(_STAMP.search(rgb[1].stem).group(1)) - t0
+    out_rows = [header]
+    for i in range(frames):
+        k = i % len(rgb)
+        stamp = t0 + i * period
+        os.link(rgb[k], dst / "rgb" / f"{dst.name}_{stamp}.jpg")
+        os.link(depth[k], dst / "depth" / f"{dst.name}_{stamp}.png")
+        fields = rows[k].split(",")
+        out_rows.append(",".join([str(stamp), *fields[1:]]))
+    (dst / "odom" / f"{dst.name}.csv").write_text("\n".join(out_rows) + "\n")
+    return dst
+
+
+def decode_bench(seq: Path) -> dict:
+    """Decode + associate in fast playback: frames/s and RSS along the way (memory must stay flat)."""
+    from streamer.playback import Playback
+    from streamer.sources import open_source
+
+    t0 = time.perf_counter()
+    source = open_source(seq)
+    open_s = time.perf_counter() - t0
+    rss, t0 = {}, time.perf_counter()
+    n = 0
+    for n, _ in enumerate(Playback(source), 1):
+        if n in (1, 1000, 2000, len(source)):
+            rss[n] = rss_mb()
+    wall = time.perf_counter() - t0
+    return {"frames": n, "fps": n / wall, "open_s": open_s, "rss_mb": rss,
+            "rss_growth_mb": rss[max(rss)] - rss[min(k for k in rss if k >= min(1000, max(rss)))]}

@@ -1,0 +1,80 @@
+"""`artistream run` end to end on a generated sequence: results schema, bad frames, Ctrl-C."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from streamer.cli import main
+
+ENV = {**os.environ, "RERUN_ANALYTICS": "0", "PYTHONUNBUFFERED": "1"}
+
+
+@pytest.fixture(scope="module")
+def small_seq(tmp_path_factory):
+    from streamer.synth import generate
+
+    return generate(tmp_path_factory.mktemp("synth") / "small", scene="kitchen", preset="easy", seed=3,
+                    frames=150, size=(320, 240), progress=False)
+
+
+def test_results_schema(small_seq, tmp_path):
+    out = tmp_path / "results.json"
+    assert main(["--quiet", "run", str(small_seq), "--results", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert set(r) >= {"sequence", "frames", "skipped_frames", "dropped_frames", "poses", "articulations", "timing"}
+    assert r["sequence"] == "small" and r["frames"] == 150 and r["skipped_frames"] == 0 and r["poses"] == "gt"
+    assert r["timing"]["fps"] > 0 and {"frame", "pose", "backend"} <= set(r["timing"]["per_stage_ms"])
+    assert r["articulations"], "the generated interaction was not detected"
+    for a in r["articulations"]:
+        assert set(a) >= {"id", "object_id", "segment", "type", "axis", "origin", "twist", "theta_range",
+                          "num_tracks", "axis_sigma_deg", "first_estimate_frame", "status"}
+        assert a["status"] == "ok" or a["status"].startswith("failed: ")
+        assert len(a["segment"]) == 2 and a["segment"][0] <= a["segment"][1]
+    assert not list(tmp_path.glob(".results.json.*"))  # the temp file was renamed away
+
+
+def test_corrupt_frame_is_skipped_or_fatal_with_strict(small_seq, tmp_path, capsys):
+    seq = tmp_path / "small"
+    shutil.copytree(small_seq, seq)
+    sorted((seq / "rgb").glob("*.jpg"))[40].write_bytes(b"\xff\xd8 truncated")
+    out = tmp_path / "r.json"
+    assert main(["--quiet", "run", str(seq), "--results", str(out), "--frames", "60"]) == 0
+    r = json.loads(out.read_text())
+    assert (r["frames"], r["skipped_frames"]) == (59, 1)
+    assert main(["--quiet", "run", str(seq), "--strict", "--frames", "60"]) == 2
+    assert "cannot decode image" in capsys.readouterr().err
+
+
+def test_bad_inputs_exit_2(tmp_path, small_seq, capsys):
+    assert main(["run", str(tmp_path / "nothing")]) == 2
+    assert "sequence directory not found" in capsys.readouterr().err
+    assert main(["run", str(small_seq), "--playback", "slowmo"]) == 2
+    assert "--playback" in capsys.readouterr().err
+    seq = tmp_path / "small"
+    shutil.copytree(small_seq, seq)
+    (seq / "azure_tf.json").write_text('{"base_T_depth": 1}')
+    assert main(["run", str(seq)]) == 2
+    assert "azure_tf.json: 'base_T_depth'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_ctrl_c_writes_finished_segments_and_closes_the_recording(small_seq, tmp_path):
+    out, rrd = tmp_path / "r.json", tmp_path / "rec.rrd"
+    proc = subprocess.Popen([sys.executable, "-m", "streamer.cli", "run", str(small_seq), "--playback", "realtime",
+                             "--results", str(out), "--rerun", f"save:{rrd}"], env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(8)  # ~100 frames at 15 Hz: past the first interaction
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    r = json.loads(out.read_text())
+    assert r["interrupted"] is True and 0 < r["frames"] < 150
+    rerun = shutil.which("rerun") or os.path.join(os.path.dirname(sys.executable), "rerun")
+    verify = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True, env=ENV)
+    assert verify.returncode == 0, verify.stderr
