@@ -1,0 +1,98 @@
+"""Odometry providers (KISS-ICP, Open3D RGB-D) on a generated sequence: accuracy at loose bounds (the
+acceptance figures are measured on full sequences, see the issue note), the world anchor, camera-frame
+conventions, masking, and frames without usable depth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from estimator.frame import Frame
+from estimator.geometry import se3_exp
+from streamer.config import OdometryConfig
+from streamer.poses.kiss_icp import KissIcpPoses, depth_to_points
+from streamer.poses.metrics import ate
+from streamer.poses.open3d_odom import Open3dPoses
+
+N = 36
+
+
+@pytest.fixture(scope="module")
+def seq(tmp_path_factory):
+    from streamer.sources.arti4d import Arti4DSequence
+    from streamer.synth import generate
+
+    path = generate(tmp_path_factory.mktemp("odo") / "odo", scene="kitchen", preset="easy", seed=5,
+                    frames=N, size=(320, 240), progress=False)
+    return Arti4DSequence(path)
+
+
+def run(provider, seq, exclude=None):
+    T = []
+    for i in range(len(seq)):
+        f = seq[i]
+        est = provider(f, f.hand_mask if exclude is None else exclude)
+        T.append(est.T_wc if est.T_wc is not None else np.full((4, 4), np.nan))
+    return np.array(T)
+
+
+def test_depth_to_points_known_answer():
+    K = np.array([[100.0, 0, 10.0], [0, 200.0, 5.0], [0, 0, 1]])
+    depth = np.zeros((11, 21), np.float32)
+    depth[5, 10] = 2.0  # the principal point
+    depth[7, 20] = 1.0  # (u, v) = (20, 7)
+    depth[0, 0] = np.nan
+    p = depth_to_points(depth, K)
+    np.testing.assert_allclose(sorted(map(tuple, p)), sorted([(0.0, 0.0, 2.0), (0.1, 0.01, 1.0)]), atol=1e-12)
+    exclude = np.zeros_like(depth, bool)
+    exclude[7, 20] = True
+    np.testing.assert_allclose(depth_to_points(depth, K, exclude=exclude), [[0.0, 0.0, 2.0]], atol=1e-12)
+    assert len(depth_to_points(depth, K, min_range=2.5)) == 0
+    assert len(depth_to_points(depth, K, max_range=1.5)) == 1
+
+
+@pytest.mark.parametrize("make", [KissIcpPoses, Open3dPoses], ids=["kiss-icp", "open3d"])
+def test_first_pose_anchors_the_world(make, seq):
+    f = seq[0]
+    assert np.allclose(make()(f).T_wc, f.T_wc)  # the frame's ground truth
+    assert np.allclose(make()(f.with_pose(None)).T_wc, np.eye(4))
+    T0 = se3_exp(np.r_[0.1, 0.2, 0.3, 1, 2, 3])
+    assert np.allclose(make(T_w_c0=T0)(f).T_wc, T0)
+
+
+@pytest.mark.parametrize("make", [KissIcpPoses, Open3dPoses], ids=["kiss-icp", "open3d"])
+def test_no_depth_is_unknown_with_a_reason(make, seq):
+    f = seq[0]
+    empty = Frame(0, f.timestamp, f.rgb, np.zeros_like(f.depth), f.K, f.T_wc)
+    est = make()(empty)
+    assert est.T_wc is None and "depth" in est.reason
+
+
+def test_kiss_icp_tracks_a_generated_sequence(seq):
+    T = run(KissIcpPoses(OdometryConfig()), seq)
+    a = ate(T, seq.gt.T_wc)
+    assert a.frames == N
+    # Loose: KISS-ICP is geometric only and this view is mostly planar (issue note has the figures).
+    assert a.percent < 15.0, a
+    # Anchored at the first ground-truth pose, so even unaligned the error is drift, not a frame
+    # convention mismatch (a flipped axis would put the path metres away).
+    assert ate(T, seq.gt.T_wc, align=False).rmse < 0.1
+
+
+def test_open3d_tracks_a_generated_sequence(seq):
+    T = run(Open3dPoses(OdometryConfig()), seq)
+    a = ate(T, seq.gt.T_wc)
+    assert a.frames == N
+    assert a.percent < 6.0, a
+    assert ate(T, seq.gt.T_wc, align=False).rmse < 0.05
+
+
+def test_masking_everything_but_a_sliver_degrades_gracefully(seq):
+    """Odometry must not crash or return garbage transforms when the exclusion leaves little depth."""
+    exclude = np.ones(seq[0].depth.shape, bool)
+    exclude[:, :4] = False  # a 4-pixel column: too few points for either method
+    for make in (KissIcpPoses, Open3dPoses):
+        p = make()
+        p(seq[0])
+        est = p(seq[1], exclude)
+        assert est.T_wc is None or np.isfinite(est.T_wc).all()
