@@ -176,11 +176,12 @@ class Renderer:
         behind = np.full(H * W, -3, np.int16)
         hsel = np.zeros(0, np.int64)
         hand_mesh = None
+        hres = None
         if hand:
             hand_mesh = _merge(hand, self.m_fit, self.m_scale, smooth=True)
             hres = self._cast_hand(hand_mesh, T_wc, rays)
             if hres is not None:
-                idx, th, hp, hb = hres
+                (idx, th, hp, hb), hand_rs, hand_box = hres
                 closer = th < t[idx]
                 hsel = idx[closer]
                 behind[hsel] = np.where(hit[hsel], owner[hsel], -3)
@@ -235,6 +236,8 @@ class Renderer:
             inv_r = 1.0 / np.sqrt(r2)
             fall = np.float32(pw * 1.7) / (1 + r2 / np.float32(6.25))
             ndl = np.einsum("ij,ij->i", nrm, lv) * inv_r
+            if hres is not None:  # the hand's shadow: only the lamp's light is blocked
+                fall = fall * self._hand_shadow(hand_rs, hand_box, p_w, nrm, lv * inv_r[:, None], r2, owner)
             diff += fall * np.maximum(ndl, 0)
             if len(shiny):
                 hv = lv[shiny] * inv_r[shiny, None] + view
@@ -257,6 +260,26 @@ class Renderer:
             cos_in.reshape(H, W).astype(np.float32),
             behind.reshape(H, W),
         )
+
+    def _hand_shadow(self, hand_rs, box, p_w, nrm, l_dir, r2, owner) -> np.ndarray:
+        """1 where the lamp is visible, 0.3 where the hand blocks it. Shadow rays are cast only around
+        the hand's image box (the lamp is overhead, so the shadow falls near the hand in the image)."""
+        u0, v0, u1, v1 = box
+        H, W = self.H, self.W
+        m = int(0.6 * max(u1 - u0, v1 - v0))
+        u0, v0, u1, v1 = max(u0 - m, 0), max(v0 - m, 0), min(u1 + m, W), min(v1 + m, H)
+        yy, xx = np.mgrid[v0:v1, u0:u1]
+        idx = (yy * W + xx).ravel()
+        idx = idx[owner[idx] >= STATIC]  # surfaces of the scene, not the hand itself nor the void
+        out = np.ones(H * W, np.float32)
+        if len(idx) == 0:
+            return out
+        rays = np.concatenate([p_w[idx] + nrm[idx] * np.float32(2e-3), l_dir[idx]], 1)
+        t = hand_rs.cast_rays(self.o3d.core.Tensor(np.ascontiguousarray(rays, dtype=np.float32)))[
+            "t_hit"
+        ].numpy()
+        out[idx[t * t < r2[idx]]] = 0.3
+        return out
 
     def _cast_hand(self, mesh: _Mesh, T_wc, rays):
         """Cast the hand's scene over the hand's bounding box in the image (the whole image when part
@@ -281,7 +304,8 @@ class Renderer:
         res = rs.cast_rays(self.o3d.core.Tensor(np.ascontiguousarray(rays[idx])))
         th = res["t_hit"].numpy()
         ok = np.isfinite(th)
-        return idx[ok], th[ok], res["primitive_ids"].numpy()[ok], res["primitive_uvs"].numpy()[ok]
+        hit = (idx[ok], th[ok], res["primitive_ids"].numpy()[ok], res["primitive_uvs"].numpy()[ok])
+        return hit, rs, (u0, v0, u1, v1)
 
 
 __all__ = ["Renderer", "RenderOut", "STATIC", "HAND"]
