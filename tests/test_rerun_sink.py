@@ -552,3 +552,37 @@ def test_measure_log_cost_reports_a_fraction(tmp_path):
     cost = measure_log_cost(pairs, tmp_path / "cost.rrd", VizConfig(), fps=15.0, source=source)
     assert cost.frames == 20 and cost.file_mb > 0
     assert cost.fraction == pytest.approx(max(cost.log_ms_mean, cost.cpu_ms_per_frame) / (1000 / 15))
+
+
+# -- the real pipeline through the CLI --------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_cli_run_saves_a_recording_of_a_generated_sequence(tmp_path):
+    """`artistream run SEQ --rerun save:X.rrd` on a synthetic sequence: the file verifies, the issue's
+    entities are there, and the live estimate is logged at many frames (the convergence curve)."""
+    from streamer.synth import generate
+
+    seq = generate(tmp_path / "kitchen_rr", scene="kitchen", frames=150, size=(320, 240), seed=1,
+                   progress=False)
+    rrd = tmp_path / "run.rrd"
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    cmd = [sys.executable, "-m", "streamer.cli", "-q", "run", str(seq), "--rerun", f"save:{rrd}"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, stdin=subprocess.DEVNULL)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert f"rerun {rrd}" in res.stderr  # how to open it
+    verify = subprocess.run([*RERUN, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120,
+                            env=env)
+    assert verify.returncode == 0, verify.stderr
+    rows = read_rrd(rrd)
+    for entity in (bp.CAMERA, bp.RGB, bp.DEPTH, bp.HAND, bp.TRACKS_2D, bp.TRAILS_2D, bp.CLOUD, bp.TRACKS_3D,
+                   bp.TRAJECTORY_GT, "plots/hand/raw", "plots/hand/avg", "plots/segments/open",
+                   "plots/segments/gt", "plots/estimate/sigma_deg", "plots/estimate/theta_err_deg",
+                   "world/articulations/0/axis", "world/articulations/0/gt_axis", bp.EVENTS):
+        assert entity in rows, entity
+    assert any(k.startswith("plots/timing/") for k in rows)
+    n = len(scalar_series(rows["plots/hand/raw"]))
+    assert n == 150
+    theta_err = scalar_series(rows["plots/estimate/theta_err_deg"])
+    assert len({f for f, _ in theta_err}) >= 4, theta_err  # updated per chunk while the door moves
+    assert all(0.0 <= v <= 90.0 for _, v in theta_err)
