@@ -262,23 +262,32 @@ class Renderer:
         )
 
     def _hand_shadow(self, hand_rs, box, p_w, nrm, l_dir, r2, owner) -> np.ndarray:
-        """1 where the lamp is visible, 0.3 where the hand blocks it. Shadow rays are cast only around
-        the hand's image box (the lamp is overhead, so the shadow falls near the hand in the image)."""
+        """1 where the lamp is visible, down to 0.3 where the hand blocks it. Shadow rays are cast at
+        half resolution around the hand's image box (the lamp is overhead, so the shadow falls near
+        the hand in the image) and interpolated, which also softens the shadow's edge."""
         u0, v0, u1, v1 = box
         H, W = self.H, self.W
-        m = int(0.6 * max(u1 - u0, v1 - v0))
+        m = int(0.3 * max(u1 - u0, v1 - v0))
         u0, v0, u1, v1 = max(u0 - m, 0), max(v0 - m, 0), min(u1 + m, W), min(v1 + m, H)
-        yy, xx = np.mgrid[v0:v1, u0:u1]
-        idx = (yy * W + xx).ravel()
-        idx = idx[owner[idx] >= STATIC]  # surfaces of the scene, not the hand itself nor the void
         out = np.ones(H * W, np.float32)
-        if len(idx) == 0:
+        yy, xx = np.mgrid[v0:v1:2, u0:u1:2]
+        idx = (yy * W + xx).ravel()
+        surf = owner[idx] >= STATIC  # surfaces of the scene, not the hand itself nor the void
+        if not surf.any():
             return out
-        rays = np.concatenate([p_w[idx] + nrm[idx] * np.float32(2e-3), l_dir[idx]], 1)
+        j = idx[surf]
+        rays = np.concatenate([p_w[j] + nrm[j] * np.float32(2e-3), l_dir[j]], 1)
         t = hand_rs.cast_rays(self.o3d.core.Tensor(np.ascontiguousarray(rays, dtype=np.float32)))[
             "t_hit"
         ].numpy()
-        out[idx[t * t < r2[idx]]] = 0.3
+        small = np.ones(idx.shape, np.float32)
+        small[np.flatnonzero(surf)[t * t < r2[j]]] = 0.3
+        small = small.reshape(yy.shape)
+        full = cv2.resize(small, (small.shape[1] * 2, small.shape[0] * 2), interpolation=cv2.INTER_LINEAR)
+        full = full[: v1 - v0, : u1 - u0]
+        region = out.reshape(H, W)[v0 : v0 + full.shape[0], u0 : u0 + full.shape[1]]
+        region[:] = full
+        out[owner == HAND] = 1.0
         return out
 
     def _cast_hand(self, mesh: _Mesh, T_wc, rays):
