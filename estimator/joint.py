@@ -24,6 +24,7 @@ from estimator.types import PRISMATIC, REVOLUTE, JointEstimate
 
 _MIN_POSES = 3
 MAX_LM_ITERATIONS = 15
+NOISE_PASSES = 5  # fit ↔ re-estimate the rotation / translation noise, until it settles
 
 
 def line_frame(axis: np.ndarray, point: np.ndarray) -> np.ndarray:
@@ -213,20 +214,29 @@ def fit_poses(T_wp: np.ndarray, cfg: GraphConfig | None = None) -> JointEstimate
     )
     sig_r = sig_t = cfg.pose_sigma
     fits: dict[str, ModelFit] = {}
-    for _ in range(3):
+    for _ in range(NOISE_PASSES):
         Lam = _pose_information(sig_r, sig_t, M)
         # A revolute model on a drawer walks off towards an infinite radius (its χ² only approaches
         # the prismatic one): a bounded number of LM steps is enough for the comparison.
         fits = {k: fit_model(k, frames, T, Lam, 0, anchor, noise, init=fits[k].params if fits else None,
                              max_iterations=MAX_LM_ITERATIONS)
                 for k in (REVOLUTE, PRISMATIC)}
-        best = min(fits.values(), key=lambda f: f.rho2)
-        e = residuals(best.params, T)
-        # Floors keep the information finite on noise-free input; their ratio bounds the weighting.
-        new_r, new_t = _robust_sigma(e[:, :3], 1e-7), _robust_sigma(e[:, 3:], 1e-7)
+        # Each component's noise from the model that explains it best: under a poor weighting a
+        # revolute model trades translation residual for rotation residual, and taking both scales
+        # from it would tilt the comparison towards it. Floors keep the information finite on
+        # noise-free input; the clipped ratio bounds the weighting.
+        e = [residuals(f.params, T) for f in fits.values()]
+        new_r = min(_robust_sigma(x[:, :3], 1e-7) for x in e)
+        new_t = min(_robust_sigma(x[:, 3:], 1e-7) for x in e)
         new_r = float(np.clip(new_r, new_t * 1e-2, new_t * 1e2))
         if np.isclose(new_r, sig_r, rtol=0.05) and np.isclose(new_t, sig_t, rtol=0.05):
             break
         sig_r, sig_t = new_r, new_t
-    kind = select(fits, 6 * M)
+    # σ was estimated from fitted residuals, which are smaller than the noise by the fitted degrees of
+    # freedom: rescale χ² by (n − p)/n of the larger model before the BIC comparison.
+    n = 6 * M
+    dof = max(n - num_params(REVOLUTE, M), 1) / n
+    for f in fits.values():
+        f.rho2 *= dof
+    kind = select(fits, n)
     return to_estimate(fits[kind], anchor)
