@@ -4,8 +4,9 @@ for highlights).
 
 All static pieces form one mesh and every articulated part another, so a ray's geometry id names its
 owner and its primitive id its triangle; texture coordinates are stored per triangle corner and
-interpolated with the hit's barycentric coordinates. The hand is cast in its own small scene over its
-image bounding box and merged by depth, which also tells what it hides (the part's pixels behind it).
+interpolated with the hit's barycentric coordinates. The hand (rebuilt every frame) joins the scene
+for the one full-frame cast; its pixels are cast again without it to know what it hides (the part's
+pixels behind the hand), and shadow rays towards the lamp around it darken what it shades.
 """
 
 from __future__ import annotations
@@ -147,15 +148,18 @@ class Renderer:
             for k, g in enumerate(self.groups[1:]):
                 T = self.scene.parts[k].T(float(thetas[k])) if thetas[k] != 0 else np.eye(4)
                 meshes.append((apply(T, g.V).astype(np.float32), g.F))
-            self._cache = (key, self._build(meshes))
-        return self._cache[1]
+            self._cache = (key, self._build(meshes), meshes)
+        return self._cache[1], self._cache[2]
 
     def render(self, T_wc: np.ndarray, thetas: np.ndarray, hand: list[Piece] | None) -> RenderOut:
         """Everything is computed over the full frame (indoors nearly every ray hits something), which
         avoids compacting and scattering back a dozen arrays."""
         o3d = self.o3d
         H, W = self.H, self.W
-        rs = self._scene_for(thetas)
+        rs_scene, meshes = self._scene_for(thetas)
+        hand_mesh = _merge(hand, self.m_fit, self.m_scale, smooth=True) if hand else None
+        # the hand joins the scene for one cast; what it hides is cast again, for its pixels only
+        rs = self._build([*meshes, (hand_mesh.V, hand_mesh.F)]) if hand_mesh is not None else rs_scene
         rays_t = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
             self.K_o3d, o3d.core.Tensor(np.linalg.inv(T_wc)), W, H
         )
@@ -172,26 +176,21 @@ class Renderer:
         if any_miss:  # invalid ids: point them at triangle 0 and mask the result afterwards
             gid[miss] = 0
             prim[miss] = 0
+        hsel = np.flatnonzero(gid == len(meshes)) if hand_mesh is not None else np.zeros(0, np.int64)
+        hprim = prim[hsel]
+        gid[hsel] = 0
+        prim[hsel] = 0
         owner = self.group_owner[gid]
         behind = np.full(H * W, -3, np.int16)
-        hsel = np.zeros(0, np.int64)
-        hand_mesh = None
         hres = None
-        if hand:
-            hand_mesh = _merge(hand, self.m_fit, self.m_scale, smooth=True)
-            hres = self._cast_hand(hand_mesh, T_wc, rays)
-            if hres is not None:
-                (idx, th, hp, hb), hand_rs, hand_box = hres
-                closer = th < t[idx]
-                hsel = idx[closer]
-                behind[hsel] = np.where(hit[hsel], owner[hsel], -3)
-                t[hsel] = th[closer]
-                hprim = hp[closer].astype(np.int64)
-                bary[hsel] = hb[closer]
-                hit[hsel] = True
-                miss[hsel] = False
-                gid[hsel] = 0
-                prim[hsel] = 0
+        if len(hsel):
+            under = rs_scene.cast_rays(self.o3d.core.Tensor(np.ascontiguousarray(rays[hsel])))
+            ug = under["geometry_ids"].numpy().astype(np.int64)
+            ok = np.isfinite(under["t_hit"].numpy())
+            behind[hsel] = np.where(ok, self.group_owner[np.where(ok, ug, 0)], -3)
+            v, u = np.divmod(hsel, W)
+            hand_box = (int(u.min()), int(v.min()), int(u.max()) + 1, int(v.max()) + 1)
+            hres = (self._build([(hand_mesh.V, hand_mesh.F)]), hand_box)
         tri = self.tri_offset[gid] + prim
         mat = self.all_mat[tri]
         uvc = self.all_uv[tri]
@@ -222,7 +221,7 @@ class Renderer:
         nrm *= np.where(dot > 0, -1, 1).astype(np.float32)[:, None]
         cos_in = np.abs(dot) * self.inv_dn
         diff = np.float32(self.scene.ambient) + np.float32(self.scene.fill_power) * np.maximum(
-            nrm @ self.scene.fill_dir.astype(np.float32), 0
+            np.einsum("ij,j->i", nrm, self.scene.fill_dir.astype(np.float32)), 0
         )
         ks = self.m_spec[mat]
         shiny = np.flatnonzero(ks > 0)
@@ -237,7 +236,7 @@ class Renderer:
             fall = np.float32(pw * 1.7) / (1 + r2 / np.float32(6.25))
             ndl = np.einsum("ij,ij->i", nrm, lv) * inv_r
             if hres is not None:  # the hand's shadow: only the lamp's light is blocked
-                fall = fall * self._hand_shadow(hand_rs, hand_box, p_w, nrm, lv * inv_r[:, None], r2, owner)
+                fall = fall * self._hand_shadow(hres[0], hres[1], p_w, nrm, lv, r2, owner)
             diff += fall * np.maximum(ndl, 0)
             if len(shiny):
                 hv = lv[shiny] * inv_r[shiny, None] + view
@@ -261,7 +260,7 @@ class Renderer:
             behind.reshape(H, W),
         )
 
-    def _hand_shadow(self, hand_rs, box, p_w, nrm, l_dir, r2, owner) -> np.ndarray:
+    def _hand_shadow(self, hand_rs, box, p_w, nrm, lv, r2, owner) -> np.ndarray:
         """1 where the lamp is visible, down to 0.3 where the hand blocks it. Shadow rays are cast at
         half resolution around the hand's image box (the lamp is overhead, so the shadow falls near
         the hand in the image) and interpolated, which also softens the shadow's edge."""
@@ -276,7 +275,7 @@ class Renderer:
         if not surf.any():
             return out
         j = idx[surf]
-        rays = np.concatenate([p_w[j] + nrm[j] * np.float32(2e-3), l_dir[j]], 1)
+        rays = np.concatenate([p_w[j] + nrm[j] * np.float32(2e-3), lv[j] / np.sqrt(r2[j])[:, None]], 1)
         t = hand_rs.cast_rays(self.o3d.core.Tensor(np.ascontiguousarray(rays, dtype=np.float32)))[
             "t_hit"
         ].numpy()
@@ -289,32 +288,6 @@ class Renderer:
         region[:] = full
         out[owner == HAND] = 1.0
         return out
-
-    def _cast_hand(self, mesh: _Mesh, T_wc, rays):
-        """Cast the hand's scene over the hand's bounding box in the image (the whole image when part
-        of the arm is behind the camera)."""
-        Tcw = np.linalg.inv(T_wc)
-        v_c = mesh.V @ Tcw[:3, :3].T.astype(np.float32) + Tcw[:3, 3].astype(np.float32)
-        if np.all(v_c[:, 2] < 0.01):
-            return None
-        H, W = self.H, self.W
-        if np.any(v_c[:, 2] < 0.01):
-            u0, v0, u1, v1 = 0, 0, W, H
-        else:
-            uv = v_c[:, :2] / v_c[:, 2:3] * [self.K[0, 0], self.K[1, 1]] + [self.K[0, 2], self.K[1, 2]]
-            u0, v0 = np.floor(uv.min(0)).astype(int) - 1
-            u1, v1 = np.ceil(uv.max(0)).astype(int) + 2
-            u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, W), min(v1, H)
-            if u0 >= u1 or v0 >= v1:
-                return None
-        yy, xx = np.mgrid[v0:v1, u0:u1]
-        idx = (yy * W + xx).ravel()
-        rs = self._build([(mesh.V, mesh.F)])
-        res = rs.cast_rays(self.o3d.core.Tensor(np.ascontiguousarray(rays[idx])))
-        th = res["t_hit"].numpy()
-        ok = np.isfinite(th)
-        hit = (idx[ok], th[ok], res["primitive_ids"].numpy()[ok], res["primitive_uvs"].numpy()[ok])
-        return hit, rs, (u0, v0, u1, v1)
 
 
 __all__ = ["Renderer", "RenderOut", "STATIC", "HAND"]
