@@ -282,3 +282,11 @@ def test_textures_give_shi_tomasi_corners_and_flat_ones_do_not():
     for name, img in textured.items():
         assert _strong_corners(img) >= 15, name
     assert _strong_corners(tx.flat(rng, (200, 200, 200))) <= 2
+
+
+def test_benchmark_runs(capsys):
+    from streamer.synth.bench import main
+
+    main(["--frames", "6", "--size", "64x48"])
+    out = capsys.readouterr().out
+    assert "frames/s" in out and "ray casts" in out

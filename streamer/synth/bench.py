@@ -23,7 +23,7 @@ def bare_raycast_ms(size: tuple[int, int], repeats: int = 20) -> float:
 
     scene = build_scene("kitchen", 0)
     r = Renderer(scene, intrinsics(*size), size)
-    rs = r._scene_for(np.zeros(len(scene.parts)))
+    rs, _ = r._scene_for(np.zeros(len(scene.parts)))
     T = np.eye(4)
     T[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]  # looking along +y (into the room), level
     T[:3, 3] = [scene.room[0] / 2, 0.5, 1.4]
