@@ -290,3 +290,13 @@ def test_benchmark_runs(capsys):
     main(["--frames", "6", "--size", "64x48"])
     out = capsys.readouterr().out
     assert "frames/s" in out and "ray casts" in out
+
+
+def test_long_sequences_keep_interacting():
+    """A 3000-frame sequence (memory benchmark) keeps the pace of a 600-frame one."""
+    scene = build_scene("storage", 2)
+    script = make_script(scene, "easy", 3000, 15, np.random.default_rng(2))
+    acts = script.interactions
+    assert len(acts) >= 20 and acts[-1].end > 2500
+    assert all(30 <= a.end - a.start + 1 <= 90 for a in acts)
+    assert all(b.start > a.end for a, b in zip(acts, acts[1:], strict=False))

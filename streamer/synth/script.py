@@ -85,8 +85,17 @@ def _next_part(scene: Scene, rest: list[int], prev: int | None, centers: np.ndar
 
 
 def make_script(
-    scene: Scene, preset: str, frames: int, fps: float, rng: np.random.Generator, max_interactions: int = 8
+    scene: Scene,
+    preset: str,
+    frames: int,
+    fps: float,
+    rng: np.random.Generator,
+    max_interactions: int | None = None,
 ) -> Script:
+    """3-8 interactions in a 600-frame sequence; a long one (benchmarks) keeps going at the same pace,
+    returning to objects once every one has been operated."""
+    if max_interactions is None:
+        max_interactions = 8 if frames <= 900 * fps / 15 else int(frames / (75 * fps / 15))
     hard = preset == "hard"
     P = len(scene.parts)
     sec = lambda lo, hi: max(1, int(round(rng.uniform(lo, hi) * fps)))  # noqa: E731
@@ -105,6 +114,8 @@ def make_script(
             k = interactions[-1].part
         else:
             rest = [q for q in range(P) if q not in used]
+            if not rest:  # every object has been operated: come back to one (not the last)
+                rest = [q for q in range(P) if not interactions or q != interactions[-1].part]
             if not rest:
                 break
             k = _next_part(scene, rest, interactions[-1].part if interactions else None, centers, rng)
