@@ -395,6 +395,9 @@ class SegmentEstimator:
         self._track_ids = np.asarray(tracks.track_ids)
         new_rows = list(range(self._rows_done, T))
         if rig.anchor_row < 0:
+            # Nothing is in a graph yet: the front-end may only now call tracks dynamic that were
+            # tracked from the segment start, so look for the anchor from row 0, not from the new rows.
+            new_rows = list(range(T))
             masks = _visible_masks(tracks, new_rows)
             cand = [r for r, m in zip(new_rows, masks, strict=True) if m.sum() >= MIN_ANCHOR_TRACKS]
             if not cand:
