@@ -20,8 +20,8 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.y
 @dataclass
 class VizConfig:
     image_every: int = _f(1, min=1, help="log the RGB image every N frames")
-    depth_every: int = _f(5, min=1, help="log the depth image every N frames (0: never)")
-    points_every: int = _f(5, min=1, help="log the coloured point cloud every N frames")
+    depth_every: int = _f(5, min=0, help="log the depth image every N frames (0: never)")
+    points_every: int = _f(5, min=0, help="log the coloured point cloud every N frames (0: never)")
     points_stride: int = _f(8, min=1, help="pixel stride of the logged point cloud")
     jpeg_quality: int = _f(75, min=1, max=100, help="RGB compression")
     trail: int = _f(10, min=0, help="frames of 2-D/3-D track trails")

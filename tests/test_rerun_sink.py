@@ -586,3 +586,15 @@ def test_cli_run_saves_a_recording_of_a_generated_sequence(tmp_path):
     theta_err = scalar_series(rows["plots/estimate/theta_err_deg"])
     assert len({f for f, _ in theta_err}) >= 4, theta_err  # updated per chunk while the door moves
     assert all(0.0 <= v <= 90.0 for _, v in theta_err)
+
+
+def test_depth_and_cloud_can_be_switched_off(tmp_path):
+    from streamer.config import load_config
+
+    cfg = load_config(overrides=["viz.depth_every=0", "viz.points_every=0", "viz.trail=0"]).viz
+    source, pairs = fake_sequence(n=24, size=(64, 48))
+    path = tmp_path / "off.rrd"
+    run_sink(f"save:{path}", source, pairs, cfg)
+    rows = read_rrd(path)
+    assert bp.RGB in rows
+    assert bp.DEPTH not in rows and bp.CLOUD not in rows and bp.TRAILS_2D not in rows
