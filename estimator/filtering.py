@@ -10,7 +10,8 @@ Applied in that order, each on the survivors of the previous one:
      the image too.
    - "metric": in the world frame, where static points do not move whatever the camera does: the
      track's extent, the 90th percentile of ‖p_t − median_t p_t‖, must reach `static_min_motion`
-     metres. An absolute test, so a segment whose tracks all lie on the moving part keeps them all.
+     metres and three times its frame-to-frame jitter (far, noisy depth). An absolute test, so a
+     segment whose tracks all lie on the moving part keeps them all.
 3. outliers: DBSCAN (eps = `dbscan_eps` m, `dbscan_min_samples`) on the tracks' median world positions;
    tracks labelled noise are dropped and, of the clusters, the largest is kept (the part in the hand).
 """
@@ -87,6 +88,17 @@ def world_motion(p_w: np.ndarray, visible: np.ndarray) -> np.ndarray:
     return np.where(vis.any(axis=0), out, 0.0)
 
 
+def world_jitter(p_w: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """Per-track frame-to-frame noise: median ‖p_t − p_{t−1}‖ over consecutive visible frames (N,)."""
+    vis = np.asarray(visible, dtype=bool)
+    both = vis[1:] & vis[:-1]
+    step = np.linalg.norm(np.diff(np.where(vis[..., None], p_w, np.nan), axis=0), axis=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        out = np.nanmedian(np.where(both, step, np.nan), axis=0)
+    return np.nan_to_num(out, nan=0.0)
+
+
 def median_positions(p_w: np.ndarray, visible: np.ndarray) -> np.ndarray:
     P = np.where(np.asarray(visible, dtype=bool)[..., None], p_w, np.nan)
     with warnings.catch_warnings():
@@ -125,7 +137,10 @@ def filter_tracks(
         # Strictly above the percentile, except that a single track (or all-equal variances) survives.
         mov = var > thr if np.ptp(var) > 0 else np.ones(len(idx), dtype=bool)
     elif cfg.static_method == "metric":
-        mov = world_motion(p_w[:, idx], visible[:, idx]) >= cfg.static_min_motion
+        ext = world_motion(p_w[:, idx], visible[:, idx])
+        # Far points are noisy (depth noise grows with z²): their extent must also stand out of their
+        # own frame-to-frame jitter, which a smooth articulation does by far and sensor noise does not.
+        mov = (ext >= cfg.static_min_motion) & (ext >= 3.0 * world_jitter(p_w[:, idx], visible[:, idx]))
     else:
         raise ValueError(f"filter.static_method: unknown {cfg.static_method!r} (variance2d | metric)")
     moving[idx[mov]] = True

@@ -7,7 +7,8 @@
    whose depth lies within `dist_thresh` of the hand's depth (the object the hand touches is at the
    hand's depth; the far background is not), inside the neighbourhood of the hand, cut at depth
    discontinuities, split into connected regions; a region is an object mask when a prompt point falls
-   on it. MobileSAM plugs in behind the same protocol (`mask_source: mobilesam`, a later issue).
+   on it and it touches the hand's neighbourhood (within `touch` px of the hand's tip). MobileSAM
+   plugs in behind the same protocol (`mask_source: mobilesam`, a later issue).
 3. Shi–Tomasi (GFTT) corners inside each mask, hand (dilated by `hands.dilate_kernel`) excluded, at most
    `max_feat_points` per mask. Corners within `min_distance` of a point already tracked are dropped: the
    online tracker keeps old queries alive, so re-querying the same texture would only duplicate tracks.
@@ -65,6 +66,11 @@ def hand_tip(hand_mask: np.ndarray, depth: np.ndarray, d_min: float = 0.25, d_ma
     percentile of its valid depths, the fingers being a small part of hand + arm). Without enough
     valid depth the whole mask is returned, depth None.
     """
+    # One hand at a time: the largest connected region (a second hand, or a false detection far away,
+    # would otherwise pull the "far end" onto itself).
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(hand_mask.astype(np.uint8), connectivity=8)
+    if n > 2:
+        hand_mask = lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     d = np.nan_to_num(depth)
     # Depth statistics away from the mask's outline, where depth mixes hand and background.
     core = cv2.erode(hand_mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
@@ -73,10 +79,15 @@ def hand_tip(hand_mask: np.ndarray, depth: np.ndarray, d_min: float = 0.25, d_ma
     if len(z) < min_px:
         return hand_mask, None
     z_far = float(np.percentile(z, 98))
-    tip = hand_mask & (d >= z_far - reach) & (d <= d_max)
-    if tip.sum() < min_px:
+    # Select on the core too: a detected mask a pixel too wide has a rim of background depth all along
+    # the arm, which would otherwise join the tip wherever the background is as far as the hand.
+    if core.sum() < min_px:
+        core = hand_mask
+    tip_core = core & (d >= z_far - reach) & (d <= d_max)
+    if tip_core.sum() < min_px:
         return hand_mask, None
-    return tip, float(np.median(d[tip]))
+    tip = cv2.dilate(tip_core.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) & hand_mask
+    return tip, float(np.median(d[tip_core]))
 
 
 class MaskSource(Protocol):
@@ -98,6 +109,7 @@ class DepthMasks:
     edge_abs: float = 0.01  # m
     min_area: int = 100  # px
     snap: int = 3  # a prompt within this many px of a region selects it
+    touch: int = 12  # px: a selected region must come this close to the hand
 
     def __call__(self, frame: Frame, hand_mask: np.ndarray, prompts: np.ndarray) -> list[np.ndarray]:
         H, W = hand_mask.shape
@@ -136,8 +148,12 @@ class DepthMasks:
                 k = lab[vl, ul] or lab_d[vl, ul]
                 if k > 0:
                     hit.add(int(k))
+        # ... and touching the hand's neighbourhood: a region that a prompt hits but the hand does not
+        # reach (the floor beside the forearm, a wall behind) is not what the hand is operating.
+        near = cv2.dilate(hand.astype(np.uint8), np.ones((2 * self.touch + 1,) * 2, np.uint8)).astype(bool)
+        touching = set(np.unique(lab[near & (lab > 0)]).tolist())
         masks = []
-        for k in sorted(hit):
+        for k in sorted(hit & touching):
             if stats[k, cv2.CC_STAT_AREA] < self.min_area:
                 continue
             m = np.zeros((H, W), dtype=bool)
