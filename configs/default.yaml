@@ -50,8 +50,10 @@ viz:
   trail: 10
 odometry:
   voxel_size: 0.02
-  max_range: 4.0
+  max_range: 3.0
   min_range: 0.25
   initial_threshold: 0.05
   min_motion_th: 0.002
   pixel_stride: 4
+  max_points_per_voxel: 5
+  max_iterations: 30

@@ -30,11 +30,13 @@ class VizConfig:
 @dataclass
 class OdometryConfig:
     voxel_size: float = _f(0.02, min=0.0, help="m: KISS-ICP map voxel")
-    max_range: float = _f(4.0, min=0.0, help="m: KISS-ICP max range")
+    max_range: float = _f(3.0, min=0.0, help="m: odometry max range (depth noise grows with z²)")
     min_range: float = _f(0.25, min=0.0, help="m: KISS-ICP min range")
     initial_threshold: float = _f(0.05, min=0.0, help="m: KISS-ICP adaptive threshold start")
     min_motion_th: float = _f(0.002, min=0.0, help="m: KISS-ICP minimum motion")
     pixel_stride: int = _f(4, min=1, help="depth subsampling for odometry")
+    max_points_per_voxel: int = _f(5, min=1, help="KISS-ICP map points per voxel (dense RGB-D: few)")
+    max_iterations: int = _f(30, min=1, help="KISS-ICP ICP iterations per frame")
 
 
 @dataclass

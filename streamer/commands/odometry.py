@@ -3,13 +3,18 @@ odometry provider, written in TUM format (`t x y z qx qy qz qw`, one line per fr
 ATE (after SE(3) Umeyama alignment; also as % of the ground-truth path length) and RPE printed when the
 sequence has ground-truth poses.
 
-The hand is masked out of the odometry with the sequence's ground-truth hand masks when it has them
-(`hand_masks/`); the moving part is not known here (the estimator supplies it during `run`), so the
-providers' robust alignment has to cope with it.
+What odometry must not trust (`--exclude`): `hand` (default) masks the hand with the sequence's
+ground-truth hand masks when it has them (`hand_masks/`); the moving part is not known here — during
+`run` the estimator supplies it — so a large part swinging through the view drags the estimate.
+`oracle` also masks the object being operated during its interaction, from the synthetic sequences'
+`labels/` and `matched_cues.csv` (an upper bound for what `run` achieves with its own masks);
+`none` masks nothing.
 """
 
 from __future__ import annotations
 
+import csv
+import json
 import logging
 import time
 from pathlib import Path
@@ -28,12 +33,56 @@ def add_arguments(p) -> None:
     p.add_argument("--out", metavar="PATH", required=True, help="trajectory file to write (TUM format)")
     p.add_argument("--start", type=int, default=0, help="first frame")
     p.add_argument("--frames", type=int, default=None, help="process at most N frames")
+    p.add_argument("--exclude", choices=("hand", "oracle", "none"), default="hand",
+                   help="pixels odometry ignores: ground-truth hand masks (default); plus the operated "
+                   "object from synthetic labels (oracle); nothing")
     add_config_arguments(p)
 
 
-def estimate_trajectory(source, provider, start: int = 0, stop: int | None = None, quiet: bool = True):
+class OracleExclusion:
+    """Hand and operated object from a synthetic sequence's `labels/` (0 static, 255 hand, k the k-th
+    object of `<SEQUENCE>.json`) and `matched_cues.csv` (the OBJECT column names who moves when)."""
+
+    def __init__(self, seq_dir: Path, timestamps: np.ndarray):
+        from streamer.errors import InputError
+        from streamer.sources.images import stamp_of
+
+        files = [(stamp_of(p), p) for p in sorted((seq_dir / "labels").glob("*.png"))]
+        files = sorted((t * 1e-9, p) for t, p in files if t is not None)
+        if not files:
+            raise InputError(f"{seq_dir / 'labels'}: --exclude oracle needs the synthetic label images")
+        t_lab = np.array([t for t, _ in files])
+        j = np.clip(np.searchsorted(t_lab, timestamps), 0, len(t_lab) - 1)
+        j = np.where((j > 0) & (np.abs(t_lab[j - 1] - timestamps) < np.abs(t_lab[j] - timestamps)), j - 1, j)
+        # Seconds as float64 near 1.7e9 resolve ~0.2 µs: a match within 1 ms is the same stamp.
+        self.paths = [files[k][1] if abs(t_lab[k] - t) < 1e-3 else None
+                      for k, t in zip(j, timestamps, strict=True)]
+        names = list(json.loads((seq_dir / f"{seq_dir.name}.json").read_text()))
+        self.active: dict[int, int] = {}
+        with open(seq_dir / "matched_cues.csv", newline="") as f:
+            for row in csv.DictReader(f):
+                if row.get("OBJECT") in names:
+                    for i in range(int(row["CUE_START"]), int(row["CUE_END"]) + 1):
+                        self.active[i] = names.index(row["OBJECT"]) + 1
+
+    def __call__(self, frame) -> np.ndarray | None:
+        import cv2
+
+        path = self.paths[frame.index] if frame.index < len(self.paths) else None
+        if path is None:
+            return frame.hand_mask
+        lab = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        mask = lab == 255
+        if frame.index in self.active:
+            mask |= lab == self.active[frame.index]
+        return mask
+
+
+def estimate_trajectory(source, provider, start: int = 0, stop: int | None = None, quiet: bool = True,
+                        exclude=None):
     """Run `provider` over source[start:stop]. Returns (indices, T_wc (N,4,4) NaN where unknown,
-    per-frame milliseconds). A frame that cannot be decoded is skipped with a warning."""
+    per-frame wall and CPU milliseconds (N, 2)). A frame that cannot be decoded is skipped with a warning.
+    exclude: frame → mask (default: the frame's hand mask)."""
     from streamer.errors import FrameError
 
     stop = len(source) if stop is None else min(stop, len(source))
@@ -45,16 +94,17 @@ def estimate_trajectory(source, provider, start: int = 0, stop: int | None = Non
         except FrameError as e:
             log.warning("%s (frame %d skipped)", e, i)
             continue
-        t0 = time.perf_counter()
-        est = provider(frame, exclude=frame.hand_mask)
-        ms.append((time.perf_counter() - t0) * 1e3)
+        mask = frame.hand_mask if exclude is None else exclude(frame)
+        t0, c0 = time.perf_counter(), time.process_time()
+        est = provider(frame, exclude=mask)
+        ms.append(((time.perf_counter() - t0) * 1e3, (time.process_time() - c0) * 1e3))
         indices.append(i)
         if est.T_wc is None:
             unknown += 1
             if unknown <= 3:
                 log.warning("frame %d: no pose (%s)", i, est.reason)
         T.append(est.T_wc if est.T_wc is not None else np.full((4, 4), np.nan))
-    return np.array(indices, dtype=int), np.array(T).reshape(-1, 4, 4), np.array(ms)
+    return np.array(indices, dtype=int), np.array(T).reshape(-1, 4, 4), np.array(ms).reshape(-1, 2)
 
 
 def main(args) -> int:
@@ -71,13 +121,20 @@ def main(args) -> int:
         raise InputError(f"--start {args.start}: the sequence has {len(source)} frames")
     stop = None if args.frames is None else args.start + args.frames
     provider = make_pose_provider(args.method, source, cfg)
-    idx, T_wc, ms = estimate_trajectory(source, provider, args.start, stop, quiet=args.quiet)
+    exclude = None
+    if args.exclude == "oracle":
+        exclude = OracleExclusion(Path(args.seq), np.asarray(source.timestamps))
+    elif args.exclude == "none":
+        def exclude(frame):
+            return np.zeros(frame.depth.shape, bool)
+    idx, T_wc, ms = estimate_trajectory(source, provider, args.start, stop, quiet=args.quiet, exclude=exclude)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_tum(out, np.asarray(source.timestamps)[idx], T_wc)
     known = np.isfinite(T_wc.reshape(len(T_wc), -1)).all(axis=1)
     print(f"{args.method}: {known.sum()} of {len(idx)} frames with a pose, written to {out}; "
-          f"{np.median(ms):.1f} ms/frame median, {np.percentile(ms, 95):.1f} ms p95")
+          f"{np.median(ms[:, 0]):.1f} ms/frame median ({np.median(ms[:, 1]):.1f} ms CPU), "
+          f"{np.percentile(ms[:, 0], 95):.1f} ms p95")
     T_gt = getattr(source.gt, "T_wc", None)
     if T_gt is None:
         print("no ground-truth poses: no ATE")

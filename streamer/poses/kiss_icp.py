@@ -8,7 +8,11 @@ few centimetres per frame and sees 0.3–4 m, so (`OdometryConfig`):
 - initial_threshold ~5 cm and min_motion_th ~2 mm: the correspondence gate starts near the per-frame
   motion, and the adaptive threshold learns from frames that actually moved, not from a stationary
   start whose near-zero deviations would never enter its statistics under the LiDAR 0.1 m minimum;
-- min/max range as the depth camera's valid range: far depth is noisy (error grows with z²);
+- min/max range as the depth camera's useful range: far depth is noisy (error grows with z²), and
+  3 m beat 4 m on the synthetic sequences;
+- max_points_per_voxel ~5 (LiDAR default 20) and max_iterations ~30 (default 500): a dense depth
+  image fills every voxel, and each ICP iteration searches 27 voxels per point, so the LiDAR values
+  cost 5–10× more per frame for no consistent accuracy gain here;
 - deskew off: a global-shutter depth image has no intra-scan motion;
 - pixel_stride: a regular depth subsample; KISS-ICP voxelises again, so the stride only bounds cost.
 
@@ -86,6 +90,8 @@ class KissIcpPoses:
         kc.mapping.voxel_size = self.cfg.voxel_size
         kc.adaptive_threshold.initial_threshold = self.cfg.initial_threshold
         kc.adaptive_threshold.min_motion_th = self.cfg.min_motion_th
+        kc.mapping.max_points_per_voxel = self.cfg.max_points_per_voxel
+        kc.registration.max_num_iterations = self.cfg.max_iterations
         self._kiss = KissICP(kc)
         self.T_w_c0 = None if T_w_c0 is None else np.asarray(T_w_c0, dtype=float)
         self.min_points = min_points

@@ -25,6 +25,8 @@ first frame's pose (its ground-truth pose when it has one, else identity).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
@@ -44,6 +46,17 @@ def _open3d():
             "library libusb-1.0: apt-get install libusb-1.0-0)"
         ) from e
     return o3d
+
+
+@dataclass
+class _View:
+    """One frame as the odometry sees it: Open3D's RGB-D image, its valid-depth count, and the numpy
+    intensity and depth (at the reduced resolution) it was built from."""
+
+    rgbd: object
+    n: int
+    gray: np.ndarray
+    depth: np.ndarray
 
 
 def _motion(T: np.ndarray) -> tuple[float, float]:
@@ -78,6 +91,8 @@ class Open3dPoses:
         jump_rotation_deg: float = 3.0,
         min_fitness: float = 0.2,
         two_starts: bool = True,
+        moving_threshold: float = 0.0,
+        moving_min_fraction: float = 0.02,
     ):
         self.o3d = _open3d()
         self.cfg = cfg or OdometryConfig()
@@ -97,6 +112,10 @@ class Open3dPoses:
         self.jump_translation, self.jump_rotation = jump_translation, np.radians(jump_rotation_deg)
         self.min_fitness = min_fitness
         self.two_starts = two_starts
+        self.moving_threshold = moving_threshold
+        self.moving_min_fraction = moving_min_fraction
+        self.moving_pixels = 0
+        self._Ks = None
         self._intrinsic = None
         self._kf = None  # (rgbd, T_w_k)
         self._prev = None  # (rgbd, T_w_c) of the last tracked frame
@@ -105,8 +124,8 @@ class Open3dPoses:
         self.keyframes = 0
         self.recoveries = 0
 
-    def _rgbd(self, frame: Frame, exclude: np.ndarray | None):
-        o3d, s = self.o3d, self.downscale
+    def _rgbd(self, frame: Frame, exclude: np.ndarray | None) -> _View:
+        s = self.downscale
         depth = np.asarray(frame.depth, dtype=np.float32).copy()
         depth[~np.isfinite(depth)] = 0.0
         if exclude is not None:
@@ -117,28 +136,58 @@ class Open3dPoses:
             h, w = depth.shape[0] // s, depth.shape[1] // s
             rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
             # Nearest keeps depth edges sharp (no mixed foreground/background depths).
-            depth = depth[s // 2 :: s, s // 2 :: s][:h, :w]
+            depth = np.ascontiguousarray(depth[s // 2 :: s, s // 2 :: s][:h, :w])
         if self._intrinsic is None:
             K = np.asarray(frame.K, dtype=float)
             h, w = depth.shape
             # Pixel centres of a block-averaged image: u' = (u + 0.5)/s − 0.5.
-            self._intrinsic = o3d.camera.PinholeCameraIntrinsic(
-                w, h, K[0, 0] / s, K[1, 1] / s, (K[0, 2] + 0.5) / s - 0.5, (K[1, 2] + 0.5) / s - 0.5)
+            self._Ks = np.array([[K[0, 0] / s, 0.0, (K[0, 2] + 0.5) / s - 0.5],
+                                 [0.0, K[1, 1] / s, (K[1, 2] + 0.5) / s - 0.5], [0.0, 0.0, 1.0]])
+            self._intrinsic = self.o3d.camera.PinholeCameraIntrinsic(
+                w, h, self._Ks[0, 0], self._Ks[1, 1], self._Ks[0, 2], self._Ks[1, 2])
         gray = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY).astype(np.float32)
+        return self._view(gray, depth)
+
+    def _view(self, gray: np.ndarray, depth: np.ndarray) -> _View:
+        o3d = self.o3d
+        valid = depth > 0
         # Auto-exposure rescales the whole image as the hand or a dark part enters the view, which the
         # photometric term would read as motion: normalise the gain by the mean over the pixels used.
-        valid = depth > 0
-        gray *= 0.5 / max(float(gray[valid].mean()) if valid.any() else float(gray.mean()), 1.0)
+        gain = 0.5 / max(float(gray[valid].mean()) if valid.any() else float(gray.mean()), 1.0)
         rgbd = o3d.geometry.RGBDImage()
-        rgbd.color = o3d.geometry.Image(gray)
-        rgbd.depth = o3d.geometry.Image(np.ascontiguousarray(depth))
-        return rgbd, int((depth > 0).sum())
+        rgbd.color = o3d.geometry.Image(np.ascontiguousarray(gray * gain))
+        rgbd.depth = o3d.geometry.Image(depth)
+        return _View(rgbd, int(valid.sum()), gray, depth)
 
-    def _align(self, source, target, T_init: np.ndarray) -> tuple[np.ndarray, float]:
+    def _moving(self, cur: _View, kf: _View, T_k_c: np.ndarray) -> np.ndarray:
+        """Pixels of `cur` whose depth, moved into the keyframe by T_k_c, lands well in front of or
+        behind the keyframe's surface: things that moved (a door swinging, an arm) rather than the
+        camera. Both images are of the same static scene elsewhere, so a correct T_k_c leaves only
+        noise there."""
+        v, u = np.nonzero(cur.depth > 0)
+        z = cur.depth[v, u].astype(np.float64)
+        Ks = self._Ks
+        p_c = np.stack([(u - Ks[0, 2]) / Ks[0, 0] * z, (v - Ks[1, 2]) / Ks[1, 1] * z, z], 1)
+        p_k = p_c @ T_k_c[:3, :3].T + T_k_c[:3, 3]
+        front = p_k[:, 2] > 1e-3
+        uk = np.round(Ks[0, 0] * p_k[:, 0] / np.where(front, p_k[:, 2], 1.0) + Ks[0, 2]).astype(int)
+        vk = np.round(Ks[1, 1] * p_k[:, 1] / np.where(front, p_k[:, 2], 1.0) + Ks[1, 2]).astype(int)
+        h, w = kf.depth.shape
+        inside = front & (uk >= 0) & (uk < w) & (vk >= 0) & (vk < h)
+        z_k = np.zeros_like(z)
+        z_k[inside] = kf.depth[vk[inside], uk[inside]]
+        # Tolerance: the sensor's axial noise grows with z² (σ ≈ 1.2 mm + 1.9 mm·(z − 0.4)²), plus a floor.
+        tol = self.moving_threshold + 3.0 * (0.0012 + 0.0019 * (p_k[:, 2] - 0.4) ** 2)
+        moved = inside & (z_k > 0) & (np.abs(p_k[:, 2] - z_k) > tol)
+        mask = np.zeros(cur.depth.shape, bool)
+        mask[v[moved], u[moved]] = True
+        return mask
+
+    def _align(self, source: _View, target: _View, T_init: np.ndarray) -> tuple[np.ndarray, float]:
         """T_target_source and its fitness: the fraction of the target's valid pixels with a
         correspondence (0 when the alignment failed)."""
         ok, T, info = self.o3d.pipelines.odometry.compute_rgbd_odometry(
-            source[0], target[0], self._intrinsic, np.asarray(T_init, dtype=float),
+            source.rgbd, target.rgbd, self._intrinsic, np.asarray(T_init, dtype=float),
             self._jacobian, self._option,
         )
         T = np.asarray(T)
@@ -146,7 +195,7 @@ class Open3dPoses:
             return np.asarray(T_init, dtype=float), 0.0
         # The information matrix is Σ GᵀG over the correspondences, with a 1 in the z-translation
         # entry of one row per correspondence: entry (5, 5) counts them.
-        return T, float(np.asarray(info)[5, 5]) / max(target[1], 1)
+        return T, float(np.asarray(info)[5, 5]) / max(target.n, 1)
 
     def _plausible(self, step: np.ndarray) -> bool:
         """Is `step` (T_prev_c) within the jump bounds of the constant-velocity prediction?"""
@@ -157,7 +206,7 @@ class Open3dPoses:
         if exclude is None and frame.hand_mask is not None:
             exclude = frame.hand_mask
         cur = self._rgbd(frame, exclude)
-        n_valid = cur[1]
+        n_valid = cur.n
         if n_valid < 500:
             return PoseEstimate(None, f"open3d: only {n_valid} valid depth pixels")
         if self._kf is None:
@@ -167,31 +216,44 @@ class Open3dPoses:
             self._prev = (cur, self.T_w_c0.copy())
             self.keyframes = 1
             return PoseEstimate(self.T_w_c0.copy())
-        kf_rgbd, T_w_k = self._kf
+        kf_view, T_w_k = self._kf
         # Two starts, the constant-velocity prediction and "no motion since the previous frame": the
         # hybrid cost has shallow local minima near the truth on planar, repetitively textured views,
         # and handheld motion is too jerky for either start to be always the nearer. The higher
         # fitness (more inlier correspondences) picks the basin.
-        T_k_c, fitness = self._align(cur, kf_rgbd, self._T_k_prev @ self._velocity)
+        T_k_c, fitness = self._align(cur, kf_view, self._T_k_prev @ self._velocity)
         if self.two_starts:
-            T_k_c2, fitness2 = self._align(cur, kf_rgbd, self._T_k_prev)
+            T_k_c2, fitness2 = self._align(cur, kf_view, self._T_k_prev)
             if fitness2 > fitness:
                 T_k_c, fitness = T_k_c2, fitness2
         if fitness < self.min_fitness or not self._plausible(se3_inv(self._T_k_prev) @ T_k_c):
             # Wrong basin or lost overlap with the keyframe: re-solve against the previous frame,
             # from the prediction and from rest, and keep the better-fitting answer.
-            prev_rgbd, T_w_p = self._prev
+            prev_view, T_w_p = self._prev
             best = None
             for init in (self._velocity, np.eye(4)):
-                T_p_c, fit = self._align(cur, prev_rgbd, init)
+                T_p_c, fit = self._align(cur, prev_view, init)
                 if fit >= self.min_fitness and (best is None or fit > best[1]):
                     best = (T_p_c, fit)
             if best is None:
                 return PoseEstimate(None, "open3d: RGB-D odometry found no consistent alignment")
             self.recoveries += 1
-            self._kf = (prev_rgbd, T_w_p)
+            self._kf = (prev_view, T_w_p)
             self.keyframes += 1
             T_w_k, (T_k_c, fitness) = T_w_p, best
+        if self.moving_threshold > 0:
+            # Things that move besides the camera (a door the hand swings, if `exclude` missed it) drag
+            # the alignment; drop the pixels that disagree with the keyframe's geometry and re-solve.
+            moving = self._moving(cur, self._kf[0], T_k_c)
+            if moving.sum() > self.moving_min_fraction * cur.n:
+                depth = cur.depth.copy()
+                depth[moving] = 0.0
+                still = self._view(cur.gray, depth)
+                if still.n >= 500:
+                    T2, fit2 = self._align(still, self._kf[0], T_k_c)
+                    if fit2 >= self.min_fitness:
+                        T_k_c, fitness = T2, fit2
+                        self.moving_pixels = int(moving.sum())
         T_w_c = T_w_k @ T_k_c
         self._velocity = se3_inv(self._prev[1]) @ T_w_c
         self._prev = (cur, T_w_c)
