@@ -29,11 +29,13 @@ def _stats(values: list[float]) -> dict[str, float]:
 
 
 def bench_frontend(source=None, cfg: EstimatorConfig | None = None, tracks: int = 300, hands: str = "auto",
-                   max_frames: int | None = None, workdir: str | Path | None = None) -> dict:
+                   max_frames: int | None = None, workdir: str | Path | None = None, repeats: int = 1) -> dict:
     """Run the front-end over `source` (a `streamer.sources` Source) and time it.
 
     Returns {"frames", "frames_in_segments", "tracks_median", "size", "per_stage_ms": {stage: {median,
     p95, mean}} over frames in segments, "per_stage_ms_all": the same over all frames, "fps"}.
+    With `repeats` > 1 the sequence is run that many times and each frame's stage times are the minimum
+    over the runs: on a shared machine this removes most of the other processes' interference.
     """
     if source is None:
         from streamer.sources.arti4d import Arti4DSequence
@@ -44,27 +46,32 @@ def bench_frontend(source=None, cfg: EstimatorConfig | None = None, tracks: int 
                            frames=max_frames or 200, size=(640, 480), progress=False)
         source = Arti4DSequence(seq_dir)
     cfg = cfg or EstimatorConfig()
-    cfg = dataclasses.replace(cfg, queries=dataclasses.replace(cfg.queries, max_queries=int(tracks)))
-    fe = FrontEnd(cfg, make_hand_detector(hands, source.gt.has_hand_masks), make_tracker(cfg.tracking))
+    # Enough corners per keyframe that the tracker reaches `tracks` points within an interaction.
+    q = dataclasses.replace(cfg.queries, max_queries=int(tracks),
+                            max_feat_points=max(cfg.queries.max_feat_points, int(tracks) // 4))
+    cfg = dataclasses.replace(cfg, queries=q)
     n = len(source) if max_frames is None else min(len(source), max_frames)
-    inside: dict[str, list[float]] = {s: [] for s in STAGES}
-    every: dict[str, list[float]] = {s: [] for s in STAGES}
+    frames = [source[i] for i in range(n)] if repeats > 1 else None
+    best = np.full((n, len(STAGES)), np.inf)
+    in_seg = np.zeros(n, dtype=bool)
     ntracks: list[int] = []
     size = None
     t0 = time.perf_counter()
-    for i in range(n):
-        frame = source[i]
-        size = frame.size
-        out = fe.step(frame)
-        for s in STAGES:
-            every[s].append(out.timings_ms.get(s, 0.0))
-        if out.segment_id is not None or out.closed_tracks is not None:
-            for s in STAGES:
-                inside[s].append(out.timings_ms.get(s, 0.0))
-            if out.tracks_uv is not None:
-                ntracks.append(len(out.tracks_uv))
-    fe.finish()
-    wall = time.perf_counter() - t0
+    for rep in range(max(1, repeats)):
+        fe = FrontEnd(cfg, make_hand_detector(hands, source.gt.has_hand_masks), make_tracker(cfg.tracking))
+        for i in range(n):
+            frame = frames[i] if frames is not None else source[i]
+            size = frame.size
+            out = fe.step(frame)
+            best[i] = np.minimum(best[i], [out.timings_ms.get(s, 0.0) for s in STAGES])
+            if rep == 0 and (out.segment_id is not None or out.closed_tracks is not None):
+                in_seg[i] = True
+                if out.tracks_uv is not None:
+                    ntracks.append(len(out.tracks_uv))
+        fe.finish()
+    wall = (time.perf_counter() - t0) / max(1, repeats)
+    inside = {s: best[in_seg, k].tolist() for k, s in enumerate(STAGES)}
+    every = {s: best[:, k].tolist() for k, s in enumerate(STAGES)}
     return {
         "frames": n,
         "frames_in_segments": len(inside["frontend"]),

@@ -11,9 +11,10 @@ must land within `fb_thresh` px of where it started; the two patches must correl
 insensitive to exposure changes); its flow must be shared by one of its nearest neighbours; and it must
 not land on the `occluder` mask (the hand). Occlusion, the image border or a patch that changes break
 these. A point that fails is not dropped at once: for up to `max_gap` frames it is searched for again
-from its last sighting, around where its neighbours' motion puts it (`_recover`), which bridges
-one-frame glitches and short occlusions; the frames in between are interpolated and marked not
-visible. Points unseen for longer are dropped; fresh queries on later keyframes replace them.
+from its last sighting, around where its neighbours' motion puts it (`_recover`: its last good
+patch matched by ZNCC), which bridges one-frame glitches and short occlusions; the frames in between
+are interpolated and marked not visible. Points unseen for longer are dropped; fresh queries on later
+keyframes replace them.
 """
 
 from __future__ import annotations
@@ -64,6 +65,12 @@ def _motion_support(p0: np.ndarray, p1: np.ndarray, ok: np.ndarray, tol: float, 
     return keep
 
 
+def _parabola(a: float, b: float, c: float) -> float:
+    """Offset of the vertex of the parabola through (−1, a), (0, b), (1, c), clipped to ±0.5."""
+    den = a - 2 * b + c
+    return float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den < 0 else 0.0
+
+
 class LKTracker:
     name = "lk"
 
@@ -79,6 +86,7 @@ class LKTracker:
         motion_tol: float = 2.0,
         max_gap: int = 16,
         recover_radius: float = 4.0,
+        recover_ncc: float = 0.85,
         iters: int = 30,
         motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = None,
     ):
@@ -89,6 +97,7 @@ class LKTracker:
         self.min_ncc = float(min_ncc)
         self.motion_tol = float(motion_tol)
         self.max_gap, self.recover_radius = int(max_gap), float(recover_radius)
+        self.recover_ncc = float(recover_ncc)
         # Optional (frame_a, frame_b, uv_a (N, 2)) -> predicted uv_b (N, 2), NaN where unknown: the
         # front-end sets it from poses and depth, so fast camera motion starts LK near the answer.
         self.motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = motion_prior
@@ -280,15 +289,44 @@ class LKTracker:
         dead = ids[t - last > self.max_gap]
         self._alive[dead] = False
         ids, last = ids[t - last <= self.max_gap], last[t - last <= self.max_gap]
-        for g in np.unique(last):
+        for g in np.unique(last[last < t - 1]):  # the frame after a loss: the loss itself is fresh
             sel = ids[last == g]
-            guess = self._neighbour_flow(g, t, sel)
-            if guess is None:
-                continue
-            p1, ok = self._track(int(g), t, self._uv[g, sel], guess)
-            # The found point must be where the neighbours predict (the search may land elsewhere).
-            ok &= np.linalg.norm(p1 - (self._uv[g, sel] + guess), axis=1) <= self.recover_radius
+            p1, ok = self._rematch(int(g), t, sel)
             self._accept(t, sel[ok], p1[ok])
+
+    def _rematch(self, g: int, t: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Search frame t for points `ids` last seen in frame g: their (2r+1)² patch from frame g is
+        matched (ZNCC, `cv2.matchTemplate`) within `recover_radius` px of where their neighbours' motion
+        g → t puts them, to sub-pixel by a parabola through the peak. Comparing with the last good
+        appearance (not with frame t − 1, where the point was hidden) is what lets a point come back
+        after an occlusion; a per-point template match costs microseconds, where LK from frame g would
+        rebuild both images' pyramids for every distinct g."""
+        found = np.zeros(len(ids), dtype=bool)
+        out = np.full((len(ids), 2), np.nan, dtype=np.float32)
+        guess = self._neighbour_flow(g, t, ids)
+        if guess is None:
+            return out, found
+        r, s = 5, int(np.ceil(self.recover_radius))
+        H, W = self._shape
+        img_g, img_t, occ = self._img[g], self._img[t], self._occ[t]
+        pred = self._uv[g, ids] + guess
+        for i, (p0, pp) in enumerate(zip(self._uv[g, ids], pred, strict=True)):
+            if not (r + s <= pp[0] < W - r - s - 1 and r + s <= pp[1] < H - r - s - 1):
+                continue
+            tmpl = cv2.getRectSubPix(img_g, (2 * r + 1, 2 * r + 1), (float(p0[0]), float(p0[1])))
+            win = cv2.getRectSubPix(img_t, (2 * (r + s) + 1,) * 2, (float(pp[0]), float(pp[1])))
+            res = cv2.matchTemplate(win, tmpl, cv2.TM_CCOEFF_NORMED)
+            _, score, _, (mx, my) = cv2.minMaxLoc(res)
+            if score < self.recover_ncc:
+                continue
+            nx, ny = res.shape[1] - 1, res.shape[0] - 1
+            dx = _parabola(res[my, mx - 1], res[my, mx], res[my, mx + 1]) if 0 < mx < nx else 0.0
+            dy = _parabola(res[my - 1, mx], res[my, mx], res[my + 1, mx]) if 0 < my < ny else 0.0
+            q = pp + np.array([mx + dx - s, my + dy - s])
+            if occ is not None and occ[int(round(q[1])), int(round(q[0]))]:
+                continue
+            out[i], found[i] = q, True
+        return out, found
 
     def add_queries(self, frame_index: int, points: np.ndarray) -> np.ndarray:
         pts = np.asarray(points, dtype=np.float32).reshape(-1, 2)
@@ -349,13 +387,9 @@ class LKTracker:
                 if g - t > self.max_gap or len(ids) == 0:
                     del lost[g]
                     continue
-                if g == b:  # just lost from b: the plain attempt above failed, wait for the next frame
+                if g - t < 2:  # just lost: the plain attempt above failed, search again from the next frame
                     continue
-                guess = self._neighbour_flow(g, t, ids)
-                if guess is None:
-                    continue
-                p1, ok = self._track(g, t, self._uv[g, ids], guess)
-                ok &= np.linalg.norm(p1 - (self._uv[g, ids] + guess), axis=1) <= self.recover_radius
+                p1, ok = self._rematch(g, t, ids)
                 if np.any(ok):
                     found = ids[ok]
                     for r in range(t + 1, g):  # the gap: interpolated, not visible
