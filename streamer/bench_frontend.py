@@ -29,7 +29,8 @@ def _stats(values: list[float]) -> dict[str, float]:
 
 
 def bench_frontend(source=None, cfg: EstimatorConfig | None = None, tracks: int = 300, hands: str = "auto",
-                   max_frames: int | None = None, workdir: str | Path | None = None, repeats: int = 1) -> dict:
+                   max_frames: int | None = None, workdir: str | Path | None = None,
+                   repeats: int = 1) -> dict:
     """Run the front-end over `source` (a `streamer.sources` Source) and time it.
 
     Returns {"frames", "frames_in_segments", "tracks_median", "size", "per_stage_ms": {stage: {median,
