@@ -55,9 +55,15 @@ def main(args) -> int:
     print(f"\n{results['frames']} frames at {results['timing']['fps']:.1f} fps "
           f"({results['timing']['fps'] / 15:.1f}x real time at 15 Hz)")
     for m in matches:
+        if m.pred_type is None:
+            print(f"  {m.object:<14} true {m.gt_type:<9} estimate failed (segment IoU {m.iou:.2f})")
+            continue
         d = f", d = {m.d_m * 100:.1f} cm" if m.d_m == m.d_m else ""
-        print(f"  {m.object:<14} true {m.gt_type:<9} estimated {m.pred_type or 'failed':<9} "
+        print(f"  {m.object:<14} true {m.gt_type:<9} estimated {m.pred_type:<9} "
               f"θ_err = {m.theta_err_deg:.1f}°{d}  (segment IoU {m.iou:.2f})")
+    for a in results["articulations"]:
+        if a["status"] != "ok":
+            print(f"  segment {a['segment']}: {a['status']}")
     print(format_summary(summarize(matches, [counts])))
     print(f"\nresults: {out / 'results.json'}")
     if not args.no_rerun:
