@@ -155,6 +155,8 @@ def test_flush_and_restart():
 def test_unknown_backend():
     with pytest.raises(ValueError):
         make_tracker(TrackingConfig(backend="nope"))
+    with pytest.raises(RuntimeError, match="use tracking.backend=lk"):
+        make_tracker(TrackingConfig(backend="cotracker3"))
 
 
 def test_motion_prior_lets_lk_follow_fast_motion():
