@@ -302,7 +302,6 @@ def test_issue_entities_exist(recording):
         bp.TRACKS_3D,
         bp.TRAILS_3D,
         bp.TRAJECTORY_GT,
-        f"{bp.GT_AXES}/door",
         "world/articulations/0/axis",
         "world/articulations/0/origin",
         "world/articulations/0/frames",

@@ -49,7 +49,8 @@ AXIS_LENGTH = 0.6  # m: drawn length of an axis arrow, centred on its origin for
 FRAME_SCALE = 0.06  # m: the part pose triads along θ
 N_POSE_FRAMES = 7  # part pose triads drawn across the θ range
 ARTICULATION_PARTS = ("axis", "origin", "frames", "path", "points", "tracks", "gt_axis")
-MAX_PATH_POINTS = 2000  # a growing camera path is decimated to at most this many vertices
+MAX_PATH_POINTS = 500  # a growing camera path is decimated to at most this many vertices
+PATH_EVERY = 5  # frames between updates of the growing camera paths
 
 
 def _is_pose(T: np.ndarray | None) -> bool:
@@ -206,6 +207,7 @@ class RerunSink:
         self._poses_are_gt = True
         self._last_log_ms: float | None = None
         self._closed = False
+        self._gt_ok = np.zeros(0, bool)
         self._last_frame: int | None = None
         self.log_ms: list[float] = []  # wall time of each log() call, for the benchmark
 
@@ -233,24 +235,8 @@ class RerunSink:
         self._series_styles()
 
         T = self.gt.T_wc
-        if T is not None and len(T):
-            ok = np.all(np.isfinite(T.reshape(len(T), -1)), axis=1)
-            if ok.sum() >= 2:
-                rec.log(
-                    bp.TRAJECTORY_GT,
-                    rr.LineStrips3D(
-                        [T[ok, :3, 3]], colors=[GT_COLOUR], radii=[0.004],
-                        labels=["ground-truth camera path"],
-                        show_labels=False,
-                    ),
-                    static=True,
-                )
-        for ax_name, ax in self.gt.axes.items():
-            rec.log(
-                f"{bp.GT_AXES}/{_safe(ax_name)}",
-                self._axis_arrow(ax.position, ax.axis, ax.type, GT_COLOUR, f"GT {ax_name}"),
-                static=True,
-            )
+        self._gt_ok = (np.all(np.isfinite(T.reshape(len(T), -1)), axis=1) if T is not None and len(T)
+                       else np.zeros(0, bool))
         if self.gt.segments:
             self._gt_segment_curve(len(source) if hasattr(source, "__len__") else None)
         self.rec.set_time("frame", sequence=0)  # so the line shows in the event log of the `frame` timeline
@@ -272,6 +258,8 @@ class RerunSink:
 
         if fresh:
             self._camera(frame)
+            if f % PATH_EVERY == 0:
+                self._gt_path(f)
             if f % cfg.image_every == 0:
                 self._rgb(frame.rgb)
             if cfg.depth_every > 0 and f % cfg.depth_every == 0:
@@ -422,12 +410,23 @@ class RerunSink:
         rec.log(bp.CAMERA, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         self._trajectory(frame.index, T)
 
+    def _gt_path(self, f: int) -> None:
+        """The ground-truth camera path up to frame f: the stream shows what has happened so far (the
+        whole path at once would also zoom the 3-D view out to the room)."""
+        ok = self._gt_ok[: f + 1]
+        idx = np.flatnonzero(ok)
+        if len(idx) < 2:
+            return
+        idx = np.r_[idx[:: int(np.ceil(len(idx) / MAX_PATH_POINTS))], idx[-1]]
+        self.rec.log(bp.TRAJECTORY_GT, self.rr.LineStrips3D([self.gt.T_wc[idx, :3, 3]], colors=[GT_COLOUR],
+                                                            radii=[0.003]))
+
     def _trajectory(self, f: int, T: np.ndarray) -> None:
         gt = self.gt.T_wc
         if self._poses_are_gt:
             same = gt is not None and f < len(gt) and _is_pose(gt[f]) and np.allclose(gt[f], T, atol=1e-6)
             if same:
-                return  # the ground-truth path, already drawn statically
+                return  # the ground-truth path, drawn by _gt_path
             self._poses_are_gt = False
         self._traj_seen += 1
         if (self._traj_seen - 1) % self._traj_stride == 0:
@@ -435,14 +434,13 @@ class RerunSink:
             if len(self._traj) > MAX_PATH_POINTS:
                 self._traj = self._traj[::2]
                 self._traj_stride *= 2
-        if len(self._traj) >= 2 and (self._traj_seen % max(self.cfg.points_every, 1) == 0):
+        if len(self._traj) >= 2 and self._traj_seen % PATH_EVERY == 0:
             self.rec.log(
                 bp.TRAJECTORY_EST,
                 self.rr.LineStrips3D(
                     [np.asarray(self._traj + [T[:3, 3]])],
                     colors=[EST_TRAJ],
-                    radii=[0.004],
-                    labels=["estimated camera path"], show_labels=False,
+                    radii=[0.003],
                 ),
             )
 
@@ -663,7 +661,7 @@ class RerunSink:
         seg.updates += 1
         self._scalar(f"{bp.PLOTS_ESTIMATE}/sigma_deg", est.axis_sigma_deg)
         gt = _match_gt_axis(self.gt, seg.start, f, seg.centroid)
-        label = f"{est.type} (σ {est.axis_sigma_deg:.1f}°, {est.num_tracks} tracks)"
+        label = f"{est.type} (σ {est.axis_sigma_deg:.2f}°, {est.num_tracks} tracks)"
         label += self._gt_plots(est, gt, f"{bp.ARTICULATIONS}/{seg_id}")
         self._draw_joint(seg_id, est, seg.anchor, label)
         if seg.updates == 1:
@@ -705,7 +703,7 @@ class RerunSink:
             if j.type == REVOLUTE
             else f"{lo:.2f}…{hi:.2f}{unit}"
         )
-        label = f"{j.type} (σ {j.axis_sigma_deg:.1f}°, θ {span})"
+        label = f"{j.type} (σ {j.axis_sigma_deg:.2f}°, θ {span})"
         # The final refinement's errors close the convergence curve.
         self._scalar(f"{bp.PLOTS_ESTIMATE}/sigma_deg", j.axis_sigma_deg)
         gt = _match_gt_axis(self.gt, res.segment[0], res.segment[1], centroid)
