@@ -96,3 +96,22 @@ def test_masking_everything_but_a_sliver_degrades_gracefully(seq):
         p(seq[0])
         est = p(seq[1], exclude)
         assert est.T_wc is None or np.isfinite(est.T_wc).all()
+
+
+@pytest.mark.slow
+def test_acceptance_scale_sequence(tmp_path):
+    """A full-size generated sequence with a real interaction: Open3D within the acceptance bound
+    (2 % of path on easy) when the operated part is masked, KISS-ICP within a loose one."""
+    from pathlib import Path
+
+    from streamer.commands.odometry import OracleExclusion, estimate_trajectory
+    from streamer.sources.arti4d import Arti4DSequence
+    from streamer.synth import generate
+
+    path = generate(tmp_path / "acc", scene="lab", preset="easy", seed=11, frames=200, progress=False)
+    source = Arti4DSequence(path)
+    oracle = OracleExclusion(Path(path), source.timestamps)
+    for make, bound in ((Open3dPoses, 2.0), (KissIcpPoses, 8.0)):
+        _, T, _ = estimate_trajectory(source, make(OdometryConfig()), exclude=oracle)
+        a = ate(T, source.gt.T_wc)
+        assert a.frames == len(source) and a.percent <= bound, (make.__name__, a.percent)

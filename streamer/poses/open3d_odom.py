@@ -1,5 +1,5 @@
 """Open3D RGB-D odometry: dense, multi-scale, hybrid photometric + geometric alignment (Park et al.
-2017: intensity residuals plus point-to-plane depth residuals, robust Huber losses), frame to keyframe.
+2017: intensity residuals plus point-to-plane depth residuals), frame to keyframe.
 
 Why hybrid: handheld indoor views are often dominated by a few planes (a cabinet front, a wall) on
 which geometry alone slides; the photometric term pins the in-plane motion wherever there is texture,
@@ -7,20 +7,27 @@ the geometric term keeps it stable where there is none.
 
 Why keyframes: chaining frame-to-frame estimates integrates every frame's error. Each frame is instead
 aligned to the current keyframe, so error grows only when the keyframe changes — when the camera has
-moved or turned far enough from it, or when the overlap with it drops. Each alignment starts from the
-constant-velocity prediction; a result that jumps away from it (a wrong basin: repetitive tiles, a
-large occluder) is re-solved against the previous frame, which then becomes the keyframe.
+moved or turned far enough from it, or when the overlap with it drops.
+
+Basins: each alignment starts twice, from the constant-velocity prediction and from "no motion since
+the previous frame", and the result whose photometric disagreement with the keyframe is lower wins
+(the solver's own fitness counts geometric inliers, which a slide along a plane keeps). A result that
+jumps away from the prediction is re-solved against the previous frame, which becomes the keyframe.
+A 4-level pyramid (coarsest 40×30 for 640×480 input) lets fast transits converge — the synthetic
+camera moves up to 12 cm and 6° per frame between interactions.
 
 Backend: `o3d.pipelines.odometry.compute_rgbd_odometry` with `RGBDOdometryJacobianFromHybridTerm`.
 Open3D's tensor pipeline (`o3d.t.pipelines.odometry.rgbd_odometry_multi_scale`, `Method.Hybrid`) is
 about 3× cheaper per alignment here, but its basin of convergence was far narrower on the synthetic
 sequences (from rest, 4 cm of motion: 40–70 mm error against < 1 mm for this one), so it is not used.
 
-Each image's gain is normalised (mean intensity over the pixels used) so that auto-exposure changes
-are not read as motion. Frames are aligned at a reduced resolution (`downscale`) with a 3-level
-pyramid on top; the hand and the moving part (`exclude`) are removed by zeroing their depth, which
-removes them from both terms. Poses are in the OpenCV camera frame; the world is anchored at the
-first frame's pose (its ground-truth pose when it has one, else identity).
+Each image's gain is normalised (mean intensity over the pixels used) so that auto-exposure changes are
+not read as motion. Frames are aligned at a reduced resolution (`downscale`). The hand and the moving
+part (`exclude`) are removed by zeroing their depth, which removes them from both terms; an optional
+re-solve without pixels that disagree with the keyframe's geometry (`moving_threshold` > 0) is off by
+default: a part that starts to move slowly drags the estimate before it crosses any threshold.
+Poses are in the OpenCV camera frame; the world is anchored at the first frame's pose (its
+ground-truth pose when it has one, else identity).
 """
 
 from __future__ import annotations
@@ -57,6 +64,7 @@ class _View:
     n: int
     gray: np.ndarray
     depth: np.ndarray
+    gain: float
 
 
 def _motion(T: np.ndarray) -> tuple[float, float]:
@@ -82,7 +90,7 @@ class Open3dPoses:
         cfg: OdometryConfig | None = None,
         T_w_c0: np.ndarray | None = None,
         downscale: int = 2,
-        iterations: tuple[int, ...] = (20, 10, 5),
+        iterations: tuple[int, ...] = (20, 20, 10, 5),
         depth_outlier: float = 0.03,
         kf_translation: float = 0.10,
         kf_rotation_deg: float = 8.0,
@@ -157,31 +165,52 @@ class Open3dPoses:
         rgbd = o3d.geometry.RGBDImage()
         rgbd.color = o3d.geometry.Image(np.ascontiguousarray(gray * gain))
         rgbd.depth = o3d.geometry.Image(depth)
-        return _View(rgbd, int(valid.sum()), gray, depth)
+        return _View(rgbd, int(valid.sum()), gray, depth, gain)
 
-    def _moving(self, cur: _View, kf: _View, T_k_c: np.ndarray) -> np.ndarray:
-        """Pixels of `cur` whose depth, moved into the keyframe by T_k_c, lands well in front of or
-        behind the keyframe's surface: things that moved (a door swinging, an arm) rather than the
-        camera. Both images are of the same static scene elsewhere, so a correct T_k_c leaves only
-        noise there."""
+    def _project(self, cur: _View, kf: _View, T_k_c: np.ndarray):
+        """Move `cur`'s valid pixels into `kf` by T_k_c: their pixel (v, u) in cur, their depth z_k in the
+        keyframe's camera, the keyframe's depth and pixel where they land (0 / -1 where outside)."""
         v, u = np.nonzero(cur.depth > 0)
         z = cur.depth[v, u].astype(np.float64)
         Ks = self._Ks
         p_c = np.stack([(u - Ks[0, 2]) / Ks[0, 0] * z, (v - Ks[1, 2]) / Ks[1, 1] * z, z], 1)
         p_k = p_c @ T_k_c[:3, :3].T + T_k_c[:3, 3]
         front = p_k[:, 2] > 1e-3
-        uk = np.round(Ks[0, 0] * p_k[:, 0] / np.where(front, p_k[:, 2], 1.0) + Ks[0, 2]).astype(int)
-        vk = np.round(Ks[1, 1] * p_k[:, 1] / np.where(front, p_k[:, 2], 1.0) + Ks[1, 2]).astype(int)
+        zs = np.where(front, p_k[:, 2], 1.0)
+        uk = np.round(Ks[0, 0] * p_k[:, 0] / zs + Ks[0, 2]).astype(int)
+        vk = np.round(Ks[1, 1] * p_k[:, 1] / zs + Ks[1, 2]).astype(int)
         h, w = kf.depth.shape
         inside = front & (uk >= 0) & (uk < w) & (vk >= 0) & (vk < h)
-        z_k = np.zeros_like(z)
-        z_k[inside] = kf.depth[vk[inside], uk[inside]]
+        uk, vk = np.where(inside, uk, 0), np.where(inside, vk, 0)
+        z_kf = np.where(inside, kf.depth[vk, uk], 0.0)
+        return v, u, p_k[:, 2], z_kf, vk, uk
+
+    def _moving(self, cur: _View, kf: _View, T_k_c: np.ndarray) -> np.ndarray:
+        """Pixels of `cur` whose depth, moved into the keyframe by T_k_c, lands well in front of or
+        behind the keyframe's surface: things that moved (a door swinging, an arm) rather than the
+        camera. Both images are of the same static scene elsewhere, so a correct T_k_c leaves only
+        noise there."""
+        v, u, z, z_kf, _, _ = self._project(cur, kf, T_k_c)
         # Tolerance: the sensor's axial noise grows with z² (σ ≈ 1.2 mm + 1.9 mm·(z − 0.4)²), plus a floor.
-        tol = self.moving_threshold + 3.0 * (0.0012 + 0.0019 * (p_k[:, 2] - 0.4) ** 2)
-        moved = inside & (z_k > 0) & (np.abs(p_k[:, 2] - z_k) > tol)
+        tol = self.moving_threshold + 3.0 * (0.0012 + 0.0019 * (z - 0.4) ** 2)
+        moved = (z_kf > 0) & (np.abs(z - z_kf) > tol)
         mask = np.zeros(cur.depth.shape, bool)
         mask[v[moved], u[moved]] = True
         return mask
+
+    def _score(self, cur: _View, kf: _View, T_k_c: np.ndarray) -> float:
+        """Photometric disagreement of an alignment (lower is better): the mean absolute difference of
+        gain-normalised intensity over the pixels whose geometry agrees, with pixels that leave the
+        keyframe counted as a full mismatch. Unlike the fitness (a geometric inlier count), this
+        separates the right answer from one slid along a plane."""
+        v, u, z, z_kf, vk, uk = self._project(cur, kf, T_k_c)
+        if len(z) == 0:
+            return np.inf
+        agree = (z_kf > 0) & (np.abs(z - z_kf) < self._option.depth_diff_max)
+        g_cur = cur.gray[v, u] * cur.gain
+        g_kf = kf.gray[vk, uk] * kf.gain
+        err = np.where(agree, np.abs(g_cur - g_kf), 0.5)
+        return float(err.mean())
 
     def _align(self, source: _View, target: _View, T_init: np.ndarray) -> tuple[np.ndarray, float]:
         """T_target_source and its fitness: the fraction of the target's valid pixels with a
@@ -219,12 +248,14 @@ class Open3dPoses:
         kf_view, T_w_k = self._kf
         # Two starts, the constant-velocity prediction and "no motion since the previous frame": the
         # hybrid cost has shallow local minima near the truth on planar, repetitively textured views,
-        # and handheld motion is too jerky for either start to be always the nearer. The higher
-        # fitness (more inlier correspondences) picks the basin.
+        # and handheld motion is too jerky for either start to be always the nearer. The photometric
+        # disagreement of each result (`_score`) picks the basin.
         T_k_c, fitness = self._align(cur, kf_view, self._T_k_prev @ self._velocity)
         if self.two_starts:
             T_k_c2, fitness2 = self._align(cur, kf_view, self._T_k_prev)
-            if fitness2 > fitness:
+            if fitness2 >= self.min_fitness and (
+                    fitness < self.min_fitness
+                    or self._score(cur, kf_view, T_k_c2) < self._score(cur, kf_view, T_k_c)):
                 T_k_c, fitness = T_k_c2, fitness2
         if fitness < self.min_fitness or not self._plausible(se3_inv(self._T_k_prev) @ T_k_c):
             # Wrong basin or lost overlap with the keyframe: re-solve against the previous frame,
@@ -233,14 +264,16 @@ class Open3dPoses:
             best = None
             for init in (self._velocity, np.eye(4)):
                 T_p_c, fit = self._align(cur, prev_view, init)
-                if fit >= self.min_fitness and (best is None or fit > best[1]):
-                    best = (T_p_c, fit)
+                if fit >= self.min_fitness:
+                    score = self._score(cur, prev_view, T_p_c)
+                    if best is None or score < best[2]:
+                        best = (T_p_c, fit, score)
             if best is None:
                 return PoseEstimate(None, "open3d: RGB-D odometry found no consistent alignment")
             self.recoveries += 1
             self._kf = (prev_view, T_w_p)
             self.keyframes += 1
-            T_w_k, (T_k_c, fitness) = T_w_p, best
+            T_w_k, (T_k_c, fitness, _) = T_w_p, best
         if self.moving_threshold > 0:
             # Things that move besides the camera (a door the hand swings, if `exclude` missed it) drag
             # the alignment; drop the pixels that disagree with the keyframe's geometry and re-solve.
