@@ -112,9 +112,11 @@ def run_sequence(args, cfg=None, sink=None) -> RunOutput:
     except KeyboardInterrupt:
         interrupted = True
         log.warning("interrupted: writing the results of the segments finished so far")
-    finally:
+    except BaseException:
         bar.close()
         sink.close()
+        raise
+    bar.close()
     wall = time.perf_counter() - t_start
     results = {
         "sequence": source.name,
@@ -127,8 +129,13 @@ def run_sequence(args, cfg=None, sink=None) -> RunOutput:
     }
     if interrupted:
         results["interrupted"] = True
-    if args.results:
-        write_json_atomic(Path(args.results), results)
+    try:
+        if args.results:  # before the sink closes: closing a served viewer may wait for the user
+            write_json_atomic(Path(args.results), results)
+    finally:
+        if interrupted and hasattr(sink, "wait_on_close"):
+            sink.wait_on_close = False  # the user already pressed Ctrl-C once
+        sink.close()
     if interrupted:
         raise KeyboardInterrupt
     return RunOutput(results, np.asarray(used_frames, int), np.asarray(used_T_wc).reshape(-1, 4, 4))
