@@ -14,7 +14,9 @@ def make_tracker(cfg: TrackingConfig, device: str = "cpu") -> PointTracker:
     if cfg.backend == "lk":
         return LKTracker(window=cfg.window, step=cfg.step, backward=cfg.backward)
     if cfg.backend == "cotracker3":
-        # The CoTracker3 online adapter (extra `artistream[cotracker]`) is not written yet.
-        raise RuntimeError("tracking.backend=cotracker3: the CoTracker3 adapter is not available in this "
-                           "version; use tracking.backend=lk")
+        # Imported here: the adapter pulls in torch and the optional `cotracker` package.
+        from estimator.tracking.cotracker import CoTrackerTracker
+
+        return CoTrackerTracker(checkpoint=cfg.checkpoint, window=cfg.window, step=cfg.step,
+                                backward=cfg.backward, device=device)
     raise ValueError(f"tracking.backend: unknown {cfg.backend!r} (lk | cotracker3)")
