@@ -295,3 +295,23 @@ def test_checkpoint_loads_weights_only(tmp_path, cotracker):
 
 class Exotic:
     pass
+
+
+@pytest.mark.slow
+def test_default_input_size_one_chunk(tmp_path, cotracker):
+    """The configured path end to end: make_tracker, a saved checkpoint, the model's own 384×512 input
+    and 6 iterations; one chunk (one window call, ~a minute on the shared 2-core CPU)."""
+    from cotracker.predictor import CoTrackerOnlinePredictor
+
+    path = tmp_path / "scaled_online.pth"
+    torch.save(CoTrackerOnlinePredictor(checkpoint=None).model.state_dict(), path)
+    trk = make_tracker(TrackingConfig(backend="cotracker3", checkpoint=str(path)))
+    assert trk.interp_shape == (384, 512) and trk.iters == 6
+    tex = texture(1)
+    win = None
+    for k in range(8):
+        win = trk.feed(k, tex[20:20 + H, 20 - k : 20 - k + W].copy())
+        if k == 0:
+            trk.add_queries(0, np.array([[30.0, 40.0], [120.0, 60.0]]))
+    assert win is not None and win.uv.shape == (8, 2, 2) and np.all(np.isfinite(win.uv))
+    assert trk.latest()[0] == 7
