@@ -14,14 +14,17 @@ Strategy — one online state per query group, plus one backward pass per group:
   on the same grid as every other state's, origin o = the last grid line at or before the group's first
   query frame, and at most `T − window` so its first window is complete now. Every later chunk advances
   every state by one call, so all tracks are updated together, every `step` frames, as with `lk`.
-  This is exact CoTracker3 online tracking of each group from its keyframes on, not an approximation;
-  the price is one window call per group and chunk (a GPU backend: on the 2-core CPU here one 16-frame
-  call at 384×512 takes seconds).
+  This is CoTracker3 online tracking of each group exactly as if its queries had been declared at its
+  state's start, not an approximation. The price: one window call per group and chunk; with queries on
+  every other frame that is one new group per chunk, so chunk k costs k calls plus the new group's
+  backward pass — quadratic in the segment's length (a 56-frame segment of the front-end test scene:
+  50 calls). A GPU backend: one 16-frame call at 384×512, 6 iterations, took 13 s on this 2-core CPU.
 - With `backward` set, each new group is also tracked backwards to the segment start: a fresh state is
   fed the segment's frame buffer in reverse, from the group's last query frame down to frame 0, with the
-  queries declared at their reversed times — CoTracker does not care which way time runs. The backward
-  result fills each track's frames before its query frame; the forward state owns the query frame and
-  after. One pass per group and chunk, like `lk`'s `_backward`.
+  queries declared at their reversed times (the network has no notion of time's direction; how well the
+  trained weights track reversed motion is not measured here). The backward result fills each track's
+  frames before its query frame; the forward state owns the query frame and after. One pass per new
+  group, at the chunk that forms it, like `lk`'s `_backward` for its pending queries.
 - The first chunk of a segment (frames 0..7) has no complete window yet: its state's origin is −8,
   and the window's first 8 frames are copies of frame 0 (the model's own padding repeats frames at the
   end; a static prefix is the same kind of padding at the front). Their predictions are dropped.
@@ -31,8 +34,9 @@ Strategy — one online state per query group, plus one backward pass per group:
 Output: pixels in the original frame size (the model sees frames resized to `interp_shape`, 384×512,
 with align_corners, as `CoTrackerOnlinePredictor` does), NaN where a track has no estimate yet (frames
 not covered by a call, or before its query frame without `backward`). `visible` = the model's
-visibility × confidence (as the upstream predictor combines them) > `vis_thresh`, inside the image and
-not on the `occluder` mask. A track's query frame holds the query point itself, visible.
+visibility × confidence (as the upstream predictor combines them) > `vis_thresh` (0.5; the upstream
+predictor uses 0.6), inside the image and not on the `occluder` mask. A track's query frame holds the
+query point itself, visible.
 
 The `cotracker` package (not on PyPI) is imported lazily; weights load from `checkpoint` with
 `torch.load(..., weights_only=True)` (SPEC §9).
