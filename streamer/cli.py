@@ -43,6 +43,7 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from estimator.tracking.cotracker import CoTrackerUnavailable  # light: torch is imported lazily
     from streamer.config import ConfigError
     from streamer.errors import InputError
 
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         return int(args._module.main(args) or 0)
-    except (ConfigError, InputError) as e:
+    except (ConfigError, InputError, CoTrackerUnavailable) as e:
         print(f"artistream {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -315,3 +315,13 @@ def test_default_input_size_one_chunk(tmp_path, cotracker):
             trk.add_queries(0, np.array([[30.0, 40.0], [120.0, 60.0]]))
     assert win is not None and win.uv.shape == (8, 2, 2) and np.all(np.isfinite(win.uv))
     assert trk.latest()[0] == 7
+
+
+def test_cli_without_the_package_exits_2(monkeypatch, tum_seq, capsys):
+    from streamer.cli import main
+
+    monkeypatch.setitem(sys.modules, "cotracker", None)
+    monkeypatch.setitem(sys.modules, "cotracker.predictor", None)
+    assert main(["--quiet", "run", str(tum_seq), "--tracker", "cotracker3", "--rerun", "none"]) == 2
+    err = capsys.readouterr().err
+    assert "tracking.backend=cotracker3" in err and INSTALL_HINT in err
