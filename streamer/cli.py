@@ -48,7 +48,13 @@ def main(argv: list[str] | None = None) -> int:
     from streamer.errors import InputError
 
     os.environ.setdefault("RERUN_ANALYTICS", "0")
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    # `key=value` overrides may follow options too (`run SEQ --poses gt hands.window=12`), as Hydra users type them.
+    unknown = [a for a in extra if a.startswith("-") or "=" not in a]
+    if unknown:
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+    args.overrides = [*getattr(args, "overrides", []), *extra]
     logging.basicConfig(
         level=logging.WARNING if args.quiet else logging.INFO,
         format="%(levelname)s %(name)s: %(message)s",

@@ -78,3 +78,11 @@ def test_cli_exits_2_on_bad_config_before_reading_data(tmp_path, capsys):
 def test_every_section_is_a_dataclass():
     for f in dataclasses.fields(Config):
         assert dataclasses.is_dataclass(getattr(Config(), f.name))
+
+
+def test_overrides_may_follow_options(tmp_path, capsys):
+    code = main(["run", str(tmp_path / "missing"), "--frames", "3", "hands.windoww=3"])
+    assert code == 2 and "did you mean 'hands.window'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["run", str(tmp_path / "missing"), "--bogus"])
+    assert e.value.code == 2 and "unrecognized arguments: --bogus" in capsys.readouterr().err
