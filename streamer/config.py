@@ -56,7 +56,7 @@ def _sections(obj) -> dict[str, Any]:
 def all_keys(cfg: Any = None, prefix: str = "") -> list[str]:
     cfg = cfg if cfg is not None else Config()
     keys = []
-    for name, f in _sections(cfg).items():
+    for name in _sections(cfg):
         value = getattr(cfg, name)
         if dataclasses.is_dataclass(value):
             keys += all_keys(value, f"{prefix}{name}.")

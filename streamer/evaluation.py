@@ -78,7 +78,8 @@ def score_sequence(results: dict, gt: GroundTruth, scene: str = "",
     matches = []
     for i, j, iou in match_segments(pred, truth):
         art, seg = arts[i], gt.segments[j]
-        axis_gt = gt.axes.get(seg.object) if seg.object else (next(iter(gt.axes.values())) if len(gt.axes) == 1 else None)
+        only = next(iter(gt.axes.values())) if len(gt.axes) == 1 else None
+        axis_gt = gt.axes.get(seg.object) if seg.object else only
         if axis_gt is None:
             log.warning("%s: ground-truth segment %s names no known object; scored for detection only",
                         results["sequence"], (seg.start, seg.end))

@@ -83,7 +83,8 @@ def write_arti4d(root: Path, n: int = 8, flipped: bool = True, name: str = "seq_
         (seq / "azure_tf.json").write_text(json.dumps({**calib, "flipped": flipped}))
     else:
         (root / "meta" / "calibration").mkdir(parents=True, exist_ok=True)
-        (root / "meta" / "calibration" / "azure_tf.json").write_text(json.dumps(calib if flipped else {**calib, "flipped": False}))
+        release_calib = calib if flipped else {**calib, "flipped": False}  # the release omits the key
+        (root / "meta" / "calibration" / "azure_tf.json").write_text(json.dumps(release_calib))
     rows = ["timestamp,x,y,z,qx,qy,qz,qw"]
     for i in range(n):
         stamp = T0_NS + i * 66_666_667

@@ -45,6 +45,7 @@ def read_mask(path: Path) -> np.ndarray:
 
 def check_shapes(path: Path, rgb: np.ndarray, depth: np.ndarray, size: tuple[int, int] | None) -> None:
     if rgb.shape[:2] != depth.shape:
-        raise FrameError(f"{path}: rgb {rgb.shape[1]}x{rgb.shape[0]} and depth {depth.shape[1]}x{depth.shape[0]} differ")
+        (h, w), (dh, dw) = rgb.shape[:2], depth.shape
+        raise FrameError(f"{path}: rgb {w}x{h} and depth {dw}x{dh} differ")
     if size is not None and (rgb.shape[1], rgb.shape[0]) != size:
         raise FrameError(f"{path}: image is {rgb.shape[1]}x{rgb.shape[0]}, camera_info says {size[0]}x{size[1]}")
