@@ -33,6 +33,27 @@ class TrackWindow:
         return self.uv.shape[1]
 
 
+class TrackStore:
+    """The growing segment storage both backends keep: `_frames` (T frame indices), `_uv` (≥T, ≥N, 2)
+    and `_vis` (≥T, ≥N) preallocated, `_T`/`_N` in use, `_query_local` the row each track was queried on."""
+
+    _frames: list[int]
+    _uv: np.ndarray
+    _vis: np.ndarray
+    _T: int
+    _N: int
+    _query_local: list[int]
+
+    def tracks(self) -> TrackWindow:
+        return TrackWindow(np.asarray(self._frames), self._uv[: self._T, : self._N].copy(),
+                           self._vis[: self._T, : self._N].copy())
+
+    def query_frames(self) -> np.ndarray:
+        """(N,) the frame index each track was queried on."""
+        fr = np.asarray(self._frames, dtype=int)
+        return fr[np.asarray(self._query_local, dtype=int)] if self._query_local else np.zeros(0, dtype=int)
+
+
 class PointTracker(Protocol):
     window: int
     step: int

@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimator.tracking.base import TrackWindow
+from estimator.tracking.base import TrackStore, TrackWindow
 
 INSTALL_HINT = "pip install 'cotracker @ git+https://github.com/facebookresearch/co-tracker'"
 
@@ -103,7 +103,7 @@ class _Group:
     closed: bool = False
 
 
-class CoTrackerTracker:
+class CoTrackerTracker(TrackStore):
     name = "cotracker3"
 
     def __init__(
@@ -240,15 +240,6 @@ class CoTrackerTracker:
         if self._since_chunk == 0 and not self._pending:
             return None
         return self._complete_chunk(final=True)
-
-    def tracks(self) -> TrackWindow:
-        return TrackWindow(np.asarray(self._frames), self._uv[: self._T, : self._N].copy(),
-                           self._vis[: self._T, : self._N].copy())
-
-    def query_frames(self) -> np.ndarray:
-        """(N,) the frame index each track was queried on."""
-        fr = np.asarray(self._frames, dtype=int)
-        return fr[np.asarray(self._query_local, dtype=int)] if self._query_local else np.zeros(0, dtype=int)
 
     def latest(self) -> tuple[int, np.ndarray, np.ndarray] | None:
         if self._known == 0:

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from estimator.tracking.base import TrackWindow
+from estimator.tracking.base import TrackStore, TrackWindow
 
 
 def patch_zncc(img_a: np.ndarray, pa: np.ndarray, img_b: np.ndarray, pb: np.ndarray,
@@ -71,7 +71,7 @@ def _parabola(a: float, b: float, c: float) -> float:
     return float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den < 0 else 0.0
 
 
-class LKTracker:
+class LKTracker(TrackStore):
     name = "lk"
 
     def __init__(
@@ -411,15 +411,6 @@ class LKTracker:
         if self._since_chunk == 0 and not self._pending:
             return None
         return self._complete_chunk()
-
-    def tracks(self) -> TrackWindow:
-        return TrackWindow(np.asarray(self._frames), self._uv[: self._T, : self._N].copy(),
-                           self._vis[: self._T, : self._N].copy())
-
-    def query_frames(self) -> np.ndarray:
-        """(N,) the frame index each track was queried on."""
-        fr = np.asarray(self._frames, dtype=int)
-        return fr[np.asarray(self._query_local, dtype=int)] if self._query_local else np.zeros(0, dtype=int)
 
     def latest(self) -> tuple[int, np.ndarray, np.ndarray] | None:
         if self._T == 0:
