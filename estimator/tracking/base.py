@@ -44,6 +44,28 @@ class TrackStore:
     _N: int
     _query_local: list[int]
 
+    @property
+    def num_tracks(self) -> int:
+        return self._N
+
+    @property
+    def num_frames(self) -> int:
+        return self._T
+
+    def _grow(self, T: int, N: int) -> int | None:
+        """Room for T frames × N tracks, doubling (amortised O(1) appends); the new track capacity,
+        or None when nothing had to grow."""
+        cT, cN = self._uv.shape[:2]
+        if T <= cT and N <= cN:
+            return None
+        nT = max(T, 2 * cT, 16) if T > cT else cT
+        nN = max(N, 2 * cN, 64) if N > cN else cN
+        uv = np.full((nT, nN, 2), np.nan, dtype=np.float32)
+        vis = np.zeros((nT, nN), dtype=bool)
+        uv[:cT, :cN], vis[:cT, :cN] = self._uv, self._vis
+        self._uv, self._vis = uv, vis
+        return nN
+
     def tracks(self) -> TrackWindow:
         return TrackWindow(np.asarray(self._frames), self._uv[: self._T, : self._N].copy(),
                            self._vis[: self._T, : self._N].copy())

@@ -164,25 +164,6 @@ class CoTrackerTracker(TrackStore):
         self._shape: tuple[int, int] | None = None
         self._flushed = False
 
-    @property
-    def num_tracks(self) -> int:
-        return self._N
-
-    @property
-    def num_frames(self) -> int:
-        return self._T
-
-    def _grow(self, T: int, N: int) -> None:
-        cT, cN = self._uv.shape[:2]
-        if T <= cT and N <= cN:
-            return
-        nT = max(T, 2 * cT, 16) if T > cT else cT
-        nN = max(N, 2 * cN, 64) if N > cN else cN
-        uv = np.full((nT, nN, 2), np.nan, dtype=np.float32)
-        vis = np.zeros((nT, nN), dtype=bool)
-        uv[:cT, :cN], vis[:cT, :cN] = self._uv, self._vis
-        self._uv, self._vis = uv, vis
-
     # -- resolution ------------------------------------------------------------------------------
     def _scale(self) -> np.ndarray:
         """Model pixels per original pixel in (x, y); align_corners maps pixel 0 → 0, W−1 → Wi−1."""

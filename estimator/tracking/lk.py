@@ -121,28 +121,10 @@ class LKTracker(TrackStore):
         self._since_chunk = 0
         self._shape: tuple[int, int] | None = None
 
-    @property
-    def num_tracks(self) -> int:
-        return self._N
-
-    @property
-    def num_frames(self) -> int:
-        return self._T
-
     def _grow(self, T: int, N: int) -> None:
-        cT, cN = self._uv.shape[:2]
-        if T <= cT and N <= cN:
+        nN = super()._grow(T, N)
+        if nN is None:
             return
-        nT, nN = max(T, cT, 1), max(N, cN, 1)
-        if T > cT:
-            nT = max(T, 2 * cT, 16)
-        if N > cN:
-            nN = max(N, 2 * cN, 64)
-        uv = np.full((nT, nN, 2), np.nan, dtype=np.float32)
-        vis = np.zeros((nT, nN), dtype=bool)
-        uv[:cT, :cN] = self._uv
-        vis[:cT, :cN] = self._vis
-        self._uv, self._vis = uv, vis
         alive = np.zeros(nN, dtype=bool)
         alive[: len(self._alive)] = self._alive
         self._alive = alive
