@@ -11,7 +11,6 @@ import shutil
 import time
 from pathlib import Path
 
-import numpy as np
 
 
 def rss_mb() -> float:
@@ -22,11 +21,6 @@ def rss_mb() -> float:
 
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
-def stats(samples) -> dict[str, float]:
-    a = np.asarray(samples, float)
-    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95))} if a.size else {}
 
 
 _STAMP = re.compile(r"_(\d+)$")

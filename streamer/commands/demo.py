@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from streamer.cli import add_config_arguments
-from streamer.commands.synth import _size as image_size
+from streamer.commands.synth import image_size
 
 
 def add_arguments(p) -> None:

@@ -8,7 +8,7 @@ import argparse
 from pathlib import Path
 
 
-def _size(text: str) -> tuple[int, int]:
+def image_size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
@@ -44,7 +44,7 @@ def add_arguments(p) -> None:
         "--frames", type=_positive, default=600, help="number of frames (default: 600, 40 s at 15 fps)"
     )
     p.add_argument(
-        "--size", type=_size, default=(640, 480), metavar="WxH", help="image size (default: 640x480)"
+        "--size", type=image_size, default=(640, 480), metavar="WxH", help="image size (default: 640x480)"
     )
     p.add_argument("--fps", type=float, default=15.0, help="frame rate (default: 15)")
     p.add_argument(
