@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 
 
-
 def rss_mb() -> float:
     """Current resident set size (MB), from /proc."""
     with open("/proc/self/statm") as f:
