@@ -28,7 +28,7 @@ class ArtiStream:
         self.fusion = ObjectFusion()
         self.results: list[ArticulationResult] = []
         self._live: dict[int, SegmentEstimator] = {}
-        self._exclude: np.ndarray | None = None
+        self._last: StepOutput | None = None
 
     @classmethod
     def from_config(cls, cfg: EstimatorConfig, has_hand_masks: bool = False) -> ArtiStream:
@@ -38,7 +38,7 @@ class ArtiStream:
     def step(self, frame: Frame) -> StepOutput:
         out = self.frontend.step(frame)
         self._update_backend(out)
-        self._exclude = self._exclusion(out)
+        self._last = out
         return out
 
     def finish(self) -> list[StepOutput]:
@@ -50,8 +50,19 @@ class ArtiStream:
 
     def exclusion_mask(self) -> np.ndarray | None:
         """Pixels odometry must not trust in the next frame: the hand and the moving part, as seen in
-        the last frame (dilated, since both move between frames)."""
-        return self._exclude
+        the last frame (dilated, since both move between frames). Computed on demand: only odometry
+        asks for it."""
+        out = self._last
+        if out is None or out.hand_mask is None:
+            return None
+        mask = out.hand_mask.copy()
+        if out.tracks_uv is not None and out.tracks_dynamic is not None:
+            uv = out.tracks_uv[out.tracks_dynamic & np.isfinite(out.tracks_uv).all(1)]
+            if len(uv) >= 3:  # the moving part: the hull of its tracked points
+                hull = cv2.convexHull(uv.astype(np.float32)).astype(np.int32)
+                cv2.fillConvexPoly(mask.view(np.uint8), hull, 1)
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (31, 31))
+        return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
 
     def _update_backend(self, out: StepOutput) -> None:
         t0 = time.perf_counter()
@@ -60,7 +71,9 @@ class ArtiStream:
                 self._live.pop(event.segment_id, None)
         if out.world is not None:
             sid = out.world.segment_id
-            estimator = self._live.setdefault(sid, SegmentEstimator(self.cfg.graph, sid))
+            if sid not in self._live:
+                self._live[sid] = SegmentEstimator(self.cfg.graph, sid)
+            estimator = self._live[sid]
             out.estimate = estimator.update(out.world, out.frame)
         if out.closed_tracks is not None:
             sid = out.closed_tracks.segment_id
@@ -71,15 +84,3 @@ class ArtiStream:
             self.results.append(result)
             out.results.append(result)
         out.timings_ms["backend"] = (time.perf_counter() - t0) * 1e3
-
-    def _exclusion(self, out: StepOutput) -> np.ndarray | None:
-        if out.hand_mask is None:
-            return None
-        mask = out.hand_mask.copy()
-        if out.tracks_uv is not None and out.tracks_dynamic is not None:
-            uv = out.tracks_uv[out.tracks_dynamic & np.isfinite(out.tracks_uv).all(1)]
-            if len(uv) >= 3:  # the moving part: the hull of its tracked points
-                hull = cv2.convexHull(uv.astype(np.float32)).astype(np.int32)
-                cv2.fillConvexPoly(mask.view(np.uint8), hull, 1)
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (31, 31))
-        return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)

@@ -87,7 +87,7 @@ def run_sequence(args, cfg=None, sink=None) -> RunOutput:
                 sink.warn(f"frame {item.index} skipped: {item.error}", item.index)
                 continue
             t0 = time.perf_counter()
-            pose = poses(item, exclude=estimator.exclusion_mask())
+            pose = poses(item, exclude=estimator.exclusion_mask() if poses.uses_exclude else None)
             stages.setdefault("pose", []).append((time.perf_counter() - t0) * 1e3)
             frame = item.with_pose(pose.T_wc)
             used_frames.append(frame.index)

@@ -18,6 +18,7 @@ class PoseEstimate:
 
 class PoseProvider(Protocol):
     name: str
+    uses_exclude: bool  # False: the caller need not compute `exclude` (it costs ~2 ms a frame)
 
     def __call__(self, frame: Frame, exclude: np.ndarray | None = None) -> PoseEstimate:
         """The pose of `frame`. `exclude` (H, W) bool marks pixels not to trust (the hand and the

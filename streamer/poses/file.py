@@ -49,6 +49,7 @@ class TrajectoryFilePoses:
     """
 
     name = "file"
+    uses_exclude = False
 
     def __init__(
         self,

@@ -15,6 +15,7 @@ class GroundTruthPoses:
     """
 
     name = "gt"
+    uses_exclude = False
 
     def __init__(self, source=None):
         gt = getattr(source, "gt", None) if source is not None else None

@@ -78,6 +78,7 @@ class KissIcpPoses:
     """
 
     name = "kiss-icp"
+    uses_exclude = True
 
     def __init__(self, cfg: OdometryConfig | None = None, T_w_c0: np.ndarray | None = None,
                  min_points: int = 500):

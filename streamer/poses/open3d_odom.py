@@ -84,6 +84,7 @@ class Open3dPoses:
     """
 
     name = "open3d"
+    uses_exclude = True
 
     def __init__(
         self,
