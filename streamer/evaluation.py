@@ -3,7 +3,8 @@
 Predicted segments are matched one-to-one to ground-truth segments by 1-D IoU > 0.5; each match is
 scored by the axis angle θ_err, for revolute joints the axis-line distance d, and the joint type.
 Results whose poses came from odometry live in the estimated world frame: pass `world_align`, the
-transform from that frame to the ground-truth world (fitted over the whole trajectory)."""
+transform from that frame to the ground-truth world (`align_world`, fitted over the whole trajectory
+from the full camera poses)."""
 
 from __future__ import annotations
 
@@ -12,8 +13,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from estimator.geometry import umeyama
 from estimator.metrics import axis_angle_error, axis_distance
+from streamer.poses.metrics import align_poses
 from streamer.sources.base import GroundTruth
 
 log = logging.getLogger(__name__)
@@ -44,16 +45,20 @@ def match_segments(pred: list[tuple[int, int]], gt: list[tuple[int, int]]) -> li
 
 
 def align_world(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
-    """gt_T_est: the rigid transform that best maps the estimated camera positions onto the
-    ground-truth ones over the whole trajectory (Umeyama, no scale: RGB-D odometry is metric), as the
-    paper registers DROID-SLAM maps before scoring. Frames unknown in either are left out."""
+    """gt_T_est: the rigid transform from the estimated world to the ground-truth world, fitted over the
+    whole trajectory from the full camera poses (orientation and position; no scale: RGB-D odometry is
+    metric), as the paper registers DROID-SLAM maps before scoring. Frames unknown in either are left out.
+
+    Why full poses and not positions only (Umeyama on camera centres): θ_err is the angle between axis
+    directions, so it inherits the alignment's rotation error one to one. Positions of a handheld path
+    spanning a metre or two, often close to a line, pin that rotation poorly (a 2 cm ATE tilted the fit
+    by ~5°, and the rotation about a straight path's line is not observed at all), while each frame's
+    orientation observes the whole rotation: R is the chordal mean of R_gt R_estᵀ, then t the mean of
+    p_gt − R p_est (`streamer.poses.metrics.align_poses`)."""
     ok = np.isfinite(T_est).all(axis=(1, 2)) & np.isfinite(T_gt).all(axis=(1, 2))
     if ok.sum() < 3:
         raise ValueError("fewer than 3 frames have both an estimated and a ground-truth pose")
-    R, t, _ = umeyama(T_est[ok, :3, 3], T_gt[ok, :3, 3], with_scale=False)
-    M = np.eye(4)
-    M[:3, :3], M[:3, 3] = R, t
-    return M
+    return align_poses(T_est, T_gt)
 
 
 @dataclass

@@ -63,3 +63,23 @@ def test_world_alignment_recovers_the_frame_change():
     T_est = np.linalg.inv(M) @ T_gt
     T_est[4] = np.nan  # a frame without an estimated pose
     np.testing.assert_allclose(align_world(T_est, T_gt), M, atol=1e-9)
+
+
+def test_world_alignment_uses_orientations_on_a_nearly_collinear_path():
+    # Centres 2 mm from a straight line with 1 cm noise: positions-only Umeyama cannot see the rotation
+    # about the line; the frames' orientations pin it (the axes' θ_err inherits this rotation).
+    rng = np.random.default_rng(2)
+    n = 50
+    T_gt = np.repeat(np.eye(4)[None], n, 0)
+    T_gt[:, 2, 3] = np.linspace(0, 1.5, n)
+    T_gt[:, 0, 3] = 0.002 * rng.normal(size=n)
+    c, s = np.cos(0.3), np.sin(0.3)
+    M = np.eye(4)
+    M[:3, :3] = [[1, 0, 0], [0, c, -s], [0, s, c]]  # a rotation partly about the path's line (z)
+    M[:3, :3] = M[:3, :3] @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    M[:3, 3] = [0.5, -1.0, 2.0]
+    T_est = np.linalg.inv(M) @ T_gt
+    T_est[:, :3, 3] += rng.normal(scale=0.01, size=(n, 3))
+    A = align_world(T_est, T_gt)
+    np.testing.assert_allclose(A[:3, :3], M[:3, :3], atol=1e-9)
+    np.testing.assert_allclose(A[:3, 3], M[:3, 3], atol=0.01)

@@ -29,6 +29,7 @@ def test_odometry_writes_tum_and_prints_ate(seq, tmp_path, capsys, method):
     assert main(["--quiet", "odometry", str(seq), "--method", method, "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "ATE" in printed and "% of the" in printed and "RPE per frame" in printed
+    assert "ATE-rot" in printed and "after full-pose alignment" in printed
     lines = [ln for ln in out.read_text().splitlines() if not ln.startswith("#")]
     assert len(lines) == N and all(len(ln.split()) == 8 for ln in lines)
     source = Arti4DSequence(seq)

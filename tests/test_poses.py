@@ -18,7 +18,7 @@ from streamer.formats import write_tum, xyz_quat_from_pose
 from streamer.poses import make_pose_provider
 from streamer.poses.file import TrajectoryFilePoses
 from streamer.poses.gt import GroundTruthPoses
-from streamer.poses.metrics import align_se3, ate, axis_to_gt, path_length, rpe, twist_to_gt
+from streamer.poses.metrics import align_poses, align_se3, ate, ate_rot, axis_to_gt, path_length, rpe, twist_to_gt
 from streamer.sources.base import GroundTruth
 
 FPS = 15.0
@@ -303,6 +303,43 @@ def test_align_falls_back_to_orientations_on_a_straight_path():
     T_gt[:, 0, 3] = np.linspace(0, 1, 10)  # collinear centres: rotation about x unobservable from them
     M = se3_exp(np.r_[0.4, 0.0, 0.0, 0.0, 1.0, 0.0])
     np.testing.assert_allclose(align_se3(se3_inv(M) @ T_gt, T_gt), M, atol=1e-9)
+
+
+def test_full_pose_alignment_known_answer():
+    T_gt = trajectory(40, seed=3)
+    M = se3_exp(np.r_[0.3, -0.2, 0.5, 1.0, -2.0, 0.5])
+    T_est = se3_inv(M) @ T_gt
+    T_est[5] = np.nan  # unknown frames are left out
+    np.testing.assert_allclose(align_poses(T_est, T_gt), M, atol=1e-9)
+    r = ate_rot(T_est, T_gt)
+    assert r.frames == 39 and r.max_deg < 1e-5
+    # One frame's orientation off by 2° about its own z, the rest exact: the mean barely moves, and that
+    # frame's error is the 2° it was given.
+    T_est2 = T_est.copy()
+    T_est2[10] = T_est2[10] @ se3_exp(np.r_[0.0, 0.0, np.radians(2.0), 0.0, 0.0, 0.0])
+    r = ate_rot(T_est2, T_gt)
+    assert r.max_deg == pytest.approx(2.0, abs=0.1) and r.median_deg < 0.1
+
+
+def test_full_pose_alignment_is_well_conditioned_where_positions_are_not():
+    # A nearly straight 1 m path (3 mm sideways wobble), 1 cm of position noise, exact orientations:
+    # positions pin the rotation about the path's line only through the wobble, so Umeyama's rotation is
+    # degrees off; the frames' orientations give it exactly.
+    rng = np.random.default_rng(1)
+    n = 60
+    T_gt = np.array([se3_exp(np.r_[0.1 * np.sin(i / 9), 0.2, 0.0, 0.0, 0.0, 0.0]) for i in range(n)])
+    T_gt[:, 0, 3] = np.linspace(0.0, 1.0, n)
+    T_gt[:, 1, 3] = 0.003 * np.sin(np.linspace(0, 6, n))
+    M = se3_exp(np.r_[0.1, 0.3, -0.2, 0.5, 0.2, -0.1])
+    T_est = se3_inv(M) @ T_gt
+    T_est[:, :3, 3] += rng.normal(scale=0.01, size=(n, 3))
+
+    def angle(A):
+        return np.degrees(np.arccos(np.clip((np.trace(A[:3, :3].T @ M[:3, :3]) - 1) / 2, -1, 1)))
+
+    assert angle(align_poses(T_est, T_gt)) < 1e-6
+    assert np.linalg.norm(align_poses(T_est, T_gt)[:3, 3] - M[:3, 3]) < 0.01
+    assert angle(align_se3(T_est, T_gt)) > 3.0
 
 
 def test_axis_and_twist_to_gt_follow_the_alignment():

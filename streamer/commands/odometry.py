@@ -1,7 +1,8 @@
 """`artistream odometry SEQ --method kiss-icp|open3d --out PATH`: the camera trajectory estimated by an
 odometry provider, written in TUM format (`t x y z qx qy qz qw`, one line per frame with a pose), with
-ATE (after SE(3) Umeyama alignment; also as % of the ground-truth path length) and RPE printed when the
-sequence has ground-truth poses.
+ATE (after SE(3) Umeyama alignment; also as % of the ground-truth path length), ATE-rot (the camera
+orientation error after the full-pose alignment that `evaluate` uses to carry axes) and RPE printed when
+the sequence has ground-truth poses.
 
 What odometry must not trust (`--exclude`): `hand` (default) masks the hand with the sequence's
 ground-truth hand masks when it has them (`hand_masks/`); the moving part is not known here — during
@@ -112,7 +113,7 @@ def main(args) -> int:
     from streamer.errors import InputError
     from streamer.formats import write_tum
     from streamer.poses import make_pose_provider
-    from streamer.poses.metrics import ate, rpe
+    from streamer.poses.metrics import ate, ate_rot, rpe
     from streamer.sources import open_source
 
     cfg = load_config(args.config, args.overrides)  # validated before any data is read
@@ -145,12 +146,15 @@ def main(args) -> int:
         print("fewer than 2 frames with both an estimated and a ground-truth pose: no ATE")
         return 0
     a = ate(T_wc, T_gt)
+    rot = ate_rot(T_wc, T_gt)
     r1 = rpe(T_wc, T_gt, delta=1)
     fps = 1.0 / np.median(np.diff(source.timestamps)) if len(source.timestamps) > 1 else 15.0
     d = max(1, int(round(fps)))
     r_s = rpe(T_wc, T_gt, delta=d)
     print(f"ATE {a.rmse * 100:.2f} cm RMSE ({a.percent:.2f} % of the {a.path_length:.2f} m path; "
           f"max {a.max * 100:.2f} cm) after SE(3) alignment, {a.frames} frames")
+    print(f"ATE-rot {rot.rmse_deg:.2f} deg RMSE (median {rot.median_deg:.2f}, max {rot.max_deg:.2f}) "
+          "after full-pose alignment")
     print(f"RPE per frame {r1.trans_rmse * 1000:.2f} mm, {r1.rot_rmse_deg:.3f} deg; "
           f"per {d} frames {r_s.trans_rmse * 1000:.1f} mm, {r_s.rot_rmse_deg:.2f} deg")
     return 0

@@ -7,7 +7,7 @@
 With odometry (`kiss-icp`, `open3d`) the world is the odometry's own, anchored at the first processed
 frame's ground-truth pose when the sequence has one (else identity); results computed on such poses
 are scored after aligning that world to the ground truth over the whole trajectory
-(`streamer.poses.metrics.align_se3`, `axis_to_gt`).
+(`streamer.poses.metrics.align_poses`, `axis_to_gt`).
 """
 
 from __future__ import annotations

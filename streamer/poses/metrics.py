@@ -1,11 +1,24 @@
-"""Trajectory accuracy (ATE, RPE) and the world-frame alignment used to score results on estimated poses.
+"""Trajectory accuracy (ATE, ATE-rot, RPE) and the world-frame alignment used to score results on
+estimated poses.
 
 An odometry provider's world is its own: the first camera pose anchors it (at the first ground-truth
 pose when one is given, else at identity), so it agrees with the ground-truth world only up to the
 drift of that first frame. Evaluation therefore registers the estimated world to the ground-truth world
-with one rigid SE(3) transform fitted over the whole trajectory (Umeyama on camera centres), exactly as
-the paper registers DROID-SLAM maps before scoring. The same transform then carries the articulation
-axes and origins estimated in the odometry world into the ground-truth world (`axis_to_gt`).
+with one rigid SE(3) transform fitted over the whole trajectory, as the paper registers DROID-SLAM maps
+before scoring, and the same transform carries the articulation axes and origins estimated in the
+odometry world into the ground-truth world (`axis_to_gt`).
+
+Two alignments, for two uses:
+- `align_se3` (Umeyama on camera centres) is the textbook ATE alignment (TUM RGB-D benchmark): ATE is
+  reported after it, comparable with published figures.
+- `align_poses` (full poses: the chordal mean of the frame-wise rotations R_gt R_estᵀ, then the
+  translation) is the one evaluation uses to carry axes. An axis direction is only as good as the
+  alignment's rotation. From centres alone that rotation is poorly conditioned on a handheld path: the
+  camera sweeps a metre or two, mostly along one direction, so centimetres of position error tilt the
+  fit by degrees, and the rotation about a (nearly) straight path's line is not observed at all. Every
+  frame's orientation observes the whole rotation directly, so averaging them is well conditioned
+  whatever the path's shape, and it is the rotation the estimated axes were expressed in.
+`ate_rot` is the camera orientation error after `align_poses`: the error that tilts estimated axes.
 
 Rows that are unknown (NaN, e.g. frames the provider could not track) are left out of every figure.
 """
@@ -55,6 +68,12 @@ def path_length(T: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum()) if len(c) > 1 else 0.0
 
 
+def _project_so3(M: np.ndarray) -> np.ndarray:
+    """The rotation nearest to M in the Frobenius norm."""
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+
+
 def align_se3(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
     """T_gt_est (4, 4), the rigid transform that best maps estimated camera centres onto ground truth.
 
@@ -74,13 +93,51 @@ def align_se3(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
         R, t, _ = umeyama(p_est, p_gt, with_scale=False)
     else:
         # Centres alone leave a rotation free: average the frame-wise rotations R_gt R_estᵀ instead.
-        M = np.einsum("nij,nkj->ik", T_gt[ok, :3, :3], T_est[ok, :3, :3])
-        U, _, Vt = np.linalg.svd(M)
-        R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+        R = _project_so3(np.einsum("nij,nkj->ik", T_gt[ok, :3, :3], T_est[ok, :3, :3]))
         t = p_gt.mean(0) - R @ p_est.mean(0)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
     return T
+
+
+def align_poses(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
+    """T_gt_est (4, 4) from the full poses: R = argmin Σ‖R_gt,i − R R_est,i‖²_F (the chordal L2 mean of
+    R_gt,i R_est,iᵀ, the SVD projection of their sum), then t = mean(p_gt,i − R p_est,i), the least
+    squares translation for that R. Well conditioned for any path shape (see the module docstring);
+    needs one frame with both poses known. Scale is fixed at 1 (metric depth)."""
+    T_est, T_gt = np.asarray(T_est, dtype=float), np.asarray(T_gt, dtype=float)
+    if T_est.shape != T_gt.shape:
+        raise ValueError(f"align_poses: shapes differ, {T_est.shape} vs {T_gt.shape}")
+    ok = _known(T_est) & _known(T_gt)
+    if ok.sum() < 1:
+        raise ValueError("align_poses: no frame has both an estimated and a ground-truth pose")
+    R = _project_so3(np.einsum("nij,nkj->ik", T_gt[ok, :3, :3], T_est[ok, :3, :3]))
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = (T_gt[ok, :3, 3] - T_est[ok, :3, 3] @ R.T).mean(0)
+    return T
+
+
+@dataclass
+class RotResult:
+    rmse_deg: float  # camera orientation error after alignment, degrees
+    median_deg: float
+    max_deg: float
+    frames: int
+    T_gt_est: np.ndarray
+
+
+def ate_rot(T_est: np.ndarray, T_gt: np.ndarray, T_gt_est: np.ndarray | None = None) -> RotResult:
+    """Absolute camera orientation error ∠(R_gt,i, R R_est,i) after the full-pose alignment
+    (`align_poses`, unless `T_gt_est` is given): the tilt that estimated axes inherit."""
+    T_est, T_gt = np.asarray(T_est, dtype=float), np.asarray(T_gt, dtype=float)
+    T_gt_est = align_poses(T_est, T_gt) if T_gt_est is None else np.asarray(T_gt_est, dtype=float)
+    ok = _known(T_est) & _known(T_gt)
+    E = np.einsum("ij,njk,nlk->nil", T_gt_est[:3, :3], T_est[ok, :3, :3], T_gt[ok, :3, :3])
+    cos = np.clip((np.trace(E, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    deg = np.degrees(np.arccos(cos))
+    return RotResult(float(np.sqrt(np.mean(deg**2))), float(np.median(deg)), float(deg.max()), int(ok.sum()),
+                     T_gt_est)
 
 
 def ate(T_est: np.ndarray, T_gt: np.ndarray, align: bool = True) -> AteResult:
