@@ -12,6 +12,7 @@ The paper uses a learned hand segmenter; learned backends plug in behind the sam
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -45,21 +46,50 @@ class SkinParams:
     cb: tuple[int, int] = (80, 130)
     # HSV (OpenCV: H in [0, 180), 2° per unit): skin hues are red-orange, 0°–28°; orange-brown wood,
     # cardboard and warm paint sit at 30°–45° with the same chrominance, and hue is what separates them.
-    hue_max: int = 14  # hue in [0, hue_max] ∪ [180 − hue_wrap, 180)
+    hue_max: int = 22  # hue in [0, hue_max] ∪ [180 − hue_wrap, 180)
     hue_wrap: int = 10
     sat: tuple[int, int] = (40, 160)
     val_min: int = 50
-    # Morphology and regions.
+    # Working resolution: the image is resized so that its shorter side has `work_px` pixels, and every
+    # size below is in working pixels — the detector behaves the same at any input resolution.
+    work_px: int = 120
     open_px: int = 3
-    close_px: int = 9
+    close_px: int = 7
     min_region: float = 0.001  # fraction of the image a connected region must cover
     max_regions: int = 2  # two hands at most
+    # Occlusion test. A depth step is a discontinuity when it exceeds step_abs + step_rel·z (the
+    # Kinect driver's own mixed-pixel rule). Skin-coloured pixels on the far side of a discontinuity
+    # within cut_px are removed, which separates a hand from the skin-coloured surface it is in front of;
+    # a region is a hand when at least `occluding` of its outline (image border excluded) lies on the
+    # near side of a discontinuity within near_px: a hand or arm is in front of whatever is around it,
+    # a cabinet front or a wall is continuous with, or behind, at least part of its surroundings.
+    step_abs: float = 0.02
+    step_rel: float = 0.03
+    cut_px: int = 2
+    near_px: int = 3
+    occluding: float = 0.5
+    # Scenery test (needs camera poses): a region whose surface, moved into the frame `static_lag`
+    # frames back with the relative camera pose, lands on the depth seen there (within the step rule)
+    # for at least `static_frac` of `static_samples` sampled pixels is fixed in the world while the camera
+    # moves — a skin-coloured object, not a hand. A region overlapping last frame's hand by at least
+    # `keep_overlap` of its area is a hand that holds still and is kept regardless.
+    static_lag: int = 8
+    static_min_lag: int = 3
+    static_frac: float = 0.8
+    static_samples: int = 300
+    keep_overlap: float = 0.5
     # Depth gate: a region's median valid depth must lie in [near, far]; a region without valid depth
     # (hands very close to the sensor often have none) is kept only if it is large.
     near: float = 0.15
     far: float = 1.3
     no_depth_min_region: float = 0.01
-    scale: float = 0.5  # work at this image scale (speed); the mask is returned at full size
+
+
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+
+
+def _square(r: int) -> np.ndarray:
+    return np.ones((2 * r + 1, 2 * r + 1), np.uint8)
 
 
 class SkinHands:
@@ -70,9 +100,16 @@ class SkinHands:
         k = self.p
         self._open = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k.open_px, k.open_px))
         self._close = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k.close_px, k.close_px))
+        self.last_regions: list[dict] = []  # diagnostics of the last frame's candidate regions
+        # (frame index, working-resolution depth, its 3x3 min / max, T_wc) of recent frames
+        self._past: deque[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = deque(
+            maxlen=max(1, self.p.static_lag))
+        self._prev_hand: np.ndarray | None = None  # last frame's hand mask at working resolution
+        self._prev_index: int | None = None
+        self._rng = np.random.default_rng(0)
 
     def skin_pixels(self, bgr_or_rgb: np.ndarray, is_rgb: bool = True) -> np.ndarray:
-        """Per-pixel colour test (uint8 0/255), before morphology and the depth gate."""
+        """Per-pixel colour test (uint8 0/255), before morphology and the depth tests."""
         p = self.p
         code_y = cv2.COLOR_RGB2YCrCb if is_rgb else cv2.COLOR_BGR2YCrCb
         code_h = cv2.COLOR_RGB2HSV if is_rgb else cv2.COLOR_BGR2HSV
@@ -83,41 +120,147 @@ class SkinHands:
         m3 = cv2.inRange(hsv, (180 - p.hue_wrap, p.sat[0], p.val_min), (180, p.sat[1], 255))
         return cv2.bitwise_and(m1, cv2.bitwise_or(m2, m3))
 
+    def depth_cut(self, z: np.ndarray) -> np.ndarray:
+        """Pixels to cut out of the skin mask, from depth z (0 = invalid): valid pixels with a much nearer
+        valid pixel within cut_px (the far side of an occluding edge: whatever a hand is in front of),
+        and invalid pixels between a near and a far one (the sensor drops mixed pixels at discontinuities)."""
+        p = self.p
+        valid = z > 0
+        big = np.float32(1e6)
+        zmin = cv2.erode(np.where(valid, z, big).astype(np.float32), _square(p.cut_px))
+        zmax = cv2.dilate(z, _square(p.cut_px))
+        tol = p.step_abs + p.step_rel * zmin
+        far = valid & (z - zmin > tol)
+        gap = ~valid & (zmin < big) & (zmax - zmin > tol)
+        return far | gap
+
+    def outline_occlusion(self, region: np.ndarray, z: np.ndarray) -> tuple[int, int, int]:
+        """(outline, known, occluding) pixel counts of a region's outline (image border excluded): `known`
+        has a valid depth outside the region within near_px, `occluding` a much farther one (the region
+        is the near side of a discontinuity there)."""
+        p = self.p
+        r = p.near_px
+        ys, xs = np.nonzero(region)
+        y0, y1 = max(0, ys.min() - r), min(region.shape[0], ys.max() + r + 1)
+        x0, x1 = max(0, xs.min() - r), min(region.shape[1], xs.max() + r + 1)
+        reg = region[y0:y1, x0:x1].astype(np.uint8)
+        zr = z[y0:y1, x0:x1]
+        out = (zr > 0) & (reg == 0)
+        z_out = np.where(out, zr, 0).astype(np.float32)
+        zmax = cv2.dilate(z_out, _square(r))
+        known = cv2.dilate(out.astype(np.uint8), _square(r)) > 0
+        inner = cv2.erode(reg, _CROSS, borderType=cv2.BORDER_REPLICATE)
+        outline = (reg > 0) & (inner == 0)
+        H, W = region.shape
+        if y0 == 0:
+            outline[0, :] = False
+        if y1 == H:
+            outline[-1, :] = False
+        if x0 == 0:
+            outline[:, 0] = False
+        if x1 == W:
+            outline[:, -1] = False
+        kn = outline & known & (zr > 0)
+        occl = kn & (zmax - zr > p.step_abs + p.step_rel * zr)
+        return int(outline.sum()), int(kn.sum()), int(occl.sum())
+
+    def world_static(self, region: np.ndarray, z: np.ndarray, K: np.ndarray, T_wc: np.ndarray | None,
+                     index: int) -> float:
+        """Fraction of the region's sampled surface points that a past frame saw at the same place in
+        the world (NaN when there is no pose or no past frame at least static_min_lag frames back)."""
+        p = self.p
+        past = [q for q in self._past if index - q[0] >= p.static_min_lag and q[4] is not None]
+        if T_wc is None or not past:
+            return float("nan")
+        _, z0, zlo, zhi, T0 = past[0]  # the oldest one: the most camera motion
+        v, u = np.nonzero(region & (z > 0))
+        if len(v) < 10:
+            return float("nan")
+        if len(v) > p.static_samples:
+            pick = self._rng.choice(len(v), p.static_samples, replace=False)
+            v, u = v[pick], u[pick]
+        zz = z[v, u].astype(np.float64)
+        X = np.stack([(u - K[0, 2]) / K[0, 0] * zz, (v - K[1, 2]) / K[1, 1] * zz, zz])
+        T = np.linalg.solve(T0, T_wc)  # this camera → past camera
+        Y = T[:3, :3] @ X + T[:3, 3:4]
+        ok = Y[2] > 1e-3
+        uu = np.rint(K[0, 0] * Y[0] / np.where(ok, Y[2], 1) + K[0, 2]).astype(int)
+        vv = np.rint(K[1, 1] * Y[1] / np.where(ok, Y[2], 1) + K[1, 2]).astype(int)
+        ok &= (uu >= 0) & (uu < z.shape[1]) & (vv >= 0) & (vv < z.shape[0])
+        if ok.sum() < 10:
+            return float("nan")
+        zp, lo, hi = Y[2][ok], zlo[vv[ok], uu[ok]], zhi[vv[ok], uu[ok]]
+        tol = p.step_abs + p.step_rel * zp
+        same = (hi > 0) & (zp >= lo - tol) & (zp <= hi + tol)
+        return float(same.mean())
+
+    def reset(self) -> None:
+        self._past.clear()
+        self._prev_hand = None
+        self._prev_index = None
+
     def __call__(self, frame: Frame) -> np.ndarray:
         p = self.p
+        if self._prev_index is not None and frame.index <= self._prev_index:
+            self.reset()  # a new stream
         H, W = frame.rgb.shape[:2]
-        if p.scale != 1.0:
-            w, h = max(1, int(round(W * p.scale))), max(1, int(round(H * p.scale)))
+        s = p.work_px / min(H, W)
+        w, h = max(1, int(round(W * s))), max(1, int(round(H * s)))
+        depth = np.nan_to_num(frame.depth).astype(np.float32)
+        if (w, h) != (W, H):
             rgb = cv2.resize(frame.rgb, (w, h), interpolation=cv2.INTER_AREA)
-            depth = cv2.resize(np.nan_to_num(frame.depth).astype(np.float32), (w, h),
-                               interpolation=cv2.INTER_NEAREST)
+            depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         else:
-            rgb, depth = frame.rgb, np.nan_to_num(frame.depth).astype(np.float32)
+            rgb = frame.rgb
+        K = np.asarray(frame.K, dtype=np.float64).copy()
+        K[0] *= w / W
+        K[1] *= h / H
+        prev = self._prev_hand
         m = self.skin_pixels(rgb)
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._open)
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, self._close)
+        m[self.depth_cut(depth)] = 0
         n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-        area_img = float(m.shape[0] * m.shape[1])
+        self._lab = lab
+        area_img = float(h * w)
         keep: list[tuple[int, int]] = []
+        self.last_regions = []
         for i in range(1, n):
             area = int(stats[i, cv2.CC_STAT_AREA])
             if area < p.min_region * area_img:
                 continue
-            x, y, bw, bh = stats[i, :4]
-            sub = lab[y : y + bh, x : x + bw] == i
-            d = depth[y : y + bh, x : x + bw][sub]
+            region = lab == i
+            d = depth[region]
             d = d[d > 0]
-            if len(d) < 0.1 * area:
-                if area < p.no_depth_min_region * area_img:
-                    continue
+            n_ol, n_kn, n_occ = self.outline_occlusion(region, depth)
+            occl = n_occ / n_kn if n_kn else float("nan")
+            z = float(np.median(d)) if len(d) >= 0.1 * area else float("nan")
+            ok = bool(n_kn and occl >= p.occluding)
+            if np.isnan(z):
+                ok &= area >= p.no_depth_min_region * area_img
             else:
-                z = float(np.median(d))
-                if not (p.near <= z <= p.far):
-                    continue
-            keep.append((area, i))
+                ok &= p.near <= z <= p.far
+            static = held = float("nan")
+            if ok:
+                held = float(prev[region].mean()) if prev is not None else 0.0
+                if held < p.keep_overlap:
+                    static = self.world_static(region, depth, K, frame.T_wc, frame.index)
+                    ok = not static >= p.static_frac
+            self.last_regions.append({"label": i, "area": area / area_img, "occluding": float(occl),
+                                      "known": n_kn / max(1, n_ol), "z": z, "static": static, "held": held,
+                                      "hand": ok})
+            if ok:
+                keep.append((area, i))
         out = np.zeros(m.shape, dtype=np.uint8)
         for _, i in sorted(keep, reverse=True)[: p.max_regions]:
             out[lab == i] = 1
+        self._prev_hand = out.astype(bool)
+        self._prev_index = frame.index
+        if frame.T_wc is not None:
+            valid = depth > 0
+            lo = cv2.erode(np.where(valid, depth, np.float32(1e6)).astype(np.float32), _square(1))
+            self._past.append((frame.index, depth, lo, cv2.dilate(depth, _square(1)),
+                               np.asarray(frame.T_wc, dtype=np.float64)))
         if out.shape != (H, W):
             out = cv2.resize(out, (W, H), interpolation=cv2.INTER_NEAREST)
         return out.astype(bool)
