@@ -51,13 +51,18 @@ class ArtiStream:
     def exclusion_mask(self) -> np.ndarray | None:
         """Pixels odometry must not trust in the next frame: the hand and the moving part, as seen in
         the last frame (dilated, since both move between frames). Computed on demand: only odometry
-        asks for it."""
+        asks for it.
+
+        The moving part is the hull of all the open segment's tracked points (the queries on the objects
+        the hand touches), not only those the filter has found dynamic: the filter needs the part to have
+        moved for a while, and the part drags the odometry from its first moving frame (kitchen easy,
+        Open3D: 0.54 % ATE and 1.0° rotation error with the dynamic hull, 0.15 % and 0.17° with this)."""
         out = self._last
         if out is None or out.hand_mask is None:
             return None
         mask = out.hand_mask.copy()
-        if out.tracks_uv is not None and out.tracks_dynamic is not None:
-            uv = out.tracks_uv[out.tracks_dynamic & np.isfinite(out.tracks_uv).all(1)]
+        if out.tracks_uv is not None:
+            uv = out.tracks_uv[np.isfinite(out.tracks_uv).all(1)]
             if len(uv) >= 3:  # the moving part: the hull of its tracked points
                 hull = cv2.convexHull(uv.astype(np.float32)).astype(np.int32)
                 cv2.fillConvexPoly(mask.view(np.uint8), hull, 1)

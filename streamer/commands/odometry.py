@@ -15,6 +15,7 @@ ground-truth hand masks when it has them (`hand_masks/`); the moving part is not
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import logging
 import time
@@ -96,6 +97,8 @@ def estimate_trajectory(source, provider, start: int = 0, stop: int | None = Non
             log.warning("%s (frame %d skipped)", e, i)
             continue
         mask = frame.hand_mask if exclude is None else exclude(frame)
+        if mask is not None and not mask.any():
+            frame = dataclasses.replace(frame, hand_mask=None)  # providers add the frame's own hand mask
         t0, c0 = time.perf_counter(), time.process_time()
         est = provider(frame, exclude=mask)
         ms.append(((time.perf_counter() - t0) * 1e3, (time.process_time() - c0) * 1e3))

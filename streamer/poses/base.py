@@ -24,3 +24,13 @@ class PoseProvider(Protocol):
         """The pose of `frame`. `exclude` (H, W) bool marks pixels not to trust (the hand and the
         currently moving part), which odometry must ignore."""
         ...
+
+
+def untrusted(frame: Frame, exclude: np.ndarray | None) -> np.ndarray | None:
+    """`exclude` (the caller's mask, from the previous frame during `run`) together with this frame's own
+    hand mask when the frame carries one: the hand moves tens of pixels a frame, so the previous mask
+    alone can leave its edge in."""
+    hand = frame.hand_mask
+    if exclude is None or hand is None:
+        return hand if exclude is None else exclude
+    return np.asarray(exclude, dtype=bool) | np.asarray(hand, dtype=bool)

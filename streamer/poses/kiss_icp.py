@@ -28,7 +28,7 @@ import numpy as np
 
 from estimator.frame import Frame
 from streamer.config import OdometryConfig
-from streamer.poses.base import PoseEstimate
+from streamer.poses.base import PoseEstimate, untrusted
 
 
 def _kiss_icp():
@@ -99,8 +99,7 @@ class KissIcpPoses:
         self.frames = 0
 
     def __call__(self, frame: Frame, exclude: np.ndarray | None = None) -> PoseEstimate:
-        if exclude is None and frame.hand_mask is not None:
-            exclude = frame.hand_mask
+        exclude = untrusted(frame, exclude)
         p_c = depth_to_points(frame.depth, frame.K, self.cfg.pixel_stride, exclude,
                               self.cfg.min_range, self.cfg.max_range)
         if len(p_c) < self.min_points:

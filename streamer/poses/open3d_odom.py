@@ -40,7 +40,7 @@ import numpy as np
 from estimator.frame import Frame
 from estimator.geometry import se3_inv, so3_log
 from streamer.config import OdometryConfig
-from streamer.poses.base import PoseEstimate
+from streamer.poses.base import PoseEstimate, untrusted
 from streamer.poses.kiss_icp import anchor
 
 
@@ -233,8 +233,7 @@ class Open3dPoses:
         return t <= self.jump_translation and r <= self.jump_rotation
 
     def __call__(self, frame: Frame, exclude: np.ndarray | None = None) -> PoseEstimate:
-        if exclude is None and frame.hand_mask is not None:
-            exclude = frame.hand_mask
+        exclude = untrusted(frame, exclude)
         cur = self._rgbd(frame, exclude)
         n_valid = cur.n
         if n_valid < 500:
