@@ -46,7 +46,7 @@ class SkinParams:
     cb: tuple[int, int] = (80, 130)
     # HSV (OpenCV: H in [0, 180), 2° per unit): skin hues are red-orange, 0°–28°; orange-brown wood,
     # cardboard and warm paint sit at 30°–45° with the same chrominance, and hue is what separates them.
-    hue_max: int = 22  # hue in [0, hue_max] ∪ [180 − hue_wrap, 180)
+    hue_max: int = 18  # hue in [0, hue_max] ∪ [180 − hue_wrap, 180)
     hue_wrap: int = 10
     sat: tuple[int, int] = (40, 160)
     val_min: int = 50
@@ -78,6 +78,11 @@ class SkinParams:
     static_frac: float = 0.8
     static_samples: int = 300
     keep_overlap: float = 0.5
+    hold_still: int = 10  # frames
+    # Plane split (see `split_off_plane`).
+    plane_iters: int = 40
+    plane_frac: float = 0.4
+    split_min: float = 0.01  # fraction of the image a rejected region must cover to be split
     # Depth gate: a region's median valid depth must lie in [near, far]; a region without valid depth
     # (hands very close to the sensor often have none) is kept only if it is large.
     near: float = 0.15
@@ -106,6 +111,8 @@ class SkinHands:
             maxlen=max(1, self.p.static_lag))
         self._prev_hand: np.ndarray | None = None  # last frame's hand mask at working resolution
         self._prev_index: int | None = None
+        self._still = 0  # consecutive frames in which a kept hand region was fixed in the world
+        self._still_now = False
         self._rng = np.random.default_rng(0)
 
     def skin_pixels(self, bgr_or_rgb: np.ndarray, is_rgb: bool = True) -> np.ndarray:
@@ -194,10 +201,86 @@ class SkinHands:
         same = (hi > 0) & (zp >= lo - tol) & (zp <= hi + tol)
         return float(same.mean())
 
+    def _judge(self, region: np.ndarray, depth: np.ndarray, K: np.ndarray, frame: Frame,
+               prev: np.ndarray | None, area_img: float) -> dict:
+        """Is this skin-coloured region a hand? Its outline must occlude, its depth be within reach, and
+        (with poses) it must not be fixed in the world, unless it continues last frame's hand."""
+        p = self.p
+        area = int(region.sum())
+        d = depth[region]
+        d = d[d > 0]
+        n_ol, n_kn, n_occ = self.outline_occlusion(region, depth)
+        occl = n_occ / n_kn if n_kn else float("nan")
+        z = float(np.median(d)) if len(d) >= 0.1 * area else float("nan")
+        ok = bool(n_kn and occl >= p.occluding)
+        if np.isnan(z):
+            ok &= area >= p.no_depth_min_region * area_img
+        else:
+            ok &= p.near <= z <= p.far
+        static = held = float("nan")
+        if ok and frame.T_wc is not None:
+            held = float(prev[region].mean()) if prev is not None else 0.0
+            static = self.world_static(region, depth, K, frame.T_wc, frame.index)
+            if held < p.keep_overlap:
+                # A new region must prove that it moves in the world; one that cannot be compared with
+                # the past (stream start, out of the past view) waits for a later frame.
+                ok = static < p.static_frac
+            elif static >= p.static_frac:
+                # Last frame's hand, now fixed in the world: a hand may hold still for a moment, a part
+                # that was moved and left (a door swung open) stays still for good.
+                ok = self._still < p.hold_still
+                self._still_now = True
+        return {"area": area / area_img, "occluding": float(occl) if n_kn else 0.0,
+                "known": n_kn / max(1, n_ol), "z": z, "static": static, "held": held, "hand": bool(ok)}
+
+    def split_off_plane(self, region: np.ndarray, z: np.ndarray, K: np.ndarray,
+                        area_img: float) -> list[np.ndarray]:
+        """The parts of a region that lie in front of its dominant plane (RANSAC on sampled pixels;
+        inliers within the step rule), as connected regions of at least min_region. Empty when no plane
+        holds `plane_frac` of the region."""
+        p = self.p
+        v, u = np.nonzero(region & (z > 0))
+        if len(v) < 50:
+            return []
+        if len(v) > p.static_samples:
+            pick = self._rng.choice(len(v), p.static_samples, replace=False)
+            vs, us = v[pick], u[pick]
+        else:
+            vs, us = v, u
+        zs = z[vs, us].astype(np.float64)
+        X = np.stack([(us - K[0, 2]) / K[0, 0] * zs, (vs - K[1, 2]) / K[1, 1] * zs, zs], 1)
+        tol = p.step_abs + p.step_rel * zs
+        best, best_n = None, 0
+        for _ in range(p.plane_iters):
+            a, b, c = X[self._rng.choice(len(X), 3, replace=False)]
+            nrm = np.cross(b - a, c - a)
+            ln = np.linalg.norm(nrm)
+            if ln < 1e-9:
+                continue
+            nrm /= ln
+            off = -nrm @ a
+            if off < 0:  # orient the normal so that the camera centre is on the positive side
+                nrm, off = -nrm, -off
+            cnt = int((np.abs(X @ nrm + off) < tol).sum())
+            if cnt > best_n:
+                best, best_n = (nrm, off), cnt
+        if best is None or best_n < p.plane_frac * len(X):
+            return []
+        nrm, off = best
+        zz = z[v, u].astype(np.float64)
+        Xa = np.stack([(u - K[0, 2]) / K[0, 0] * zz, (v - K[1, 2]) / K[1, 1] * zz, zz], 1)
+        front = Xa @ nrm + off > p.step_abs + p.step_rel * zz
+        rest = np.zeros(region.shape, np.uint8)
+        rest[v[front], u[front]] = 255
+        rest = cv2.morphologyEx(rest, cv2.MORPH_OPEN, self._open)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(rest, connectivity=8)
+        return [lab == i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= p.min_region * area_img]
+
     def reset(self) -> None:
         self._past.clear()
         self._prev_hand = None
         self._prev_index = None
+        self._still = 0
 
     def __call__(self, frame: Frame) -> np.ndarray:
         p = self.p
@@ -224,38 +307,28 @@ class SkinHands:
         self._lab = lab
         area_img = float(h * w)
         keep: list[tuple[int, int]] = []
+        masks: list[np.ndarray] = []
         self.last_regions = []
-        for i in range(1, n):
-            area = int(stats[i, cv2.CC_STAT_AREA])
-            if area < p.min_region * area_img:
-                continue
-            region = lab == i
-            d = depth[region]
-            d = d[d > 0]
-            n_ol, n_kn, n_occ = self.outline_occlusion(region, depth)
-            occl = n_occ / n_kn if n_kn else float("nan")
-            z = float(np.median(d)) if len(d) >= 0.1 * area else float("nan")
-            ok = bool(n_kn and occl >= p.occluding)
-            if np.isnan(z):
-                ok &= area >= p.no_depth_min_region * area_img
-            else:
-                ok &= p.near <= z <= p.far
-            static = held = float("nan")
-            if ok:
-                held = float(prev[region].mean()) if prev is not None else 0.0
-                if held < p.keep_overlap:
-                    static = self.world_static(region, depth, K, frame.T_wc, frame.index)
-                    ok = not static >= p.static_frac
-            self.last_regions.append({"label": i, "area": area / area_img, "occluding": float(occl),
-                                      "known": n_kn / max(1, n_ol), "z": z, "static": static, "held": held,
-                                      "hand": ok})
-            if ok:
-                keep.append((area, i))
+        self._still_now = False
+        todo = [(lab == i, True) for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= p.min_region * area_img]
+        while todo:
+            region, may_split = todo.pop()
+            info = self._judge(region, depth, K, frame, prev, area_img)
+            self.last_regions.append(info)
+            if info["hand"]:
+                keep.append((int(region.sum()), len(masks)))
+                masks.append(region)
+            elif may_split and region.sum() >= p.split_min * area_img:
+                # A hand touching a skin-coloured surface (a palm on a wooden door) joins it in one
+                # region with no depth step at the contact: take out the region's dominant plane and
+                # judge what stands in front of it on its own.
+                todo += [(r, False) for r in self.split_off_plane(region, depth, K, area_img)]
         out = np.zeros(m.shape, dtype=np.uint8)
         for _, i in sorted(keep, reverse=True)[: p.max_regions]:
-            out[lab == i] = 1
+            out[masks[i]] = 1
         self._prev_hand = out.astype(bool)
         self._prev_index = frame.index
+        self._still = self._still + 1 if self._still_now else 0
         if frame.T_wc is not None:
             valid = depth > 0
             lo = cv2.erode(np.where(valid, depth, np.float32(1e6)).astype(np.float32), _square(1))
