@@ -79,6 +79,8 @@ class SkinParams:
     static_samples: int = 300
     keep_overlap: float = 0.5
     hold_still: int = 10  # frames
+    known_min: float = 0.8  # below this fraction of the outline with depth outside, the occlusion test is unsure
+    moving: float = 0.3  # an unsure region qualifies if at most this fraction of it is fixed in the world
     # Plane split (see `split_off_plane`).
     plane_iters: int = 40
     plane_frac: float = 0.4
@@ -213,12 +215,19 @@ class SkinHands:
         occl = n_occ / n_kn if n_kn else float("nan")
         z = float(np.median(d)) if len(d) >= 0.1 * area else float("nan")
         ok = bool(n_kn and occl >= p.occluding)
+        # Where depth is missing around much of the outline (a hand in front of a black or glossy
+        # surface), the occlusion test has too little to go on: such a region may still qualify by
+        # moving in the world (`moving`, below).
+        unsure = n_kn < p.known_min * n_ol
         if np.isnan(z):
             ok &= area >= p.no_depth_min_region * area_img
         else:
             ok &= p.near <= z <= p.far
         static = held = float("nan")
-        if ok and frame.T_wc is not None:
+        if not ok and unsure and frame.T_wc is not None and p.near <= z <= p.far:
+            static = self.world_static(region, depth, K, frame.T_wc, frame.index)
+            ok = static <= p.moving
+        elif ok and frame.T_wc is not None:
             held = float(prev[region].mean()) if prev is not None else 0.0
             static = self.world_static(region, depth, K, frame.T_wc, frame.index)
             if held < p.keep_overlap:
