@@ -259,22 +259,22 @@ class SkinHands:
         zs = z[vs, us].astype(np.float64)
         X = np.stack([(us - K[0, 2]) / K[0, 0] * zs, (vs - K[1, 2]) / K[1, 1] * zs, zs], 1)
         tol = p.step_abs + p.step_rel * zs
-        best, best_n = None, 0
-        for _ in range(p.plane_iters):
-            a, b, c = X[self._rng.choice(len(X), 3, replace=False)]
-            nrm = np.cross(b - a, c - a)
-            ln = np.linalg.norm(nrm)
-            if ln < 1e-9:
-                continue
-            nrm /= ln
-            off = -nrm @ a
-            if off < 0:  # orient the normal so that the camera centre is on the positive side
-                nrm, off = -nrm, -off
-            cnt = int((np.abs(X @ nrm + off) < tol).sum())
-            if cnt > best_n:
-                best, best_n = (nrm, off), cnt
-        if best is None or best_n < p.plane_frac * len(X):
+        # All hypotheses at once: planes through random point triples, scored by their inlier counts.
+        tri = X[self._rng.integers(0, len(X), (p.plane_iters, 3))]
+        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        ln = np.linalg.norm(nrm, axis=1)
+        good = ln > 1e-9
+        if not good.any():
             return []
+        nrm = nrm[good] / ln[good, None]
+        off = -np.einsum("ij,ij->i", nrm, tri[good, 0])
+        flip = off < 0  # orient each normal so that the camera centre is on the positive side
+        nrm[flip], off[flip] = -nrm[flip], -off[flip]
+        counts = (np.abs(X @ nrm.T + off) < tol[:, None]).sum(0)
+        k = int(np.argmax(counts))
+        if counts[k] < p.plane_frac * len(X):
+            return []
+        best = (nrm[k], off[k])
         nrm, off = best
         zz = z[v, u].astype(np.float64)
         Xa = np.stack([(u - K[0, 2]) / K[0, 0] * zz, (v - K[1, 2]) / K[1, 1] * zz, zz], 1)
