@@ -75,10 +75,10 @@ class SkinParams:
     # `keep_overlap` of its area is a hand that holds still and is kept regardless.
     static_lag: int = 8
     static_min_lag: int = 3
-    static_frac: float = 0.8
+    static_frac: float = 0.5
     static_samples: int = 300
     keep_overlap: float = 0.5
-    hold_still: int = 10  # frames
+    hold_still: int = 40  # frames
     known_min: float = 0.8  # below this fraction of the outline with depth outside, the occlusion test is unsure
     moving: float = 0.3  # an unsure region qualifies if at most this fraction of it is fixed in the world
     # Plane split (see `split_off_plane`).
