@@ -5,7 +5,7 @@ import pytest
 from frontend_scene import SKIN_RGB, Scene
 
 from estimator.frame import Frame
-from estimator.hands import OracleHands, SkinHands, hand_signal, make_hand_detector
+from estimator.hands import OracleHands, SkinHands, SkinParams, hand_signal, make_hand_detector
 
 K = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
 
@@ -17,9 +17,11 @@ def iou(a, b):
 def test_skin_finds_the_rendered_hand_and_nothing_else():
     sc = Scene()
     det = SkinHands()
-    for t in (10, 30, 50, 90):
+    for t in range(91):  # a stream: the scenery test compares with past frames
         f = sc.frame(t)
         m = det(f)
+        if t not in (10, 30, 50, 90):
+            continue
         assert m.shape == f.hand_mask.shape and m.dtype == bool
         if f.hand_mask.any():
             assert iou(m, f.hand_mask) > 0.85
@@ -69,3 +71,87 @@ def test_signal_needs_the_hand_to_reach_into_the_view():
     assert hand_signal(m, 0.002, 0.0) and not hand_signal(m, 0.002, 0.2)
     m[120:200, 150:200] = True  # ... now reaching up into the scene
     assert hand_signal(m, 0.002, 0.2)
+
+
+def _pinhole(W=160, H=120, f=150.0):
+    return np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]])
+
+
+def test_depth_cut_takes_the_far_side_of_a_step_and_the_dropped_pixels_in_it():
+    det = SkinHands(SkinParams(cut_px=2))
+    z = np.full((20, 40), 1.0, np.float32)
+    z[:, 20:] = 0.5  # a near surface on the right
+    z[:, 19] = 0.0  # the sensor dropped the mixed column
+    cut = det.depth_cut(z)
+    # far side: the valid column that sees the near surface within 2 px ...
+    assert cut[:, 18].all() and not cut[:, :18].any()
+    assert cut[:, 19].all()  # ... the dropped column between them ...
+    assert not cut[:, 20:].any()  # ... never the near side
+    # a smooth slope (no step above 2 cm + 3 %) is not cut
+    assert not det.depth_cut(np.tile(np.linspace(0.5, 0.8, 40, dtype=np.float32), (20, 1))).any()
+
+
+def test_outline_occlusion_counts():
+    det = SkinHands(SkinParams(near_px=3))
+    z = np.full((40, 40), 1.0, np.float32)
+    region = np.zeros((40, 40), bool)
+    region[10:20, 10:20] = True
+    z[region] = 0.5  # a square in front of a wall: all of its outline occludes
+    n_ol, n_kn, n_occ = det.outline_occlusion(region, z)
+    assert n_ol == 36 and n_kn == 36 and n_occ == 36
+    z[region] = 1.0  # flush with the wall: none does
+    assert det.outline_occlusion(region, z) == (36, 36, 0)
+    z[:, :] = 0.0  # no depth outside: nothing is known
+    z[region] = 0.5
+    assert det.outline_occlusion(region, z)[1:] == (0, 0)
+    # the image border is not outline: a region along the bottom edge has only three sides
+    z[:] = 1.0
+    region[:] = False
+    region[30:40, 10:20] = True
+    z[region] = 0.5
+    n_ol, n_kn, n_occ = det.outline_occlusion(region, z)
+    assert n_ol == n_occ == 10 + 8 + 8  # top row, and the sides without their border pixels
+
+
+def test_world_static_sees_fixed_scenery_and_a_moving_hand():
+    Kw = _pinhole()
+    det = SkinHands()
+    H, W = 120, 160
+    region = np.zeros((H, W), bool)
+    region[40:80, 60:100] = True
+
+    def wall_depth(T_wc):  # a fronto-parallel wall at world z = 2, seen from a camera translated by T_wc
+        return np.full((H, W), 2.0 - T_wc[2, 3], np.float32)
+
+    for t in range(6):  # the camera slides sideways 1 cm a frame
+        T = np.eye(4)
+        T[0, 3] = 0.01 * t
+        z = wall_depth(T)
+        det._past.append((t, z, z, z, T))
+    T = np.eye(4)
+    T[0, 3] = 0.06
+    z = wall_depth(T)
+    assert det.world_static(region, z, Kw, T, 6) == 1.0  # a patch of the wall: fixed in the world
+    z_hand = z.copy()
+    z_hand[region] = 0.6  # something 1.4 m nearer where the past frames saw the wall: it moved
+    assert det.world_static(region, z_hand, Kw, T, 6) == 0.0
+    assert np.isnan(det.world_static(region, z, Kw, None, 6))  # no pose, no test
+    det.reset()
+    assert np.isnan(det.world_static(region, z, Kw, T, 6))  # no past yet
+
+
+def test_split_off_plane_returns_what_stands_in_front():
+    Kw = _pinhole()
+    det = SkinHands()
+    z = np.full((120, 160), 1.0, np.float32)  # a door, 1 m away
+    region = np.zeros((120, 160), bool)
+    region[20:100, 20:140] = True
+    fist = np.zeros_like(region)
+    fist[50:70, 70:90] = True
+    z[fist] = 0.85  # a fist 15 cm in front of it, touching it in colour
+    parts = det.split_off_plane(region, z, Kw, area_img=120 * 160)
+    assert len(parts) == 1
+    assert iou(parts[0], fist) > 0.8
+    # a region that is all one plane leaves nothing in front
+    z[fist] = 1.0
+    assert det.split_off_plane(region, z, Kw, area_img=120 * 160) == []
