@@ -123,12 +123,14 @@ def test_segment_open_at_end_of_stream_is_closed_by_finish():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scene,preset,seed", [("kitchen", "easy", 11), ("office", "hard", 12)])
-@pytest.mark.parametrize("hands", [
-    "oracle",
-    pytest.param("skin", marks=pytest.mark.xfail(strict=False, reason=(
-        "measured: the colour detector takes the generator's light, near wood (same hue and chrominance "
-        "as skin) for a hand; kitchen easy seed 11 gives 0 segments. Needs a learned detector."))),
+@pytest.mark.parametrize("scene,preset,seed,hands", [
+    ("kitchen", "easy", 11, "oracle"),
+    ("office", "hard", 12, "oracle"),
+    ("kitchen", "easy", 11, "skin"),
+    pytest.param("office", "hard", 12, "skin", marks=pytest.mark.xfail(strict=False, reason=(
+        "measured: skin recall 6/7 (0.86) here, precision 1.0; on 8 hard 300-frame sequences 35/40. "
+        "Missed: hands in front of black fronts (no depth around the outline) under motion blur, and a "
+        "hand merged with the skin-coloured surface it touches"))),
 ])
 def test_detection_through_the_cli(tmp_path_factory, scene, preset, seed, hands):
     """`artistream synth` then `artistream run`: the segments in the results match the cues (IoU > 0.5)."""
