@@ -85,6 +85,16 @@ class SkinParams:
     plane_iters: int = 40
     plane_frac: float = 0.4
     split_min: float = 0.01  # fraction of the image a rejected region must cover to be split
+    # Adaptive colour model (see `colour_model_mask`): learnt per sequence, it takes out the skin-coloured
+    # surfaces of this scene that never behave like a hand, before regions are formed.
+    adapt: bool = True
+    adapt_bins_h: int = 180  # OpenCV hue units of 2°
+    adapt_bins_s: int = 16
+    adapt_occluding: float = 0.8  # a hand region this occluding teaches the hand histogram
+    adapt_ratio: float = 1.5
+    adapt_min_p: float = 0.002
+    adapt_mass: float = 2000.0  # pixels
+    adapt_decay: float = 0.98
     # Depth gate: a region's median valid depth must lie in [near, far]; a region without valid depth
     # (hands very close to the sensor often have none) is kept only if it is large.
     near: float = 0.15
@@ -116,6 +126,9 @@ class SkinHands:
         self._still = 0  # consecutive frames in which a kept hand region was fixed in the world
         self._still_now = False
         self._rng = np.random.default_rng(0)
+        # the per-sequence colour model: (hue, saturation) histograms of hand and of background
+        self._hh = np.zeros((self.p.adapt_bins_h, self.p.adapt_bins_s), np.float32)
+        self._hb = np.zeros_like(self._hh)
 
     def skin_pixels(self, bgr_or_rgb: np.ndarray, is_rgb: bool = True) -> np.ndarray:
         """Per-pixel colour test (uint8 0/255), before morphology and the depth tests."""
@@ -285,11 +298,46 @@ class SkinHands:
         n, lab, stats, _ = cv2.connectedComponentsWithStats(rest, connectivity=8)
         return [lab == i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= p.min_region * area_img]
 
+    def colour_model_mask(self, hsv: np.ndarray) -> np.ndarray:
+        """uint8 0/255: pixels whose colour the per-sequence model does not call background. A colour is
+        background when the background histogram holds it `adapt_ratio` times more often than the hand
+        histogram (both normalised) and at least `adapt_min_p`; unseen colours pass. All pass until the
+        hand model has `adapt_mass` pixels."""
+        p = self.p
+        if self._hh.sum() < p.adapt_mass or self._hb.sum() <= 0:
+            return np.full(hsv.shape[:2], 255, np.uint8)
+        ph = self._hh / self._hh.sum()
+        pb = self._hb / self._hb.sum()
+        lut = np.where((pb > p.adapt_ratio * ph) & (pb > p.adapt_min_p), 0.0, 255.0).astype(np.float32)
+        bp = cv2.calcBackProject([hsv], [0, 1], lut, [0, 180, 0, 256], 1)
+        return bp
+
+    def update_colour_model(self, hsv: np.ndarray, cand: np.ndarray, hand: np.ndarray,
+                            sure: np.ndarray) -> None:
+        """Hand histogram from the interior of confidently detected hands; background histogram from the
+        skin-coloured pixels away from any detected hand. Each decays by `adapt_decay` per update, so the
+        model follows lighting and leaves a mistake behind."""
+        p = self.p
+        nb = (p.adapt_bins_h, p.adapt_bins_s)
+        if sure.any():
+            inner = cv2.erode(sure, _square(1))
+            if inner.any():
+                hh = cv2.calcHist([hsv], [0, 1], inner, nb, [0, 180, 0, 256])
+                self._hh = p.adapt_decay * self._hh + hh
+        near_hand = cv2.dilate(hand, _square(p.near_px)) > 0
+        bg = cand.copy()
+        bg[near_hand] = 0
+        if bg.any():
+            hb = cv2.calcHist([hsv], [0, 1], bg, nb, [0, 180, 0, 256])
+            self._hb = p.adapt_decay * self._hb + hb
+
     def reset(self) -> None:
         self._past.clear()
         self._prev_hand = None
         self._prev_index = None
         self._still = 0
+        self._hh[:] = 0
+        self._hb[:] = 0
 
     def __call__(self, frame: Frame) -> np.ndarray:
         p = self.p
@@ -309,6 +357,10 @@ class SkinHands:
         K[1] *= h / H
         prev = self._prev_hand
         m = self.skin_pixels(rgb)
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV) if p.adapt else None
+        if p.adapt:
+            cand = m.copy()
+            m = cv2.bitwise_and(m, self.colour_model_mask(hsv))
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._open)
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, self._close)
         m[self.depth_cut(depth)] = 0
@@ -317,6 +369,7 @@ class SkinHands:
         area_img = float(h * w)
         keep: list[tuple[int, int]] = []
         masks: list[np.ndarray] = []
+        confident: list[bool] = []
         self.last_regions = []
         self._still_now = False
         todo = [(lab == i, True) for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= p.min_region * area_img]
@@ -327,14 +380,20 @@ class SkinHands:
             if info["hand"]:
                 keep.append((int(region.sum()), len(masks)))
                 masks.append(region)
+                confident.append(info["occluding"] >= p.adapt_occluding and info["known"] >= p.known_min)
             elif may_split and region.sum() >= p.split_min * area_img:
                 # A hand touching a skin-coloured surface (a palm on a wooden door) joins it in one
                 # region with no depth step at the contact: take out the region's dominant plane and
                 # judge what stands in front of it on its own.
                 todo += [(r, False) for r in self.split_off_plane(region, depth, K, area_img)]
         out = np.zeros(m.shape, dtype=np.uint8)
+        sure = np.zeros(m.shape, dtype=np.uint8)
         for _, i in sorted(keep, reverse=True)[: p.max_regions]:
             out[masks[i]] = 1
+            if confident[i]:
+                sure[masks[i]] = 255
+        if p.adapt:
+            self.update_colour_model(hsv, cand, out, sure)
         self._prev_hand = out.astype(bool)
         self._prev_index = frame.index
         self._still = self._still + 1 if self._still_now else 0
