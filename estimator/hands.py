@@ -92,6 +92,7 @@ class SkinParams:
     adapt_bins_s: int = 16
     adapt_occluding: float = 0.8  # a hand region this occluding teaches the hand histogram
     adapt_ratio: float = 1.5
+    adapt_spread: float = 1.0  # bins
     adapt_min_p: float = 0.002
     adapt_mass: float = 2000.0  # pixels
     adapt_decay: float = 0.98
@@ -306,7 +307,10 @@ class SkinHands:
         p = self.p
         if self._hh.sum() < p.adapt_mass or self._hb.sum() <= 0:
             return np.full(hsv.shape[:2], 255, np.uint8)
-        ph = self._hh / self._hh.sum()
+        # Hue and saturation of a hand spread under blur, shading and exposure changes: the hand
+        # histogram is smoothed over neighbouring bins, so that only colours well away from it go.
+        ph = cv2.GaussianBlur(self._hh, (0, 0), p.adapt_spread, borderType=cv2.BORDER_CONSTANT)
+        ph /= max(1e-9, float(ph.sum()))
         pb = self._hb / self._hb.sum()
         lut = np.where((pb > p.adapt_ratio * ph) & (pb > p.adapt_min_p), 0.0, 255.0).astype(np.float32)
         bp = cv2.calcBackProject([hsv], [0, 1], lut, [0, 180, 0, 256], 1)
