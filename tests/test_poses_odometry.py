@@ -115,3 +115,23 @@ def test_acceptance_scale_sequence(tmp_path):
         _, T, _ = estimate_trajectory(source, make(OdometryConfig()), exclude=oracle)
         a = ate(T, source.gt.T_wc)
         assert a.frames == len(source) and a.percent <= bound, (make.__name__, a.percent)
+
+
+def test_open3d_revisits_kept_keyframes_when_the_camera_comes_back(seq):
+    """Out and back along the same path, with a small keyframe radius so that this short sequence spans
+    several keyframes: on the way back the camera aligns to the keyframes it kept, needs no new ones,
+    and ends where it started to within 0.3° and 8 mm (measured 0.09–0.10°, 1–5 mm over runs: Open3D is
+    not deterministic; without kept keyframes 0.37–0.66°, 3–10 mm and twice the keyframes)."""
+    order = list(range(N)) + list(range(N - 2, -1, -1))
+    counts, E = {}, {}
+    for kept in (100, 0):
+        p = Open3dPoses(OdometryConfig(), kf_translation=0.02, kf_rotation_deg=2.0, max_keyframes=kept)
+        T = [p(seq[i], seq[i].hand_mask).T_wc for i in order]
+        counts[kept] = (p.revisits, p.keyframes)
+        # Rigid poses: Open3D's float32 rotations, chained, drifted 3 % off orthonormal on this path.
+        R = np.array(T)[:, :3, :3]
+        np.testing.assert_allclose(np.einsum("nij,nkj->nik", R, R), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
+        E[kept] = np.linalg.inv(seq.gt.T_wc[0]) @ T[-1]  # back at the first view, anchored at its truth
+    assert counts[100][0] >= 3 and counts[0][0] == 0 and counts[100][1] < counts[0][1]
+    assert np.linalg.norm(E[100][:3, 3]) < 0.008
+    assert np.degrees(np.arccos(np.clip((np.trace(E[100][:3, :3]) - 1) / 2, -1, 1))) < 0.3

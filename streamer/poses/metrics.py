@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimator.geometry import se3_inv, umeyama
+from estimator.geometry import project_to_so3, se3_inv, umeyama
 
 
 @dataclass
@@ -68,12 +68,6 @@ def path_length(T: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum()) if len(c) > 1 else 0.0
 
 
-def _project_so3(M: np.ndarray) -> np.ndarray:
-    """The rotation nearest to M in the Frobenius norm."""
-    U, _, Vt = np.linalg.svd(M)
-    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
-
-
 def align_se3(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
     """T_gt_est (4, 4), the rigid transform that best maps estimated camera centres onto ground truth.
 
@@ -93,7 +87,7 @@ def align_se3(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
         R, t, _ = umeyama(p_est, p_gt, with_scale=False)
     else:
         # Centres alone leave a rotation free: average the frame-wise rotations R_gt R_estᵀ instead.
-        R = _project_so3(np.einsum("nij,nkj->ik", T_gt[ok, :3, :3], T_est[ok, :3, :3]))
+        R = project_to_so3(np.einsum("nij,nkj->ik", T_gt[ok, :3, :3], T_est[ok, :3, :3]))
         t = p_gt.mean(0) - R @ p_est.mean(0)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
@@ -111,7 +105,7 @@ def align_poses(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
     ok = _known(T_est) & _known(T_gt)
     if ok.sum() < 1:
         raise ValueError("align_poses: no frame has both an estimated and a ground-truth pose")
-    R = _project_so3(np.einsum("nij,nkj->ik", T_gt[ok, :3, :3], T_est[ok, :3, :3]))
+    R = project_to_so3(np.einsum("nij,nkj->ik", T_gt[ok, :3, :3], T_est[ok, :3, :3]))
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = (T_gt[ok, :3, 3] - T_est[ok, :3, 3] @ R.T).mean(0)

@@ -9,6 +9,15 @@ Why keyframes: chaining frame-to-frame estimates integrates every frame's error.
 aligned to the current keyframe, so error grows only when the keyframe changes — when the camera has
 moved or turned far enough from it, or when the overlap with it drops.
 
+Why revisits: a handheld camera in a room keeps coming back to views it has seen (it turns from one
+cabinet to the next and back). Keyframes are kept (up to `max_keyframes`, at the reduced resolution,
+with their poses); when the keyframe must change and a kept keyframe lies within the keyframe radius
+of the current pose, the frame is aligned to that old keyframe and, if it overlaps well and agrees
+with the running estimate to within the jump bounds, the old keyframe becomes the reference and the
+frame's pose is re-expressed through it. Drift then stops growing in places already mapped, instead
+of accumulating with every new keyframe (a frame-to-model scheme without the model's cost: one
+extra alignment per keyframe change).
+
 Basins: each alignment starts twice, from the constant-velocity prediction and from "no motion since
 the previous frame", and the result whose photometric disagreement with the keyframe is lower wins
 (the solver's own fitness counts geometric inliers, which a slide along a plane keeps). A result that
@@ -38,7 +47,7 @@ import cv2
 import numpy as np
 
 from estimator.frame import Frame
-from estimator.geometry import se3_inv, so3_log
+from estimator.geometry import project_to_so3, se3_inv, so3_log
 from streamer.config import OdometryConfig
 from streamer.poses.base import PoseEstimate, untrusted
 from streamer.poses.kiss_icp import anchor
@@ -81,6 +90,9 @@ class Open3dPoses:
     pyramid level, coarse to fine. The keyframe changes when the camera is `kf_translation` m or
     `kf_rotation_deg` from it, or its fitness drops below `kf_min_fitness`. A result more than
     `jump_translation` m / `jump_rotation_deg` from the constant-velocity prediction is distrusted.
+    At most `max_keyframes` keyframes are kept for revisits (0: no revisits; ~1.2 MB each at
+    downscale 2 for 640×480); a revisit may correct the running pose by at most `revisit_translation`
+    m / `revisit_rotation_deg`.
     """
 
     name = "open3d"
@@ -102,6 +114,9 @@ class Open3dPoses:
         two_starts: bool = True,
         moving_threshold: float = 0.0,
         moving_min_fraction: float = 0.02,
+        max_keyframes: int = 100,
+        revisit_translation: float = 0.02,
+        revisit_rotation_deg: float = 1.0,
     ):
         self.o3d = _open3d()
         self.cfg = cfg or OdometryConfig()
@@ -130,8 +145,12 @@ class Open3dPoses:
         self._prev = None  # (rgbd, T_w_c) of the last tracked frame
         self._T_k_prev = np.eye(4)
         self._velocity = np.eye(4)  # T_prev_c of the last step: the constant-velocity prediction
+        self.max_keyframes = int(max_keyframes)
+        self.revisit_translation, self.revisit_rotation = revisit_translation, np.radians(revisit_rotation_deg)
+        self._kept: list[tuple[_View, np.ndarray]] = []  # keyframes kept for revisits: (view, T_w_k)
         self.keyframes = 0
         self.recoveries = 0
+        self.revisits = 0
 
     def _rgbd(self, frame: Frame, exclude: np.ndarray | None) -> _View:
         s = self.downscale
@@ -220,9 +239,13 @@ class Open3dPoses:
             source.rgbd, target.rgbd, self._intrinsic, np.asarray(T_init, dtype=float),
             self._jacobian, self._option,
         )
-        T = np.asarray(T)
+        T = np.array(T, dtype=float)
         if not ok or not np.isfinite(T).all():
             return np.asarray(T_init, dtype=float), 0.0
+        # Open3D solves in float32: its rotation is orthonormal to ~1e-6 only, and it builds on T_init,
+        # so through keyframe chains and velocity predictions the error compounds (measured: rotation
+        # blocks 3–87 % off orthonormal after 450 frames, i.e. poses that scale and shear the world).
+        T[:3, :3] = project_to_so3(T[:3, :3])
         # The information matrix is Σ GᵀG over the correspondences, with a 1 in the z-translation
         # entry of one row per correspondence: entry (5, 5) counts them.
         return T, float(np.asarray(info)[5, 5]) / max(target.n, 1)
@@ -244,6 +267,7 @@ class Open3dPoses:
             self._kf = (cur, self.T_w_c0.copy())
             self._prev = (cur, self.T_w_c0.copy())
             self.keyframes = 1
+            self._keep(self._kf)
             return PoseEstimate(self.T_w_c0.copy())
         kf_view, T_w_k = self._kf
         # Two starts, the constant-velocity prediction and "no motion since the previous frame": the
@@ -273,6 +297,7 @@ class Open3dPoses:
             self.recoveries += 1
             self._kf = (prev_view, T_w_p)
             self.keyframes += 1
+            self._keep(self._kf)
             T_w_k, (T_k_c, fitness, _) = T_w_p, best
         if self.moving_threshold > 0:
             # Things that move besides the camera (a door the hand swings, if `exclude` missed it) drag
@@ -293,8 +318,49 @@ class Open3dPoses:
         self._T_k_prev = T_k_c
         t, r = _motion(T_k_c)
         if t > self.kf_translation or r > self.kf_rotation or fitness < self.kf_min_fitness:
-            # This frame, well registered, becomes the new reference.
-            self._kf = (cur, T_w_c)
-            self._T_k_prev = np.eye(4)
-            self.keyframes += 1
+            old = self._revisit(cur, T_w_c, self._score(cur, self._kf[0], T_k_c))
+            if old is not None:
+                # A kept keyframe sees this place: it becomes the reference, and the frame's pose is
+                # re-expressed through it (the drift since that keyframe is dropped, not carried on).
+                self._kf, self._T_k_prev = (old[0], old[1]), old[2]
+                T_w_c = old[1] @ old[2]
+                self._prev = (cur, T_w_c)
+                self.revisits += 1
+            else:
+                # This frame, well registered, becomes the new reference.
+                self._kf = (cur, T_w_c)
+                self._T_k_prev = np.eye(4)
+                self.keyframes += 1
+                self._keep(self._kf)
         return PoseEstimate(T_w_c)
+
+    def _keep(self, kf: tuple[_View, np.ndarray]) -> None:
+        # The first keyframes of a place are the least drifted: once full, the store keeps them.
+        if len(self._kept) < self.max_keyframes:
+            self._kept.append(kf)
+
+    def _revisit(self, cur: _View, T_w_c: np.ndarray, score: float):
+        """(view, T_w_k, T_k_c) of the kept keyframe nearest to `T_w_c` (within the keyframe radius, not
+        the current keyframe) if `cur` aligns to it with keyframe-grade fitness, moves less than the
+        revisit bounds from the running estimate (drift between visits is small: a larger correction
+        is a wrong basin) and agrees with it photometrically at least as well as with the current
+        keyframe (`score`); else None."""
+        best, best_d = None, 1.0
+        for view, T_w_k in self._kept:
+            if view is self._kf[0]:
+                continue
+            t, r = _motion(se3_inv(T_w_k) @ T_w_c)
+            d = max(t / self.kf_translation, r / self.kf_rotation)  # < 1: inside the keyframe radius
+            if d < best_d:
+                best, best_d = (view, T_w_k), d
+        if best is None:
+            return None
+        view, T_w_k = best
+        T_k_c0 = se3_inv(T_w_k) @ T_w_c
+        T_k_c, fitness = self._align(cur, view, T_k_c0)
+        t, r = _motion(se3_inv(T_k_c0) @ T_k_c)
+        if fitness < self.kf_min_fitness or t > self.revisit_translation or r > self.revisit_rotation:
+            return None
+        if self._score(cur, view, T_k_c) > score:
+            return None
+        return view, T_w_k, T_k_c
