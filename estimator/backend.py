@@ -673,14 +673,20 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
                        huber_k=None)
     fits = {}
     for kind in (REVOLUTE, PRISMATIC):
-        init = None
+        # From the closed form on the whole segment, and warm from the online solution (a few LM steps
+        # converge; 1e-5 relative change in χ² is far below what moves the axis by a hundredth of a
+        # degree). Both: an online solution found on the first centimetres of a door's swing can sit in
+        # a basin the whole swing no longer fits (measured: χ² 3.3e6 warm against 1.4e3 fresh, and the
+        # door typed prismatic), while on short segments the warm start is the better of the two.
+        fresh = fit_model(kind, np.array(sel), Z, Lam, a_idx, np.zeros(3), noise, max_iterations=20,
+                          rel_tol=1e-5, with_covariance=False)
+        fits[kind] = fresh
         if online is not None and kind in online["params"]:
             init = _shift_params(online["params"][kind], online["c"] - rig.c)
-        # Warm from the online solution a few LM steps converge (1e-5 relative change in χ² is far
-        # below what moves the axis by a hundredth of a degree).
-        fits[kind] = fit_model(kind, np.array(sel), Z, Lam, a_idx, np.zeros(3), noise, init=init,
-                               max_iterations=10 if init is not None else 20, rel_tol=1e-5,
-                               with_covariance=False)
+            warm = fit_model(kind, np.array(sel), Z, Lam, a_idx, np.zeros(3), noise, init=init,
+                             max_iterations=10, rel_tol=1e-5, with_covariance=False)
+            if warm.rho2 < fresh.rho2:
+                fits[kind] = warm
     n_obs = 3.0 * float((W > 0).sum())
     kind = select(fits, n_obs)
     fits[kind].params = fits[kind].graph.params(with_covariance=True, batch=True)

@@ -223,3 +223,29 @@ def test_numerical_failure_in_update_is_not_raised(monkeypatch):
         est.update(tracks, frame)
     res = est.finalize(prob.tracks)
     assert res.status == "ok" and res.joint.type == REVOLUTE
+
+
+def test_final_refinement_escapes_a_bad_online_basin():
+    """The online solution found on the first centimetres of a swing can sit in a basin the whole swing
+    does not fit; the final refinement also starts from the closed form, so a door swinging 80° stays
+    revolute with its axis even when the warm start points the axis the wrong way."""
+    from estimator.backend import _refine
+    from estimator.graph import JointParams
+
+    rng = np.random.default_rng(3)
+    T, N = 40, 60
+    axis, q = np.array([0.0, 0.0, 1.0]), np.array([0.5, 1.0, 0.0])
+    P = q + rng.uniform([0.05, -0.02, -0.4], [0.6, 0.02, 0.4], (N, 3))  # a door leaf beside its hinge
+    p = np.empty((T, N, 3))
+    for t, th in enumerate(np.linspace(0, np.radians(80), T)):
+        p[t] = (P - q) @ so3_exp(axis * th).T + q + rng.normal(0, 0.002, (N, 3))
+    L = make_T(so3_exp(np.array([np.pi / 2, 0, 0])), np.array([5.0, -3.0, 2.0]))  # axis along −y, far off
+    frames = np.arange(T)
+    bad = {REVOLUTE: JointParams(REVOLUTE, L, None, np.eye(4), frames, np.full(T, 0.01)),
+           PRISMATIC: JointParams(PRISMATIC, None, np.array([1.0, 0, 0]), np.eye(4), frames, np.zeros(T))}
+    online = {"c": np.zeros(3), "params": bad, "rows": list(frames), "outlier_ids": np.zeros(0, int)}
+    est, n, reason = _refine(_tracks(p, np.ones((T, N), bool)), GraphConfig(), online)
+    assert est is not None, reason
+    assert est.type == REVOLUTE
+    assert np.degrees(axis_angle_error(est.axis, axis)) < 1.0
+    assert axis_distance(est.origin, est.axis, q, axis) < 0.01
