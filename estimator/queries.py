@@ -173,6 +173,17 @@ def make_mask_source(cfg: QueriesConfig, d_min: float, d_max: float) -> MaskSour
     raise ValueError(f"queries.mask_source: unknown {cfg.mask_source!r} (depth | mobilesam)")
 
 
+def depth_edges(depth: np.ndarray, radius: int, rel: float = 0.02, abs_m: float = 0.01) -> np.ndarray:
+    """Pixels within `radius` of a depth discontinuity or of missing depth. A discontinuity is where
+    the depth range over a 3×3 neighbourhood exceeds `abs_m` + `rel`·z: a step, not the slope of a
+    tilted plane (which changes by millimetres from one pixel to the next even at grazing angles)."""
+    d = np.ascontiguousarray(depth, dtype=np.float32)
+    k3 = np.ones((3, 3), np.uint8)
+    hi, lo = cv2.dilate(d, k3), cv2.erode(d, k3)
+    edge = ((lo <= 0) | (hi - lo > abs_m + rel * hi)).astype(np.uint8)
+    return cv2.dilate(edge, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * radius + 1,) * 2)).astype(bool)
+
+
 def gftt_in_mask(
     gray: np.ndarray, mask: np.ndarray, max_points: int, quality: float = 0.01, min_distance: float = 5.0,
     block_size: int = 5,
@@ -206,10 +217,12 @@ class Queries:
 
 class QuerySelector:
     def __init__(self, cfg: QueriesConfig, dilate_kernel: int = 5, d_min: float = 0.25, d_max: float = 3.0,
-                 mask_source: MaskSource | None = None, min_distance: float = 6.0, edge_margin: int = 3):
+                 mask_source: MaskSource | None = None, min_distance: float = 6.0, edge_margin: int = 3,
+                 patch_radius: int = 5):
         self.cfg = cfg
         self.mask_source = mask_source or make_mask_source(cfg, d_min, d_max)
         self.min_distance = float(min_distance)
+        self._patch_radius = int(patch_radius)  # the trackers' appearance patch (LK's ZNCC, recovery)
         self.d_min, self.d_max = float(d_min), float(d_max)
         k = max(1, int(dilate_kernel))
         self._dilate = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
@@ -229,12 +242,17 @@ class QuerySelector:
             return Queries(empty, prompts)
         masks = self.mask_source(frame, tip, prompts)
         hand_d = cv2.dilate(hand_mask.astype(np.uint8), self._dilate).astype(bool)
+        # Away from depth edges (inside the masks too: a drawer's top edge against the cabinet, a handle):
+        # a patch straddling two surfaces holds no point of either — it changes as soon as they move
+        # apart, and the corner detector likes it best. Depth is also unreliable there.
+        smooth = ~depth_edges(frame.depth, self._patch_radius)
         pts = []
         for m in masks:
             # Away from the mask's outline: it runs along depth edges, where corners are silhouettes
             # (they slide along the edge as the view changes) and depth is unreliable.
             inner = cv2.erode(m.astype(np.uint8), self._erode).astype(bool)
-            c = gftt_in_mask(gray, inner & ~hand_d, self.cfg.max_feat_points, min_distance=self.min_distance)
+            c = gftt_in_mask(gray, inner & smooth & ~hand_d, self.cfg.max_feat_points,
+                             min_distance=self.min_distance)
             if len(c):
                 pts.append(c)
         if not pts:

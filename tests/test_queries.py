@@ -6,7 +6,15 @@ import pytest
 from frontend_scene import Scene
 
 from estimator.config import QueriesConfig
-from estimator.queries import DepthMasks, QuerySelector, gftt_in_mask, hand_tip, make_mask_source, prompt_grid
+from estimator.queries import (
+    DepthMasks,
+    QuerySelector,
+    depth_edges,
+    gftt_in_mask,
+    hand_tip,
+    make_mask_source,
+    prompt_grid,
+)
 
 
 def test_prompt_grid_around_not_on_the_hand():
@@ -81,3 +89,32 @@ def test_gftt_in_mask_stays_inside():
 def test_mobilesam_source_names_the_extra():
     with pytest.raises(RuntimeError, match=r"artistream\[mobilesam\]"):
         make_mask_source(QueriesConfig(mask_source="mobilesam"), 0.25, 3.0)
+
+
+def test_depth_edges_mark_steps_and_holes_not_slopes():
+    """A 5 cm step and a hole are edges within `radius` of them; a steeply tilted plane is not."""
+    H, W = 60, 80
+    u = np.arange(W, dtype=np.float32)[None].repeat(H, 0)
+    slope = 1.0 + 0.004 * u  # 4 mm per pixel: a plane seen at a grazing angle
+    e = depth_edges(slope, radius=5)
+    assert not e[6:-6, 6:-6].any()
+    step = np.where(u < 40, 1.0, 1.05).astype(np.float32)
+    step[30, 10] = 0.0  # a hole
+    e = depth_edges(step, radius=5)
+    cols = np.flatnonzero(e[10])
+    assert cols.min() == 34 and cols.max() == 45  # the step's two pixels (39, 40), and 5 px either side
+    assert e[25:36, 5:16].all() and not e[20, 20]
+
+
+def test_selector_avoids_corners_on_depth_steps():
+    """Corners of texture that straddles a depth step (a drawer's edge against its cabinet) are not
+    queried: such a patch belongs to neither surface once they move apart."""
+    sc = Scene()
+    f = sc.frame(40)
+    gray = cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY)
+    sel = QuerySelector(QueriesConfig(max_feat_points=200), dilate_kernel=5)
+    q = sel.select(f, gray, f.hand_mask, budget=1500)
+    assert len(q.points)
+    edges = depth_edges(f.depth, 5)
+    iu, iv = np.rint(q.points[:, 0]).astype(int), np.rint(q.points[:, 1]).astype(int)
+    assert not edges[iv, iu].any()
