@@ -25,6 +25,8 @@ tracking:
   checkpoint: ""
 filter:
   sigma_reliable: 0.5
+  reliable_over: lifetime     # lifetime (first to last sighting; measured better) | segment (paper)
+  min_visible: 8
   static_method: metric       # metric (world-frame motion; measured better) | variance2d (paper)
   static_percentile: 80
   static_min_motion: 0.02

@@ -54,6 +54,9 @@ class TrackingConfig:
 @dataclass
 class FilterConfig:
     sigma_reliable: float = _f(0.5, min=0.0, max=1.0, help="max fraction of frames a track may be occluded")
+    reliable_over: str = _f("lifetime", choices=("lifetime", "segment"),
+                            help="frames σ_reliable counts: the track's lifetime, or the segment (paper)")
+    min_visible: int = _f(8, min=1, help="frames a track must be visible in 3-D to be reliable")
     static_method: str = _f("metric", choices=("variance2d", "metric"), help="static-track test")
     static_percentile: float = _f(80.0, min=0.0, max=100.0, help="percentile of the 2-D variance")
     static_min_motion: float = _f(0.02, min=0.0, help="m: metric test, min world displacement")

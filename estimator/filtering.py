@@ -1,8 +1,12 @@
 """Track filters (paper §3.3, SPEC §2.6): reliability, static tracks, DBSCAN outliers.
 
 Applied in that order, each on the survivors of the previous one:
-1. reliability: a track occluded (not visible in 3-D) in more than σ_reliable of the segment's frames
-   is dropped — its trajectory is too fragmentary to constrain a part pose.
+1. reliability: a track occluded (not visible in 3-D) in more than σ_reliable of its frames, or seen in
+   fewer than `min_visible`, is dropped — its trajectory is too fragmentary to constrain a part pose.
+   "Its frames" (`reliable_over`): the whole segment in the paper, where CoTracker follows every query
+   through the whole clip; by default here the track's lifetime (first to last sighting). A door's face
+   that turns away from the camera halfway is occluded for half the segment, for any tracker, and
+   the paper's test then drops every track on it.
 2. static: two tests, `filter.static_method`:
    - "variance2d" (the paper's release): the variance of the track's image positions; tracks below the
      `static_percentile`-th percentile are static. Relative by construction: it always drops that
@@ -57,13 +61,26 @@ def dbscan(X: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
     return labels
 
 
-def reliable_tracks(visible: np.ndarray, sigma_reliable: float) -> np.ndarray:
-    """(N,) True where the occluded fraction of the T frames is at most σ_reliable."""
+def reliable_tracks(visible: np.ndarray, sigma_reliable: float, over: str = "segment",
+                    min_visible: int = 1) -> np.ndarray:
+    """(N,) True where the occluded fraction is at most σ_reliable and the track is visible in at least
+    `min_visible` frames. `over`: the fraction of all T frames ("segment", the paper's), or of the
+    frames between the track's first and last sighting ("lifetime")."""
     visible = np.asarray(visible, dtype=bool)
-    if visible.shape[0] == 0:
+    T = visible.shape[0]
+    if T == 0:
         return np.zeros(visible.shape[1], dtype=bool)
-    occluded = 1.0 - visible.mean(axis=0)
-    return (occluded <= sigma_reliable) & visible.any(axis=0)
+    seen = visible.sum(axis=0)
+    if over == "segment":
+        span = np.full(visible.shape[1], T)
+    elif over == "lifetime":
+        first = visible.argmax(axis=0)
+        last = T - 1 - visible[::-1].argmax(axis=0)
+        span = np.where(seen > 0, last - first + 1, T)
+    else:
+        raise ValueError(f"filter.reliable_over: unknown {over!r} (segment | lifetime)")
+    occluded = 1.0 - seen / span
+    return (occluded <= sigma_reliable) & (seen >= max(1, min_visible))
 
 
 def variance_2d(uv: np.ndarray, visible: np.ndarray) -> np.ndarray:
@@ -123,7 +140,7 @@ def filter_tracks(
     """The three filters on one segment's tracks: p_w (T, N, 3), visible (T, N), uv (T, N, 2)."""
     visible = np.asarray(visible, dtype=bool)
     N = visible.shape[1]
-    reliable = reliable_tracks(visible, cfg.sigma_reliable)
+    reliable = reliable_tracks(visible, cfg.sigma_reliable, cfg.reliable_over, cfg.min_visible)
     moving = np.zeros(N, dtype=bool)
     inlier = np.zeros(N, dtype=bool)
     idx = np.flatnonzero(reliable)

@@ -1,6 +1,7 @@
 """Track filters: reliability, the two static tests, DBSCAN (against a brute-force reference)."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -110,3 +111,18 @@ def test_dbscan_removes_isolated_tracks():
     p[:, -1] += np.array([2.0, 0, 0])  # one moving track far from the others (a mis-lifted point)
     res = filter_tracks(p, vis, uv, FilterConfig(static_method="metric"))
     assert not res.keep[-1] and res.keep[ns:-1].mean() > 0.9
+
+
+def test_reliability_over_the_lifetime():
+    """A track seen for the first half only is occluded 50 % of the segment but 0 % of its lifetime;
+    one with a gap inside its lifetime counts that gap; too few sightings are never reliable."""
+    vis = np.zeros((20, 4), bool)
+    vis[:8, 0] = True  # first 8 frames: lifetime 8, all seen
+    vis[[2, 3, 9, 10, 11, 12, 13, 14, 15, 16], 1] = True  # lifetime 2..16 (15 frames), seen 10: 33 % occluded
+    vis[[0, 5, 19], 2] = True  # lifetime 20, seen 3: 85 % occluded
+    vis[4:7, 3] = True  # 3 frames only
+    assert reliable_tracks(vis, 0.5, "segment").tolist() == [False, True, False, False]
+    assert reliable_tracks(vis, 0.5, "lifetime").tolist() == [True, True, False, True]
+    assert reliable_tracks(vis, 0.5, "lifetime", min_visible=8).tolist() == [True, True, False, False]
+    with pytest.raises(ValueError, match="reliable_over"):
+        reliable_tracks(vis, 0.5, "frames")
