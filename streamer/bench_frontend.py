@@ -87,6 +87,13 @@ def bench_frontend(source=None, cfg: EstimatorConfig | None = None, tracks: int 
 
 
 # -- accuracy against the generator's ground truth (issue 4 acceptance) --------------------------------
+# Ground-truth visibility of a query point in another frame: it projects into the image onto its own part
+# (label image), at the depth the sensor measured there (within DEPTH_TOL: m + fraction of depth), and
+# its surface faces the camera at less than GRAZING_DEG from the viewing ray.
+DEPTH_TOL = (0.02, 0.02)
+GRAZING_DEG = 80.0
+
+
 def _iou(a, b) -> float:
     return max(0, min(a[1], b[1]) - max(a[0], b[0]) + 1) / (max(a[1], b[1]) - min(a[0], b[0]) + 1)
 
@@ -99,7 +106,8 @@ def _prf(tv: np.ndarray, gv: np.ndarray, mask: np.ndarray) -> tuple[float, float
     return float(p), float(r), float(2 * p * r / max(1e-12, p + r))
 
 
-def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = None) -> dict:
+def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = None,
+                  keep_arrays: bool = False) -> dict:
     """Run the front-end (LK) on a synthetic sequence and score it against `streamer.synth.truth`:
 
     - detection: recall / precision of the closed segments against the verified cues (IoU > 0.5);
@@ -108,11 +116,14 @@ def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = 
       projects into the image onto its own part, label image), over all the segment's frames and over
       each track's lifetime (first to last frame it has a position); the fraction of the tracks that
       survive the filters (`dynamic`) lying on the interacted part.
+
+    `keep_arrays` adds each segment's arrays (tracks, predicted and true visibility, true positions,
+    query frames, part labels) under "arrays", for plotting.
     """
     from pathlib import Path
 
     from streamer.sources.arti4d import Arti4DSequence
-    from streamer.synth.truth import load_axes, load_truth, move_pixels, read_cues
+    from streamer.synth.truth import depth_normals, load_axes, load_truth, move_normals, move_pixels, read_cues
 
     seq_dir = Path(seq_dir)
     src = Arti4DSequence(seq_dir)
@@ -166,8 +177,10 @@ def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = 
             z = depth_q[iv, iu].astype(float)
             part[ids] = lab
             ok = (lab != 255) & (z > 0)
+            n_q = depth_normals(depth_q, np.stack([iu, iv], 1)[ok], K)
             for r in range(T):
-                uv_r, z_r = move_pixels(uv[ok], z[ok], lab[ok], int(f_q), int(fr[r]), K, T_wc, axes, truth)
+                f_r = int(fr[r])
+                uv_r, z_r = move_pixels(uv[ok], z[ok], lab[ok], int(f_q), f_r, K, T_wc, axes, truth)
                 sel = ids[ok]
                 gt_uv[r, sel] = uv_r
                 H, W = lab_q.shape
@@ -175,10 +188,22 @@ def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = 
                           & (uv_r[:, 1] >= 0) & (uv_r[:, 1] <= H - 1))
                 vis = np.zeros(len(sel), bool)
                 if np.any(inside):
-                    lab_r = truth.labels(int(fr[r]))
+                    lab_r, depth_r = truth.labels(f_r), src[f_r].depth
                     ju = np.rint(uv_r[inside, 0]).astype(int)
                     jv = np.rint(uv_r[inside, 1]).astype(int)
-                    vis[inside] = lab_r[jv, ju] == lab[ok][inside]
+                    seen = lab_r[jv, ju] == lab[ok][inside]
+                    # Self-occlusion (a door's face turned away is hidden by the door itself): the
+                    # label agrees, the depth does not; where the sensor has no depth, trust the label.
+                    d = depth_r[jv, ju].astype(float)
+                    seen &= (d <= 0) | (np.abs(z_r[inside] - d) < DEPTH_TOL[0] + DEPTH_TOL[1] * d)
+                    # Seen edge-on (> GRAZING_DEG from the surface normal) a patch has no appearance
+                    # left to track; nor has a back-facing one.
+                    n_r = move_normals(n_q, lab[ok], int(f_q), f_r, T_wc, axes, truth)[inside]
+                    p_r = np.stack([(uv_r[inside, 0] - K[0, 2]) / K[0, 0], (uv_r[inside, 1] - K[1, 2]) / K[1, 1],
+                                    np.ones(int(inside.sum()))], 1)
+                    cos_view = -np.sum(n_r * p_r, 1) / np.linalg.norm(p_r, axis=1)
+                    seen &= ~(cos_view < np.cos(np.radians(GRAZING_DEG)))  # NaN normal: label and depth only
+                    vis[inside] = seen
                 gvis[r, sel] = vis
         scored = part != 255
         tv = tw.visible & scored[None]
@@ -188,12 +213,17 @@ def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = 
         first = np.where(has.any(0), has.argmax(0), T)
         last = np.where(has.any(0), T - 1 - has[::-1].argmax(0), -1)
         life = (rows >= first[None]) & (rows <= last[None])
-
-
-        both = tv & gv
-        err = np.linalg.norm(tw.uv - gt_uv, axis=2)[both]
         best = max(cues, key=lambda c: min(c[1], fr[-1]) - max(c[0], fr[0]))
         k = truth.names.index(best[2]) + 1
+        both = tv & gv
+        missed = gv & ~tv  # where the ground truth sees a point the tracker does not: before its track
+        n_missed = max(1, int(missed.sum()))  # starts, inside its life, or after it ended
+        miss = {"before": float((missed & (rows < first[None])).sum() / n_missed),
+                "inside": float((missed & life).sum() / n_missed),
+                "after": float((missed & (rows > last[None])).sum() / n_missed),
+                "on_part": float((missed & (part == k)[None]).sum() / n_missed),
+                "part_recall": _prf(tv, gv, np.broadcast_to((part == k)[None], tv.shape))[1]}
+        err = np.linalg.norm(tw.uv - gt_uv, axis=2)[both]
         dyn = world.dynamic
         segs.append({
             "segment": [int(fr[0]), int(fr[-1])], "object": best[2], "tracks": int(N),
@@ -201,9 +231,13 @@ def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = 
             "median_err_px": float(np.median(err)) if len(err) else float("nan"),
             "p90_err_px": float(np.percentile(err, 90)) if len(err) else float("nan"),
             "vis_prf_segment": _prf(tv, gv, np.ones_like(tv)), "vis_prf_lifetime": _prf(tv, gv, life),
+            "missed_where": miss,
             "dynamic_on_part": float(np.mean(part[dyn] == k)) if dyn.any() else float("nan"),
             "tracks_on_part": float(np.mean(part[scored] == k)) if scored.any() else float("nan"),
         })
+        if keep_arrays:
+            segs[-1]["arrays"] = {"tracks": tw, "visible": tv, "true_visible": gv, "true_uv": gt_uv,
+                                  "query_frames": qf, "part": part, "part_label": k}
     return {"sequence": seq_dir.name, "hands": hands, "detection": det, "segments": segs}
 
 

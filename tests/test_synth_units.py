@@ -300,3 +300,26 @@ def test_long_sequences_keep_interacting():
     assert len(acts) >= 20 and acts[-1].end > 2500
     assert all(30 <= a.end - a.start + 1 <= 90 for a in acts)
     assert all(b.start > a.end for a, b in zip(acts, acts[1:], strict=False))
+
+
+def test_depth_normals_of_a_tilted_plane():
+    """A plane n·p = 1 rendered to a depth image gives back n (towards the camera) at every pixel,
+    NaN next to a hole; rotating a static pixel's normal into another camera is the relative rotation."""
+    from estimator.geometry import make_T, so3_exp
+    from streamer.synth.truth import SynthTruth, depth_normals, move_normals
+
+    K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
+    n = np.array([0.3, -0.2, -1.0])
+    n /= np.linalg.norm(n)
+    vv, uu = np.mgrid[0:120, 0:160].astype(float)
+    rays = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], -1)
+    depth = (-1.0 / (rays @ n)).astype(np.float32)  # n·(z·ray) = −1: the plane in front of the camera
+    depth[60, 100] = 0
+    uv = np.array([[40, 30], [80, 60], [120, 90], [100, 63]])  # the last one 3 px below the hole
+    out = depth_normals(depth, uv, K)
+    assert np.allclose(out[:3], n, atol=1e-3)
+    assert np.isnan(out[3]).all()
+    T_wc = np.stack([np.eye(4), make_T(so3_exp(np.array([0.0, 0.4, 0.0])), np.array([0.1, 0, 0]))])
+    truth = SynthTruth(lambda i: None, np.zeros((2, 0)), [])
+    moved = move_normals(out[:1], np.zeros(1, int), 0, 1, T_wc, {}, truth)
+    assert np.allclose(moved[0], T_wc[1][:3, :3].T @ n, atol=1e-3)

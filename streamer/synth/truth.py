@@ -103,3 +103,39 @@ def move_pixels(
     q = p_w @ Tcw[:3, :3].T + Tcw[:3, 3]
     uv_j = np.stack([K[0, 0] * q[:, 0] / q[:, 2] + K[0, 2], K[1, 1] * q[:, 1] / q[:, 2] + K[1, 2]], 1)
     return uv_j, q[:, 2]
+
+
+def move_normals(n_c: np.ndarray, lab: np.ndarray, i: int, j: int, T_wc: np.ndarray, axes: dict,
+                 truth: SynthTruth) -> np.ndarray:
+    """Surface normals (M, 3) in camera i of pixels labelled `lab`, expressed in camera j: rotated with
+    the camera, and with its part's motion for part pixels (hand pixels: NaN)."""
+    n_w = np.asarray(n_c, float) @ T_wc[i][:3, :3].T
+    for k, name in enumerate(truth.names, start=1):
+        sel = lab == k
+        if np.any(sel):
+            R = part_motion(axes[name], truth.theta[i, k - 1], truth.theta[j, k - 1])[:3, :3]
+            n_w[sel] = n_w[sel] @ R.T
+    n_w[lab == 255] = np.nan
+    return n_w @ T_wc[j][:3, :3]
+
+
+def depth_normals(depth: np.ndarray, uv: np.ndarray, K: np.ndarray, step: int = 3) -> np.ndarray:
+    """Unit surface normals (M, 3) in the camera frame at integer pixels `uv`, from the depth image's
+    central differences `step` px either side, oriented towards the camera; NaN where a neighbour has no
+    depth or lies across a depth edge."""
+    H, W = depth.shape
+    u = np.clip(uv[:, 0].astype(int), step, W - 1 - step)
+    v = np.clip(uv[:, 1].astype(int), step, H - 1 - step)
+
+    def point(du, dv):
+        z = depth[v + dv, u + du].astype(float)
+        return np.stack([(u + du - K[0, 2]) / K[0, 0] * z, (v + dv - K[1, 2]) / K[1, 1] * z, z], 1)
+
+    c, ex, ey = point(0, 0), point(step, 0) - point(-step, 0), point(0, step) - point(0, -step)
+    n = np.cross(ex, ey)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    n[np.sum(n * c, axis=1) > 0] *= -1
+    zs = np.stack([depth[v, u + step], depth[v, u - step], depth[v + step, u], depth[v - step, u]], 1)
+    bad = (zs <= 0).any(1) | (np.abs(zs - c[:, 2:3]) > 0.05 * c[:, 2:3] + 0.02).any(1)
+    n[bad] = np.nan
+    return n
