@@ -195,7 +195,6 @@ class SkinHands:
         past = [q for q in self._past if index - q[0] >= p.static_min_lag and q[4] is not None]
         if T_wc is None or not past:
             return float("nan")
-        _, z0, zlo, zhi, T0 = past[0]  # the oldest one: the most camera motion
         v, u = np.nonzero(region & (z > 0))
         if len(v) < 10:
             return float("nan")
@@ -204,18 +203,31 @@ class SkinHands:
             v, u = v[pick], u[pick]
         zz = z[v, u].astype(np.float64)
         X = np.stack([(u - K[0, 2]) / K[0, 0] * zz, (v - K[1, 2]) / K[1, 1] * zz, zz])
-        T = np.linalg.solve(T0, T_wc)  # this camera → past camera
-        Y = T[:3, :3] @ X + T[:3, 3:4]
-        ok = Y[2] > 1e-3
-        uu = np.rint(K[0, 0] * Y[0] / np.where(ok, Y[2], 1) + K[0, 2]).astype(int)
-        vv = np.rint(K[1, 1] * Y[1] / np.where(ok, Y[2], 1) + K[1, 2]).astype(int)
-        ok &= (uu >= 0) & (uu < z.shape[1]) & (vv >= 0) & (vv < z.shape[0])
-        if ok.sum() < 10:
-            return float("nan")
-        zp, lo, hi = Y[2][ok], zlo[vv[ok], uu[ok]], zhi[vv[ok], uu[ok]]
-        tol = p.step_abs + p.step_rel * zp
-        same = (hi > 0) & (zp >= lo - tol) & (zp <= hi + tol)
-        return float(same.mean())
+        # The oldest past frame (most motion) that saw most of the region's points in its view; with a
+        # fast camera near a hand the oldest ones may not have.
+        for _, _, zlo, zhi, T0 in past:
+            T = np.linalg.solve(T0, T_wc)  # this camera → past camera
+            Y = T[:3, :3] @ X + T[:3, 3:4]
+            ok = Y[2] > p.near
+            uu = np.rint(K[0, 0] * Y[0] / np.where(ok, Y[2], 1) + K[0, 2]).astype(int)
+            vv = np.rint(K[1, 1] * Y[1] / np.where(ok, Y[2], 1) + K[1, 2]).astype(int)
+            ok &= (uu >= 0) & (uu < z.shape[1]) & (vv >= 0) & (vv < z.shape[0])
+            if ok.sum() < max(10, 0.5 * len(v)):
+                continue
+            zp, lo, hi = Y[2][ok], zlo[vv[ok], uu[ok]], zhi[vv[ok], uu[ok]]
+            tol = p.step_abs + p.step_rel * zp
+            same = (hi > 0) & (zp >= lo - tol) & (zp <= hi + tol)
+            return float(same.mean())
+        return float("nan")
+
+    @staticmethod
+    def _overlap(region: np.ndarray, prev: np.ndarray | None) -> float:
+        """How much the region continues last frame's hand: the larger of the shares of each covered by
+        the other (a hand the camera approaches grows fast, one that leaves the view shrinks fast)."""
+        if prev is None or not prev.any():
+            return 0.0
+        both = float(np.count_nonzero(prev[region]))
+        return max(both / max(1, np.count_nonzero(region)), both / max(1, np.count_nonzero(prev)))
 
     def _judge(self, region: np.ndarray, depth: np.ndarray, K: np.ndarray, frame: Frame,
                prev: np.ndarray | None, area_img: float) -> dict:
@@ -233,16 +245,22 @@ class SkinHands:
         # surface), the occlusion test has too little to go on: such a region may still qualify by
         # moving in the world (`moving`, below).
         unsure = n_kn < p.known_min * n_ol
+        static = held = float("nan")
         if np.isnan(z):
-            ok &= area >= p.no_depth_min_region * area_img
+            # Hardly any depth in the region: a hand nearer than the sensor's minimum range (skin is not
+            # one of the dark or glossy materials that return nothing) — kept if it continues last
+            # frame's hand and is large.
+            held = self._overlap(region, prev)
+            ok = held >= p.keep_overlap and area >= p.no_depth_min_region * area_img
         else:
             ok &= p.near <= z <= p.far
-        static = held = float("nan")
-        if not ok and unsure and frame.T_wc is not None and p.near <= z <= p.far:
+        if ok and np.isnan(z):
+            pass
+        elif not ok and unsure and frame.T_wc is not None and p.near <= z <= p.far:
             static = self.world_static(region, depth, K, frame.T_wc, frame.index)
             ok = static <= p.moving
         elif ok and frame.T_wc is not None:
-            held = float(prev[region].mean()) if prev is not None else 0.0
+            held = self._overlap(region, prev)
             static = self.world_static(region, depth, K, frame.T_wc, frame.index)
             if held < p.keep_overlap:
                 # A new region must prove that it moves in the world; one that cannot be compared with
@@ -360,6 +378,8 @@ class SkinHands:
         K[0] *= w / W
         K[1] *= h / H
         prev = self._prev_hand
+        if prev is not None and prev.any():  # the hand moves between frames, fast in a fast camera
+            prev = cv2.dilate(prev.astype(np.uint8), _square(p.near_px)) > 0
         m = self.skin_pixels(rgb)
         hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV) if p.adapt else None
         if p.adapt:
