@@ -124,6 +124,7 @@ class SkinHands:
             maxlen=max(1, self.p.static_lag))
         self._prev_hand: np.ndarray | None = None  # last frame's hand mask at working resolution
         self._prev_index: int | None = None
+        self._first = 0  # first frame index of the stream
         self._still = 0  # consecutive frames in which a kept hand region was fixed in the world
         self._still_now = False
         self._rng = np.random.default_rng(0)
@@ -263,9 +264,13 @@ class SkinHands:
             held = self._overlap(region, prev)
             static = self.world_static(region, depth, K, frame.T_wc, frame.index)
             if held < p.keep_overlap:
-                # A new region must prove that it moves in the world; one that cannot be compared with
-                # the past (stream start, out of the past view) waits for a later frame.
-                ok = static < p.static_frac
+                # A new region must prove that it moves in the world. One that cannot be compared with
+                # the past (stream start, a part of the scene the camera has just turned to) waits for a
+                # later frame, unless nearly all of its outline occludes (an arm entering the view).
+                if np.isnan(static):
+                    ok = occl >= p.adapt_occluding and not unsure and frame.index - self._first >= p.static_lag
+                else:
+                    ok = static < p.static_frac
             elif static >= p.static_frac:
                 # Last frame's hand, now fixed in the world: a hand may hold still for a moment, a part
                 # that was moved and left (a door swung open) stays still for good.
@@ -365,6 +370,8 @@ class SkinHands:
         p = self.p
         if self._prev_index is not None and frame.index <= self._prev_index:
             self.reset()  # a new stream
+        if self._prev_index is None:
+            self._first = frame.index
         H, W = frame.rgb.shape[:2]
         s = p.work_px / min(H, W)
         w, h = max(1, int(round(W * s))), max(1, int(round(H * s)))
