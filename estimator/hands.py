@@ -79,6 +79,7 @@ class SkinParams:
     static_samples: int = 300
     keep_overlap: float = 0.5
     hold_still: int = 40  # frames
+    hold_occluding: float = 0.25  # the occlusion a region continuing last frame's hand needs
     known_min: float = 0.8  # below this fraction of the outline with depth outside, the occlusion test is unsure
     moving: float = 0.3  # an unsure region qualifies if at most this fraction of it is fixed in the world
     # Plane split (see `split_off_plane`).
@@ -241,41 +242,46 @@ class SkinHands:
         n_ol, n_kn, n_occ = self.outline_occlusion(region, depth)
         occl = n_occ / n_kn if n_kn else float("nan")
         z = float(np.median(d)) if len(d) >= 0.1 * area else float("nan")
-        ok = bool(n_kn and occl >= p.occluding)
+        occludes = bool(n_kn and occl >= p.occluding)
         # Where depth is missing around much of the outline (a hand in front of a black or glossy
-        # surface), the occlusion test has too little to go on: such a region may still qualify by
-        # moving in the world (`moving`, below).
+        # surface), the occlusion test has too little to go on.
         unsure = n_kn < p.known_min * n_ol
-        static = held = float("nan")
+        held = self._overlap(region, prev)
+        static = float("nan")
+        posed = frame.T_wc is not None
         if np.isnan(z):
             # Hardly any depth in the region: a hand nearer than the sensor's minimum range (skin is not
             # one of the dark or glossy materials that return nothing) — kept if it continues last
             # frame's hand and is large.
-            held = self._overlap(region, prev)
             ok = held >= p.keep_overlap and area >= p.no_depth_min_region * area_img
-        else:
-            ok &= p.near <= z <= p.far
-        if ok and np.isnan(z):
-            pass
-        elif not ok and unsure and frame.T_wc is not None and p.near <= z <= p.far:
+        elif not p.near <= z <= p.far:
+            ok = False
+        elif held >= p.keep_overlap:
+            # Last frame's hand: it keeps its identity through a weaker occlusion (blur, the hand
+            # pressing on a surface), but not through staying fixed in the world for long — a hand may
+            # hold still for a moment, a part that was moved and left (a door swung open) stays still.
+            ok = occludes or unsure or occl >= p.hold_occluding
+            if ok and posed:
+                static = self.world_static(region, depth, K, frame.T_wc, frame.index)
+                if static >= p.static_frac:
+                    ok = self._still < p.hold_still
+                    self._still_now = True
+        elif not posed:
+            ok = occludes
+        elif occludes:
+            # A new region must prove that it moves in the world. One that cannot be compared with the
+            # past (stream start, a part of the scene the camera has just turned to) waits for a later
+            # frame, unless nearly all of its outline occludes (an arm entering the view).
+            static = self.world_static(region, depth, K, frame.T_wc, frame.index)
+            if np.isnan(static):
+                ok = occl >= p.adapt_occluding and not unsure and frame.index - self._first >= p.static_lag
+            else:
+                ok = static < p.static_frac
+        elif unsure:  # little depth around it: it must clearly move in the world
             static = self.world_static(region, depth, K, frame.T_wc, frame.index)
             ok = static <= p.moving
-        elif ok and frame.T_wc is not None:
-            held = self._overlap(region, prev)
-            static = self.world_static(region, depth, K, frame.T_wc, frame.index)
-            if held < p.keep_overlap:
-                # A new region must prove that it moves in the world. One that cannot be compared with
-                # the past (stream start, a part of the scene the camera has just turned to) waits for a
-                # later frame, unless nearly all of its outline occludes (an arm entering the view).
-                if np.isnan(static):
-                    ok = occl >= p.adapt_occluding and not unsure and frame.index - self._first >= p.static_lag
-                else:
-                    ok = static < p.static_frac
-            elif static >= p.static_frac:
-                # Last frame's hand, now fixed in the world: a hand may hold still for a moment, a part
-                # that was moved and left (a door swung open) stays still for good.
-                ok = self._still < p.hold_still
-                self._still_now = True
+        else:
+            ok = False
         return {"area": area / area_img, "occluding": float(occl) if n_kn else 0.0,
                 "known": n_kn / max(1, n_ol), "z": z, "static": static, "held": held, "hand": bool(ok)}
 
