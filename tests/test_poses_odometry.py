@@ -135,3 +135,21 @@ def test_open3d_revisits_kept_keyframes_when_the_camera_comes_back(seq):
     assert counts[100][0] >= 3 and counts[0][0] == 0 and counts[100][1] < counts[0][1]
     assert np.linalg.norm(E[100][:3, 3]) < 0.008
     assert np.degrees(np.arccos(np.clip((np.trace(E[100][:3, :3]) - 1) / 2, -1, 1))) < 0.3
+
+
+def test_open3d_after_a_blind_gap_a_weak_alignment_is_not_a_pose(seq):
+    """After frames without depth the camera may have turned far, and a weak overlap with the last view
+    is then a wrong basin, not a pose. A mirrored view (no rigid motion produces it, so any pose would be
+    wrong) must come back unknown; the real view, seen again, is tracked again."""
+    import dataclasses
+
+    p = Open3dPoses(OdometryConfig())
+    for i in range(5):
+        assert p(seq[i], seq[i].hand_mask).T_wc is not None
+    blind = dataclasses.replace(seq[5], depth=np.zeros_like(seq[5].depth))
+    assert p(blind).T_wc is None and "valid depth" in p(blind).reason
+    f = seq[6]
+    mirrored = dataclasses.replace(f, rgb=np.ascontiguousarray(f.rgb[:, ::-1]),
+                                   depth=np.ascontiguousarray(f.depth[:, ::-1]), hand_mask=None)
+    assert p(mirrored).T_wc is None
+    assert p(seq[7], seq[7].hand_mask).T_wc is not None

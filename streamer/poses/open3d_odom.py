@@ -151,6 +151,7 @@ class Open3dPoses:
         self.keyframes = 0
         self.recoveries = 0
         self.revisits = 0
+        self._lost = 0  # frames without a pose since the last tracked one
 
     def _rgbd(self, frame: Frame, exclude: np.ndarray | None) -> _View:
         s = self.downscale
@@ -260,16 +261,20 @@ class Open3dPoses:
         cur = self._rgbd(frame, exclude)
         n_valid = cur.n
         if n_valid < 500:
-            return PoseEstimate(None, f"open3d: only {n_valid} valid depth pixels")
+            return self._lose(f"open3d: only {n_valid} valid depth pixels")
         if self._kf is None:
             if self.T_w_c0 is None:
                 self.T_w_c0 = anchor(frame)
             self._kf = (cur, self.T_w_c0.copy())
             self._prev = (cur, self.T_w_c0.copy())
-            self.keyframes = 1
+            self.keyframes, self._lost = 1, 0
             self._keep(self._kf)
             return PoseEstimate(self.T_w_c0.copy())
         kf_view, T_w_k = self._kf
+        # Re-acquiring after frames without a pose, the camera may have turned far (kitchen hard: 100°
+        # in 9 frames while the view was covered): only a keyframe-grade overlap is evidence enough,
+        # a weak one is a wrong basin that would put every later pose off by the turn.
+        min_fit = self.min_fitness if self._lost == 0 else self.kf_min_fitness
         # Two starts, the constant-velocity prediction and "no motion since the previous frame": the
         # hybrid cost has shallow local minima near the truth on planar, repetitively textured views,
         # and handheld motion is too jerky for either start to be always the nearer. The photometric
@@ -277,23 +282,23 @@ class Open3dPoses:
         T_k_c, fitness = self._align(cur, kf_view, self._T_k_prev @ self._velocity)
         if self.two_starts:
             T_k_c2, fitness2 = self._align(cur, kf_view, self._T_k_prev)
-            if fitness2 >= self.min_fitness and (
-                    fitness < self.min_fitness
+            if fitness2 >= min_fit and (
+                    fitness < min_fit
                     or self._score(cur, kf_view, T_k_c2) < self._score(cur, kf_view, T_k_c)):
                 T_k_c, fitness = T_k_c2, fitness2
-        if fitness < self.min_fitness or not self._plausible(se3_inv(self._T_k_prev) @ T_k_c):
+        if fitness < min_fit or not self._plausible(se3_inv(self._T_k_prev) @ T_k_c):
             # Wrong basin or lost overlap with the keyframe: re-solve against the previous frame,
             # from the prediction and from rest, and keep the better-fitting answer.
             prev_view, T_w_p = self._prev
             best = None
             for init in (self._velocity, np.eye(4)):
                 T_p_c, fit = self._align(cur, prev_view, init)
-                if fit >= self.min_fitness:
+                if fit >= min_fit:
                     score = self._score(cur, prev_view, T_p_c)
                     if best is None or score < best[2]:
                         best = (T_p_c, fit, score)
             if best is None:
-                return PoseEstimate(None, "open3d: RGB-D odometry found no consistent alignment")
+                return self._lose("open3d: RGB-D odometry found no consistent alignment")
             self.recoveries += 1
             self._kf = (prev_view, T_w_p)
             self.keyframes += 1
@@ -313,7 +318,8 @@ class Open3dPoses:
                         T_k_c, fitness = T2, fit2
                         self.moving_pixels = int(moving.sum())
         T_w_c = T_w_k @ T_k_c
-        self._velocity = se3_inv(self._prev[1]) @ T_w_c
+        self._velocity = se3_inv(self._prev[1]) @ T_w_c if self._lost == 0 else np.eye(4)
+        self._lost = 0
         self._prev = (cur, T_w_c)
         self._T_k_prev = T_k_c
         t, r = _motion(T_k_c)
@@ -333,6 +339,12 @@ class Open3dPoses:
                 self.keyframes += 1
                 self._keep(self._kf)
         return PoseEstimate(T_w_c)
+
+    def _lose(self, reason: str) -> PoseEstimate:
+        # The motion before the gap predicts nothing after it.
+        self._lost += 1
+        self._velocity = np.eye(4)
+        return PoseEstimate(None, reason)
 
     def _keep(self, kf: tuple[_View, np.ndarray]) -> None:
         # The first keyframes of a place are the least drifted: once full, the store keeps them.
