@@ -12,9 +12,10 @@ moved or turned far enough from it, or when the overlap with it drops.
 Why revisits: a handheld camera in a room keeps coming back to views it has seen (it turns from one
 cabinet to the next and back). Keyframes are kept (up to `max_keyframes`, at the reduced resolution,
 with their poses); when the keyframe must change and a kept keyframe lies within the keyframe radius
-of the current pose, the frame is aligned to that old keyframe and, if it overlaps well and agrees
-with the running estimate to within the jump bounds, the old keyframe becomes the reference and the
-frame's pose is re-expressed through it. Drift then stops growing in places already mapped, instead
+of the current pose, the frame is aligned to that old keyframe and, if it overlaps well, moves less
+than 2 cm / 1° from the running estimate and agrees photometrically at least as well as with the
+current keyframe, the old keyframe becomes the reference and the frame's pose is re-expressed
+through it. Drift then stops growing in places already mapped, instead
 of accumulating with every new keyframe (a frame-to-model scheme without the model's cost: one
 extra alignment per keyframe change).
 
@@ -22,8 +23,13 @@ Basins: each alignment starts twice, from the constant-velocity prediction and f
 the previous frame", and the result whose photometric disagreement with the keyframe is lower wins
 (the solver's own fitness counts geometric inliers, which a slide along a plane keeps). A result that
 jumps away from the prediction is re-solved against the previous frame, which becomes the keyframe.
-A 4-level pyramid (coarsest 40×30 for 640×480 input) lets fast transits converge — the synthetic
-camera moves up to 12 cm and 6° per frame between interactions.
+After frames without a pose (a covered view, a transit too fast for the pyramid) only a keyframe-grade
+overlap re-acquires tracking: the camera may have turned far meanwhile, and a weak match is then a
+wrong basin. There is no relocalisation (no search through the kept keyframes): a view that no
+longer overlaps the last keyframe or frame stays unknown (office hard: from a 30 cm, 22° per frame
+transit at frame ~297 to the end). A 4-level pyramid (coarsest 40×30 for 640×480 input) lets fast
+transits converge — the synthetic camera moves up to 12 cm and 6° per frame between interactions on
+easy sequences.
 
 Backend: `o3d.pipelines.odometry.compute_rgbd_odometry` with `RGBDOdometryJacobianFromHybridTerm`.
 Open3D's tensor pipeline (`o3d.t.pipelines.odometry.rgbd_odometry_multi_scale`, `Method.Hybrid`) is
