@@ -94,6 +94,7 @@ class SkinParams:
     adapt_occluding: float = 0.8  # a hand region this occluding teaches the hand histogram
     adapt_ratio: float = 1.5
     adapt_spread: float = 1.0  # bins
+    adapt_known: float = 0.3  # hand colours: (smoothed) hand histogram above this share of its peak
     adapt_min_p: float = 0.002
     adapt_mass: float = 2000.0  # pixels
     adapt_decay: float = 0.98
@@ -224,12 +225,15 @@ class SkinHands:
 
     @staticmethod
     def _overlap(region: np.ndarray, prev: np.ndarray | None) -> float:
-        """How much the region continues last frame's hand: the larger of the shares of each covered by
-        the other (a hand the camera approaches grows fast, one that leaves the view shrinks fast)."""
+        """How much the region continues last frame's hand: the share of it that the hand covered, or,
+        for a region at most twice the hand's size (a hand the camera approaches grows fast), the share
+        of the hand it covers. A hand that merges with a large surface does not pass its identity on."""
         if prev is None or not prev.any():
             return 0.0
         both = float(np.count_nonzero(prev[region]))
-        return max(both / max(1, np.count_nonzero(region)), both / max(1, np.count_nonzero(prev)))
+        n_reg, n_prev = np.count_nonzero(region), np.count_nonzero(prev)
+        share = both / max(1, n_reg)
+        return max(share, both / n_prev) if n_reg <= 2 * n_prev else share
 
     def _judge(self, region: np.ndarray, depth: np.ndarray, K: np.ndarray, frame: Frame,
                prev: np.ndarray | None, area_img: float) -> dict:
@@ -263,7 +267,7 @@ class SkinHands:
             ok = occludes or unsure or occl >= p.hold_occluding
             if ok and posed:
                 static = self.world_static(region, depth, K, frame.T_wc, frame.index)
-                if static >= p.static_frac:
+                if static >= p.static_frac:  # not for long
                     ok = self._still < p.hold_still
                     self._still_now = True
         elif not posed:
@@ -348,8 +352,9 @@ class SkinHands:
     def update_colour_model(self, hsv: np.ndarray, cand: np.ndarray, hand: np.ndarray,
                             sure: np.ndarray) -> None:
         """Hand histogram from the interior of confidently detected hands; background histogram from the
-        skin-coloured pixels away from any detected hand. Each decays by `adapt_decay` per update, so the
-        model follows lighting and leaves a mistake behind."""
+        skin-coloured pixels away from any detected hand whose colour the hand model does not know.
+        Each decays by `adapt_decay` per update, so the model follows lighting and leaves a mistake
+        behind."""
         p = self.p
         nb = (p.adapt_bins_h, p.adapt_bins_s)
         if sure.any():
@@ -358,8 +363,13 @@ class SkinHands:
                 hh = cv2.calcHist([hsv], [0, 1], inner, nb, [0, 180, 0, 256])
                 self._hh = p.adapt_decay * self._hh + hh
         near_hand = cv2.dilate(hand, _square(p.near_px)) > 0
-        bg = cand.copy()
-        bg[near_hand] = 0
+        bg = (cand & ~near_hand).astype(np.uint8)
+        if bg.any() and self._hh.sum() >= p.adapt_mass:
+            # A hand the detector missed (at rest, blurred) would teach the model to remove itself:
+            # colours at the core of the hand model are never learnt as background.
+            ph = cv2.GaussianBlur(self._hh, (0, 0), p.adapt_spread, borderType=cv2.BORDER_CONSTANT)
+            lut = np.where(ph > p.adapt_known * ph.max(), 0.0, 1.0).astype(np.float32)
+            bg &= cv2.calcBackProject([hsv], [0, 1], lut, [0, 180, 0, 256], 1)
         if bg.any():
             hb = cv2.calcHist([hsv], [0, 1], bg, nb, [0, 180, 0, 256])
             self._hb = p.adapt_decay * self._hb + hb
@@ -430,7 +440,7 @@ class SkinHands:
             if confident[i]:
                 sure[masks[i]] = 255
         if p.adapt:
-            self.update_colour_model(hsv, cand, out, sure)
+            self.update_colour_model(hsv, cand > 0, out, sure)
         self._prev_hand = out.astype(bool)
         self._prev_index = frame.index
         self._still = self._still + 1 if self._still_now else 0
