@@ -155,3 +155,28 @@ def test_split_off_plane_returns_what_stands_in_front():
     # a region that is all one plane leaves nothing in front
     z[fist] = 1.0
     assert det.split_off_plane(region, z, Kw, area_img=120 * 160) == []
+
+
+def test_colour_model_learns_to_drop_this_scenes_skin_coloured_surface():
+    import cv2
+
+    det = SkinHands(SkinParams(adapt_mass=100))
+    hand_rgb, wood_rgb = (200, 120, 90), (170, 115, 70)  # both pass the fixed skin test
+    img = np.zeros((120, 160, 3), np.uint8)
+    img[:, :80] = hand_rgb
+    img[:, 80:] = wood_rgb
+    hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
+    assert (det.skin_pixels(img) > 0).all()
+    assert (det.colour_model_mask(hsv) == 255).all()  # nothing learnt yet: every colour passes
+    hand = np.zeros((120, 160), np.uint8)
+    hand[10:110, 10:70] = 1
+    cand = np.ones((120, 160), bool)
+    for _ in range(3):  # the left half was a confidently detected hand, the right half never was
+        det.update_colour_model(hsv, cand, hand, hand * 255)
+    keep = det.colour_model_mask(hsv) > 0
+    assert keep[:, :80].all() and not keep[:, 80:].any()
+    # a hand the detector missed is not learnt as background: its colour stays
+    det.update_colour_model(hsv, cand, np.zeros_like(hand), np.zeros_like(hand))
+    assert (det.colour_model_mask(hsv) > 0)[:, :80].all()
+    det.reset()
+    assert (det.colour_model_mask(hsv) == 255).all()
