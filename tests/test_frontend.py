@@ -127,10 +127,9 @@ def test_segment_open_at_end_of_stream_is_closed_by_finish():
     ("kitchen", "easy", 11, "oracle"),
     ("office", "hard", 12, "oracle"),
     ("kitchen", "easy", 11, "skin"),
-    pytest.param("office", "hard", 12, "skin", marks=pytest.mark.xfail(strict=False, reason=(
-        "measured: skin recall 6/7 (0.86) here, precision 1.0; on 8 hard 300-frame sequences 35/40. "
-        "Missed: hands in front of black fronts (no depth around the outline) under motion blur, and a "
-        "hand merged with the skin-coloured surface it touches"))),
+    ("office", "hard", 12, "skin"),
+    ("storage", "easy", 13, "skin"),
+    ("lab", "hard", 14, "skin"),
 ])
 def test_detection_through_the_cli(tmp_path_factory, scene, preset, seed, hands):
     """`artistream synth` then `artistream run`: the segments in the results match the cues (IoU > 0.5)."""
