@@ -391,12 +391,13 @@ class SkinHands:
         H, W = frame.rgb.shape[:2]
         s = p.work_px / min(H, W)
         w, h = max(1, int(round(W * s))), max(1, int(round(H * s)))
-        depth = np.nan_to_num(frame.depth).astype(np.float32)
+        depth = np.asarray(frame.depth, dtype=np.float32)
         if (w, h) != (W, H):
             rgb = cv2.resize(frame.rgb, (w, h), interpolation=cv2.INTER_AREA)
             depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         else:
             rgb = frame.rgb
+        depth = np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0)
         K = np.asarray(frame.K, dtype=np.float64).copy()
         K[0] *= w / W
         K[1] *= h / H
