@@ -2,11 +2,23 @@
 
 Backends:
 - `OracleHands`: the sequence's ground-truth masks (`Frame.hand_mask`; synthetic data has them).
-- `SkinHands`: classical and CPU-only. A pixel is skin when it lies in the skin cluster of *both*
-  YCrCb (chrominance, robust to brightness) and HSV (hue and saturation, which reject grey and
-  unsaturated surfaces that YCrCb lets through); morphology removes speckle and fills the hand; a depth
-  gate keeps only connected regions whose median depth is within arm's reach, which rejects skin-like
-  surfaces further away (wood, cardboard, warm walls) — the main failure of colour detectors.
+- `SkinHands`: classical and CPU-only, stateful over one stream. Colour alone cannot tell a hand from
+  light wood, cardboard or warm paint (same hue and chrominance), so colour only proposes and geometry
+  decides, with cues that hold for real hands as well as rendered ones:
+  1. colour: the skin cluster of both YCrCb and HSV, then a per-sequence (hue, saturation) model that
+     removes the colours of this scene's skin-coloured surfaces (learnt from confident detections and
+     from skin-coloured pixels away from them);
+  2. depth cut: skin-coloured pixels on the far side of a depth discontinuity are removed, which
+     separates a hand from the surface it is in front of;
+  3. occlusion: a hand occludes what is behind it, so most of its outline (image border excluded) is the
+     near side of a discontinuity; a cabinet front is continuous with, or behind, part of its
+     surroundings;
+  4. scenery (with camera poses): a region whose surface a past frame saw at the same place in the world
+     is fixed scenery; a new region must move; last frame's hand keeps its identity through weaker
+     evidence, but not through staying fixed for long;
+  5. a region touching a skin-coloured surface with no depth step is split at the surface's plane.
+  All sizes are in pixels of a fixed working resolution (`work_px`), so the detector behaves the same at
+  any input size.
 The paper uses a learned hand segmenter; learned backends plug in behind the same `HandDetector`.
 """
 
@@ -113,6 +125,9 @@ def _square(r: int) -> np.ndarray:
 
 
 class SkinHands:
+    """The classical detector (see the module docstring). One instance per stream; a frame index that
+    does not increase starts a new stream (`reset`)."""
+
     name = "skin"
 
     def __init__(self, params: SkinParams | None = None):
