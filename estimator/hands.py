@@ -56,8 +56,9 @@ class SkinParams:
     # YCrCb skin cluster (Chai & Ngan 1999, widened for shading and sensor white balance).
     cr: tuple[int, int] = (135, 180)
     cb: tuple[int, int] = (80, 130)
-    # HSV (OpenCV: H in [0, 180), 2° per unit): skin hues are red-orange, 0°–28°; orange-brown wood,
-    # cardboard and warm paint sit at 30°–45° with the same chrominance, and hue is what separates them.
+    # HSV (OpenCV: H in [0, 180), 2° per unit): skin hues are red-orange, about 0°–28°. The window is
+    # wider (36°) so that blurred and highlighted skin stays in; the orange-brown wood, cardboard and warm
+    # paint it also lets in are for the geometric tests and the colour model to reject.
     hue_max: int = 18  # hue in [0, hue_max] ∪ [180 − hue_wrap, 180)
     hue_wrap: int = 10
     sat: tuple[int, int] = (40, 160)
@@ -83,8 +84,9 @@ class SkinParams:
     # Scenery test (needs camera poses): a region whose surface, moved into the frame `static_lag`
     # frames back with the relative camera pose, lands on the depth seen there (within the step rule)
     # for at least `static_frac` of `static_samples` sampled pixels is fixed in the world while the camera
-    # moves — a skin-coloured object, not a hand. A region overlapping last frame's hand by at least
-    # `keep_overlap` of its area is a hand that holds still and is kept regardless.
+    # moves — a skin-coloured object, not a hand. A region that continues last frame's hand (`_overlap`
+    # at least `keep_overlap`) may be fixed for up to `hold_still` frames (a hand holding still, or a
+    # forearm sliding along itself, looks fixed) and needs only `hold_occluding`.
     static_lag: int = 8
     static_min_lag: int = 3
     static_frac: float = 0.5
@@ -111,7 +113,7 @@ class SkinParams:
     adapt_mass: float = 2000.0  # pixels
     adapt_decay: float = 0.98
     # Depth gate: a region's median valid depth must lie in [near, far]; a region without valid depth
-    # (hands very close to the sensor often have none) is kept only if it is large.
+    # (hands nearer than the sensor's range have none) is kept only if it is large and continues a hand.
     near: float = 0.15
     far: float = 1.3
     no_depth_min_region: float = 0.01
