@@ -106,6 +106,40 @@ def _prf(tv: np.ndarray, gv: np.ndarray, mask: np.ndarray) -> tuple[float, float
     return float(p), float(r), float(2 * p * r / max(1e-12, p + r))
 
 
+def _counts(tv: np.ndarray, gv: np.ndarray, mask: np.ndarray) -> tuple[int, int, int]:
+    """(true positives, predicted visible, truly visible) within mask, for pooling F1 over segments."""
+    return int(np.sum(tv & gv & mask)), int(np.sum(tv & mask)), int(np.sum(gv & mask))
+
+
+def summarize_frontend(runs: list[dict]) -> dict:
+    """Pooled figures over `eval_frontend` results: detection over all cues; 2-D error over every
+    visible track sample; visibility P/R/F1 over every (frame, track) cell; the on-part fraction over
+    every surviving track. Per-segment means hide small segments' weight; these do not."""
+    hit = sum(round(r["detection"]["recall"] * len(r["detection"]["cues"])) for r in runs)
+    n_cues = sum(len(r["detection"]["cues"]) for r in runs)
+    good = sum(round(r["detection"]["precision"] * len(r["detection"]["segments"])) for r in runs)
+    n_seg = sum(len(r["detection"]["segments"]) for r in runs)
+    segs = [g for r in runs for g in r["segments"]]
+    errs = np.concatenate([g["errors_px"] for g in segs]) if segs else np.zeros(0)
+
+    def f1(span):
+        tp, npred, ntrue = (sum(g["vis_counts"][span][i] for g in segs) for i in range(3))
+        p, r = tp / max(1, npred), tp / max(1, ntrue)
+        return {"precision": p, "recall": r, "f1": 2 * p * r / max(1e-12, p + r)}
+
+    dyn = np.array([g["dynamic"] for g in segs], float)
+    on = np.array([g["dynamic_on_part"] for g in segs], float)
+    ok = dyn > 0
+    return {
+        "sequences": len(runs), "segments": len(segs),
+        "detection": {"recall": hit / max(1, n_cues), "precision": good / max(1, n_seg), "cues": n_cues},
+        "median_err_px": float(np.median(errs)) if len(errs) else float("nan"),
+        "visibility": {"segment": f1("segment"), "lifetime": f1("lifetime")},
+        "dynamic_on_part": float((dyn[ok] * on[ok]).sum() / dyn[ok].sum()) if ok.any() else float("nan"),
+        "segments_without_dynamic_tracks": int((~ok).sum()),
+    }
+
+
 def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = None,
                   keep_arrays: bool = False) -> dict:
     """Run the front-end (LK) on a synthetic sequence and score it against `streamer.synth.truth`:
@@ -231,6 +265,8 @@ def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = 
             "median_err_px": float(np.median(err)) if len(err) else float("nan"),
             "p90_err_px": float(np.percentile(err, 90)) if len(err) else float("nan"),
             "vis_prf_segment": _prf(tv, gv, np.ones_like(tv)), "vis_prf_lifetime": _prf(tv, gv, life),
+            "vis_counts": {"segment": _counts(tv, gv, np.ones_like(tv)), "lifetime": _counts(tv, gv, life)},
+            "errors_px": err.astype(np.float32),
             "missed_where": miss,
             "dynamic_on_part": float(np.mean(part[dyn] == k)) if dyn.any() else float("nan"),
             "tracks_on_part": float(np.mean(part[scored] == k)) if scored.any() else float("nan"),
@@ -241,14 +277,23 @@ def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = 
     return {"sequence": seq_dir.name, "hands": hands, "detection": det, "segments": segs}
 
 
-if __name__ == "__main__":  # python -m streamer.bench_frontend bench|eval SEQ_DIR [oracle|skin]
+if __name__ == "__main__":  # python -m streamer.bench_frontend bench [SEQ] | eval [--hands skin] SEQ...
+    import argparse
     import json
-    import sys
 
     from streamer.sources.arti4d import Arti4DSequence
 
-    if len(sys.argv) > 2 and sys.argv[1] == "eval":
-        print(json.dumps(eval_frontend(sys.argv[2], sys.argv[3] if len(sys.argv) > 3 else "oracle")))
+    ap = argparse.ArgumentParser(prog="python -m streamer.bench_frontend")
+    ap.add_argument("mode", choices=("bench", "eval"))
+    ap.add_argument("seqs", nargs="*", help="synthetic sequence directories")
+    ap.add_argument("--hands", default="oracle", choices=("oracle", "skin", "auto"))
+    a = ap.parse_args()
+    if a.mode == "eval":
+        runs = [eval_frontend(s, a.hands) for s in a.seqs]
+        summary = summarize_frontend(runs) if runs else None
+        for r in runs:
+            for g in r["segments"]:
+                del g["errors_px"]
+        print(json.dumps({"summary": summary, "runs": runs}))
     else:
-        src = Arti4DSequence(sys.argv[2]) if len(sys.argv) > 2 else None
-        print(json.dumps(bench_frontend(src), indent=1))
+        print(json.dumps(bench_frontend(Arti4DSequence(a.seqs[0]) if a.seqs else None), indent=1))

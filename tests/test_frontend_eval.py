@@ -1,0 +1,46 @@
+"""The front-end scored against a generated sequence's ground truth (issue 4's acceptance figures, at
+test-sized bounds): detection, 2-D error of visible tracks, visibility F1, surviving tracks on the part."""
+
+import numpy as np
+import pytest
+
+from streamer.bench_frontend import eval_frontend, summarize_frontend
+from streamer.synth import generate
+
+
+@pytest.fixture(scope="module")
+def kitchen_easy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("fe_eval")
+    return generate(root / "kitchen_easy", scene="kitchen", preset="easy", seed=5, frames=240, size=(320, 240),
+                    progress=False)
+
+
+@pytest.mark.slow
+def test_front_end_against_ground_truth(kitchen_easy):
+    run = eval_frontend(kitchen_easy, "oracle")
+    s = summarize_frontend([run])
+    print(s)
+    assert s["detection"]["recall"] >= 0.95 and s["detection"]["precision"] >= 0.9
+    assert s["median_err_px"] <= 1.0
+    assert s["visibility"]["lifetime"]["f1"] >= 0.85
+    assert s["dynamic_on_part"] >= 0.95
+    assert s["segments_without_dynamic_tracks"] == 0
+    # The pooled figures are the per-segment ones, weighted.
+    seg = run["segments"]
+    assert min(g["median_err_px"] for g in seg) <= s["median_err_px"] <= max(g["median_err_px"] for g in seg)
+    assert all(np.isfinite(g["vis_prf_segment"][2]) for g in seg)
+
+
+def test_summary_pools_counts_not_means():
+    """Two segments with F1 1.0 (10 cells) and 0.0 (90 cells): pooled recall is 0.1, not 0.5."""
+    def seg(tp, npred, ntrue, dyn, on):
+        c = (tp, npred, ntrue)
+        return {"vis_counts": {"segment": c, "lifetime": c}, "dynamic": dyn, "dynamic_on_part": on,
+                "errors_px": np.array([0.5] * tp, np.float32)}
+    runs = [{"detection": {"recall": 1.0, "precision": 1.0, "cues": [(0, 9)], "segments": [(0, 9)]},
+             "segments": [seg(10, 10, 10, 30, 1.0), seg(0, 0, 90, 10, 0.5)]}]
+    s = summarize_frontend(runs)
+    assert s["visibility"]["segment"]["recall"] == pytest.approx(0.1)
+    assert s["visibility"]["segment"]["precision"] == pytest.approx(1.0)
+    assert s["dynamic_on_part"] == pytest.approx((30 + 5) / 40)
+    assert s["median_err_px"] == pytest.approx(0.5)
