@@ -51,7 +51,7 @@ viz:
   jpeg_quality: 75
   trail: 10
 odometry:
-  voxel_size: 0.02
+  voxel_size: 0.03
   max_range: 3.0
   min_range: 0.25
   initial_threshold: 0.05

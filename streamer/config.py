@@ -29,7 +29,7 @@ class VizConfig:
 
 @dataclass
 class OdometryConfig:
-    voxel_size: float = _f(0.02, min=0.0, help="m: KISS-ICP map voxel")
+    voxel_size: float = _f(0.03, min=0.0, help="m: KISS-ICP map voxel (3 cm: real-time; 2 cm is 2-3x the cost)")
     max_range: float = _f(3.0, min=0.0, help="m: odometry max range (depth noise grows with z²)")
     min_range: float = _f(0.25, min=0.0, help="m: KISS-ICP min range")
     initial_threshold: float = _f(0.05, min=0.0, help="m: KISS-ICP adaptive threshold start")

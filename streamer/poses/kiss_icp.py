@@ -4,7 +4,10 @@ and the moving part masked out, registered against KISS-ICP's local voxel map.
 KISS-ICP is a LiDAR odometry; its defaults (100 m range, 2 m initial threshold, 0.1 m minimum motion)
 assume a car-mounted scanner moving metres per scan. A handheld RGB-D camera moves millimetres to a
 few centimetres per frame and sees 0.3–4 m, so (`OdometryConfig`):
-- voxel_size ~2 cm: the map keeps indoor detail (cabinet edges, handles) that constrains ICP;
+- voxel_size 3 cm: the map keeps enough indoor detail (cabinet edges) to constrain ICP, at a cost
+  that keeps `run` real-time; 2 cm gave the same ATE on the easy sequences (1.60 vs 1.68 % kitchen,
+  3.67 % office, 2.83 vs 2.82 % lab) and ~0.3° less rotation error, but 2–3× the cost per frame (`run`
+  on the bench sequence, loaded machine: real-time factor 0.81 against 1.50);
 - initial_threshold ~5 cm and min_motion_th ~2 mm: the correspondence gate starts near the per-frame
   motion, and the adaptive threshold learns from frames that actually moved, not from a stationary
   start whose near-zero deviations would never enter its statistics under the LiDAR 0.1 m minimum;
