@@ -83,12 +83,9 @@ def align_se3(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
         raise ValueError("align_se3: no frame has both an estimated and a ground-truth pose")
     p_est, p_gt = T_est[ok, :3, 3], T_gt[ok, :3, 3]
     spread = np.linalg.svd(p_gt - p_gt.mean(0), compute_uv=False) if len(p_gt) >= 3 else np.zeros(3)
-    if len(p_gt) >= 3 and spread[1] > 1e-3 * max(spread[0], 1e-9) and spread[1] > 1e-4:
-        R, t, _ = umeyama(p_est, p_gt, with_scale=False)
-    else:
-        # Centres alone leave a rotation free: average the frame-wise rotations R_gt R_estᵀ instead.
-        R = project_to_so3(np.einsum("nij,nkj->ik", T_gt[ok, :3, :3], T_est[ok, :3, :3]))
-        t = p_gt.mean(0) - R @ p_est.mean(0)
+    if not (len(p_gt) >= 3 and spread[1] > 1e-3 * max(spread[0], 1e-9) and spread[1] > 1e-4):
+        return align_poses(T_est, T_gt)  # centres alone leave a rotation free: use the orientations
+    R, t, _ = umeyama(p_est, p_gt, with_scale=False)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
     return T
