@@ -68,6 +68,17 @@ def path_length(T: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum()) if len(c) > 1 else 0.0
 
 
+def _paired(T_est, T_gt, who: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Both trajectories as float arrays and the mask of frames known in both (at least one)."""
+    T_est, T_gt = np.asarray(T_est, dtype=float), np.asarray(T_gt, dtype=float)
+    if T_est.shape != T_gt.shape:
+        raise ValueError(f"{who}: shapes differ, {T_est.shape} vs {T_gt.shape}")
+    ok = _known(T_est) & _known(T_gt)
+    if ok.sum() < 1:
+        raise ValueError(f"{who}: no frame has both an estimated and a ground-truth pose")
+    return T_est, T_gt, ok
+
+
 def align_se3(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
     """T_gt_est (4, 4), the rigid transform that best maps estimated camera centres onto ground truth.
 
@@ -75,12 +86,7 @@ def align_se3(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
     Needs ≥ 3 frames with both poses known; with a (near-)collinear path the rotation about the path's
     line is not observable from centres alone, so then the orientation of the frames is used instead.
     """
-    T_est, T_gt = np.asarray(T_est, dtype=float), np.asarray(T_gt, dtype=float)
-    if T_est.shape != T_gt.shape:
-        raise ValueError(f"align_se3: shapes differ, {T_est.shape} vs {T_gt.shape}")
-    ok = _known(T_est) & _known(T_gt)
-    if ok.sum() < 1:
-        raise ValueError("align_se3: no frame has both an estimated and a ground-truth pose")
+    T_est, T_gt, ok = _paired(T_est, T_gt, "align_se3")
     p_est, p_gt = T_est[ok, :3, 3], T_gt[ok, :3, 3]
     spread = np.linalg.svd(p_gt - p_gt.mean(0), compute_uv=False) if len(p_gt) >= 3 else np.zeros(3)
     if not (len(p_gt) >= 3 and spread[1] > 1e-3 * max(spread[0], 1e-9) and spread[1] > 1e-4):
@@ -96,12 +102,7 @@ def align_poses(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
     R_gt,i R_est,iᵀ, the SVD projection of their sum), then t = mean(p_gt,i − R p_est,i), the least
     squares translation for that R. Well conditioned for any path shape (see the module docstring);
     needs one frame with both poses known. Scale is fixed at 1 (metric depth)."""
-    T_est, T_gt = np.asarray(T_est, dtype=float), np.asarray(T_gt, dtype=float)
-    if T_est.shape != T_gt.shape:
-        raise ValueError(f"align_poses: shapes differ, {T_est.shape} vs {T_gt.shape}")
-    ok = _known(T_est) & _known(T_gt)
-    if ok.sum() < 1:
-        raise ValueError("align_poses: no frame has both an estimated and a ground-truth pose")
+    T_est, T_gt, ok = _paired(T_est, T_gt, "align_poses")
     R = project_to_so3(np.einsum("nij,nkj->ik", T_gt[ok, :3, :3], T_est[ok, :3, :3]))
     T = np.eye(4)
     T[:3, :3] = R
