@@ -1,8 +1,11 @@
 """Live-like playback of a recorded source.
 
 `fast`: every frame, as fast as the consumer goes. `realtime[:SPEED]`: frames are released at their
-timestamps (divided by SPEED), like a camera: a consumer that falls behind gets the newest frame and
-the ones it missed are counted as dropped. Decoding runs in a background thread with a bounded queue.
+timestamps (divided by SPEED), like a camera into its driver's frame queue of `buffer` frames: a
+consumer that falls further behind loses the oldest waiting frames, counted as dropped. The queue lets a
+consumer that keeps up on average absorb a slow frame (the estimator's chunk updates take a few frame
+periods every 8 frames) without losing any; `buffer=1` keeps only the newest frame. Decoding runs in a
+background thread.
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -46,8 +50,9 @@ def parse_playback(spec: str) -> tuple[bool, float]:
 
 class Playback:
     def __init__(self, source: Source, realtime: bool = False, speed: float = 1.0, prefetch: int = 8,
-                 start: int = 0, stop: int | None = None):
+                 start: int = 0, stop: int | None = None, buffer: int = 4):
         self.source, self.realtime, self.speed = source, realtime, speed
+        self.buffer = max(1, int(buffer))  # realtime: frames waiting for the consumer at most
         self.indices = range(start, len(source) if stop is None else min(stop, len(source)))
         self.prefetch = prefetch
         self.dropped = 0  # realtime only: released frames the consumer never got
@@ -72,9 +77,9 @@ class Playback:
                 return
         out.put(_END)
 
-    def _camera(self, latest: list, ready: threading.Condition) -> None:
-        """Release frame i at t0 + (ts_i − ts_0) / speed into a one-slot buffer; an unread frame that
-        is overwritten is dropped, and a frame whose successor is already due is not even decoded."""
+    def _camera(self, waiting: deque, done: list, ready: threading.Condition) -> None:
+        """Release frame i at t0 + (ts_i − ts_0) / speed into the queue `waiting`; the oldest unread
+        frame of a full queue is dropped, and a frame whose successor is already due is not even decoded."""
         ts = self.source.timestamps
         t0, ts0 = time.perf_counter(), ts[self.indices[0]] if len(self.indices) else 0.0
         due = lambda k: t0 + (ts[k] - ts0) / self.speed  # noqa: E731
@@ -91,12 +96,13 @@ class Playback:
                 continue
             item = self._decode(i)
             with ready:
-                if latest[0] is not None:
+                if len(waiting) >= self.buffer:
+                    waiting.popleft()
                     self.dropped += 1
-                latest[0] = item
+                waiting.append(item)
                 ready.notify()
         with ready:
-            latest[1] = True
+            done[0] = True
             ready.notify()
 
     def __iter__(self) -> Iterator[Frame | Skipped]:
@@ -111,18 +117,19 @@ class Playback:
             finally:
                 self._stop.set()
             return
-        latest: list = [None, False]  # [newest unread frame, finished]
+        waiting: deque = deque()
+        done = [False]
         ready = threading.Condition()
-        worker = threading.Thread(target=self._camera, args=(latest, ready), daemon=True, name="camera")
+        worker = threading.Thread(target=self._camera, args=(waiting, done, ready), daemon=True, name="camera")
         worker.start()
         try:
             while True:
                 with ready:
-                    while latest[0] is None and not latest[1]:
+                    while not waiting and not done[0]:
                         ready.wait()
-                    item, latest[0] = latest[0], None
-                    if item is None:
+                    if not waiting:
                         return
+                    item = waiting.popleft()
                 yield item
         finally:
             self._stop.set()

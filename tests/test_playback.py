@@ -46,7 +46,7 @@ def test_fast_drops_nothing_for_a_slow_consumer():
 
 def test_realtime_slow_consumer_gets_newest_and_counts_drops():
     src = FakeSource(60, fps=100.0)  # 0.6 s of stream
-    pb = Playback(src, realtime=True)
+    pb = Playback(src, realtime=True, buffer=1)
     got = []
     for frame in pb:
         got.append(frame.index)
@@ -86,3 +86,21 @@ def test_parse_playback(spec, expected):
 def test_parse_playback_rejects(spec):
     with pytest.raises(InputError, match="--playback"):
         parse_playback(spec)
+
+
+def test_realtime_queue_absorbs_an_occasional_slow_frame():
+    """A consumer faster than the camera on average, but 2.5 frame periods late every 8th frame (the
+    estimator's chunk updates), loses nothing with the default 4-frame queue and loses frames with a
+    one-slot buffer; the queue never holds more than `buffer` frames."""
+    def consume(pb):
+        got = []
+        for n, frame in enumerate(pb):
+            got.append(frame.index)
+            time.sleep(0.05 if n % 8 == 7 else 0.004)  # 2.5 frame periods late, else 5x faster
+        return got
+
+    pb = Playback(FakeSource(48, fps=50.0), realtime=True)
+    assert consume(pb) == list(range(48)) and pb.dropped == 0
+    pb = Playback(FakeSource(48, fps=50.0), realtime=True, buffer=1)
+    got = consume(pb)
+    assert pb.dropped > 0 and len(got) + pb.dropped == 48
