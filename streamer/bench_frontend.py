@@ -287,7 +287,7 @@ if __name__ == "__main__":  # python -m streamer.bench_frontend bench [SEQ] | ev
     ap.add_argument("mode", choices=("bench", "eval"))
     ap.add_argument("seqs", nargs="*", help="synthetic sequence directories")
     ap.add_argument("--hands", default="oracle", choices=("oracle", "skin", "auto"))
-    a = ap.parse_args()
+    a = ap.parse_intermixed_args()  # options may sit between the mode and the sequences
     if a.mode == "eval":
         runs = [eval_frontend(s, a.hands) for s in a.seqs]
         summary = summarize_frontend(runs) if runs else None

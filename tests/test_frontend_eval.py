@@ -44,3 +44,17 @@ def test_summary_pools_counts_not_means():
     assert s["visibility"]["segment"]["precision"] == pytest.approx(1.0)
     assert s["dynamic_on_part"] == pytest.approx((30 + 5) / 40)
     assert s["median_err_px"] == pytest.approx(0.5)
+
+
+@pytest.mark.slow
+def test_eval_command_line(kitchen_easy):
+    """`python -m streamer.bench_frontend eval --hands oracle SEQ` prints the pooled summary as JSON."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "streamer.bench_frontend", "eval", "--hands", "oracle",
+                          str(kitchen_easy)], check=True, capture_output=True, text=True).stdout
+    d = json.loads(out)
+    assert d["summary"]["sequences"] == 1 and d["summary"]["detection"]["recall"] >= 0.95
+    assert "errors_px" not in d["runs"][0]["segments"][0]
