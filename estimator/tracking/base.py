@@ -66,6 +66,22 @@ class TrackStore:
         self._uv, self._vis = uv, vis
         return nN
 
+    def _append_queries(self, frame_index: int, points: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+        """New tracks for query points (Q, 2) on the already fed frame `frame_index`, positioned and
+        visible there: (that frame's local row, the track ids (Q,), the points as float32)."""
+        pts = np.asarray(points, dtype=np.float32).reshape(-1, 2)
+        try:
+            f = len(self._frames) - 1 - self._frames[::-1].index(int(frame_index))
+        except ValueError:
+            raise ValueError(f"add_queries: frame {frame_index} was not fed to this segment") from None
+        ids = np.arange(self._N, self._N + len(pts))
+        self._grow(self._T, self._N + len(pts))
+        self._N += len(pts)
+        self._uv[f, ids] = pts
+        self._vis[f, ids] = True
+        self._query_local += [f] * len(ids)
+        return f, ids, pts
+
     def tracks(self) -> TrackWindow:
         return TrackWindow(np.asarray(self._frames), self._uv[: self._T, : self._N].copy(),
                            self._vis[: self._T, : self._N].copy())

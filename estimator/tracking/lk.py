@@ -311,21 +311,11 @@ class LKTracker(TrackStore):
         return out, found
 
     def add_queries(self, frame_index: int, points: np.ndarray) -> np.ndarray:
-        pts = np.asarray(points, dtype=np.float32).reshape(-1, 2)
-        if len(pts) == 0:
+        if len(points) == 0:
             return np.zeros(0, dtype=int)
-        try:
-            f = len(self._frames) - 1 - self._frames[::-1].index(int(frame_index))
-        except ValueError:
-            raise ValueError(f"add_queries: frame {frame_index} was not fed to this segment") from None
-        ids = np.arange(self._N, self._N + len(pts))
-        self._grow(self._T, self._N + len(pts))
-        self._N += len(pts)
-        self._uv[f, ids] = pts
-        self._vis[f, ids] = True
+        f, ids, _ = self._append_queries(frame_index, points)
         self._alive[ids] = True
         self._last[ids] = f
-        self._query_local += [f] * len(ids)
         # A query on an earlier frame catches up to the latest one now.
         cur = ids
         for b in range(f + 1, self._T):
