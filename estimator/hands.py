@@ -430,7 +430,6 @@ class SkinHands:
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, self._close)
         m[self.depth_cut(depth)] = 0
         n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-        self._lab = lab
         area_img = float(h * w)
         keep: list[tuple[int, int]] = []
         masks: list[np.ndarray] = []
