@@ -28,6 +28,7 @@ log = logging.getLogger(__name__)
 
 MIN_TRACKS = 4  # per frame, for a pose summary (3 is the bare minimum; 4 leaves a residual)
 MIN_ANCHOR_TRACKS = 6  # visible tracks for a row to serve as the anchor
+MIN_SPREAD = 0.01  # m: RMS extent of a row's tracks across their main direction (see `spread`)
 MIN_FRAMES = 5  # summarised frames before a first estimate
 MIN_MOTION_M = 0.005  # RMS landmark displacement (m) before the joint is observable at all
 MOTION_NOISE_FACTOR = 3.0  # ... and this many σ of a frame's pose (point σ / √tracks) beyond noise
@@ -40,6 +41,12 @@ HOLD_EVERY = 8
 RESEED_FACTOR = 2.0  # re-seed both models each time the part's motion doubles
 REBUILD_EVERY = 3  # updates between rebuilds at most
 REBUILD_SHARE = 0.03  # fraction of the graphs' point weight on newly found outlier tracks
+# Huber kernel (whitened units) on the final refinement's per-frame pose factors. A frame's Λ comes
+# from the segment's point σ and its track layout; a frame seen by a few tracks near the hand can be
+# off by several times what Λ says (measured: 11° on a hard drawer, Λ claiming 2.6°), and a revolute
+# joint absorbs a tilted frame that a prismatic one cannot. A whitened 6-D residual has norm ≈ √6 ≈ 2.4,
+# so 3 leaves consistent frames quadratic.
+FRAME_HUBER = 3.0
 _NORM_MEDIAN_3D = 1.5382  # median of ‖n‖ for n ~ N(0, I₃): converts median residual norm to σ
 
 
@@ -111,6 +118,40 @@ def robust_summaries(
     Z[:, :3, :3] = R
     Z[:, :3, 3] = t
     return Z, W, r, s_frame
+
+
+def spread(P: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Per row k of M (K, N): the RMS extent of the points P[M[k]] (N, 3) along their second principal
+    direction (m), 0 for fewer than 3 points. A rigid fit of points along a line leaves the rotation
+    about that line to the noise: Kabsch then returns any angle about it, 170° measured on a drawer seen
+    by 4 nearly collinear tracks, and a gauge or a pose summary built on that row is wrong for the whole
+    segment. A planar set (a drawer's front) is fine: two extents fix all three rotations."""
+    W = np.asarray(M, dtype=float)
+    Pz = np.nan_to_num(P)
+    n = W.sum(1)
+    mu = (W @ Pz) / np.maximum(n, 1)[:, None]
+    S = np.einsum("kn,ni,nj->kij", W, Pz, Pz) / np.maximum(n, 1)[:, None, None] - mu[:, :, None] * mu[:, None, :]
+    ev = np.linalg.eigvalsh(S)  # ascending
+    return np.where(n >= 3, np.sqrt(np.maximum(ev[:, 1], 0.0)), 0.0)
+
+
+def well_posed(P: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """(K,) rows whose robust fit rests on at least MIN_TRACKS tracks (weight > 0) spread at least
+    MIN_SPREAD: the Huber cut-off can leave a few collinear tracks of a row that had many."""
+    used = np.asarray(W) > 0
+    return (used.sum(1) >= MIN_TRACKS) & (spread(P, used) >= MIN_SPREAD)
+
+
+def _anchor_row(p_w: np.ndarray, masks: np.ndarray, min_tracks: int) -> int | None:
+    """The first row with `min_tracks` visible tracks spread at least MIN_SPREAD; else the best-spread
+    row with `min_tracks`; None when no row has them."""
+    counts = masks.sum(1)
+    rows = np.flatnonzero(counts >= min_tracks)
+    if len(rows) == 0:
+        return None
+    sp = np.array([spread(p_w[r], masks[r][None])[0] for r in rows])
+    good = rows[sp >= MIN_SPREAD]
+    return int(good[0]) if len(good) else int(rows[np.argmax(sp)])
 
 
 def point_information(P: np.ndarray, W: np.ndarray, sigma: float) -> np.ndarray:
@@ -224,13 +265,18 @@ class _Rigid:
         out = []
         for _ in range(2):
             m = masks & np.isfinite(self.P[:, 0])[None] & ~self.outlier[None]
-            ok = (m.sum(1) >= MIN_TRACKS) & ~done
+            ok = (m.sum(1) >= MIN_TRACKS) & (spread(self.P, m) >= MIN_SPREAD) & ~done
             if not ok.any():
                 break
             idx = np.flatnonzero(ok)
             pa = p_w[idx] - self.c
             sig = self.sigma if np.isfinite(self.sigma) else None
             Z, W, r, s_frame = robust_summaries(self.P, pa, m[idx], self.huber_k, sig)
+            done |= ok
+            good = well_posed(self.P, W)
+            if not good.any():
+                continue
+            idx, pa, Z, W, r, s_frame = idx[good], pa[good], Z[good], W[good], r[good], s_frame[good]
             self._sig_samples.extend(float(x) for x in s_frame)
             used = m[idx]
             self.res2 += np.where(used, np.nan_to_num(r) ** 2, 0.0).sum(0)
@@ -249,7 +295,6 @@ class _Rigid:
                 row = rows[i]
                 self.Z[row], self.Wsum[row], self.motion[row] = Z[k], W[k], float(mot[k])
                 out.append(row)
-            done |= ok
         out.sort()
         self.rows.extend(out)
         return out, None, None
@@ -399,12 +444,11 @@ class SegmentEstimator:
             # tracked from the segment start, so look for the anchor from row 0, not from the new rows.
             new_rows = list(range(T))
             masks = _visible_masks(tracks, new_rows)
-            cand = [r for r, m in zip(new_rows, masks, strict=True) if m.sum() >= MIN_ANCHOR_TRACKS]
-            if not cand:
+            a = _anchor_row(tracks.p_w, masks, MIN_ANCHOR_TRACKS)
+            if a is None:
                 self._rows_done = T
                 return None
-            a = cand[0]
-            rig.set_anchor(a, tracks.p_w[a], masks[new_rows.index(a)])
+            rig.set_anchor(a, tracks.p_w[a], masks[a])
             new_rows = [r for r in new_rows if r >= a]
         self._rows_done = T
         if not new_rows:
@@ -498,9 +542,13 @@ class SegmentEstimator:
         init = {k: g.params() for k, g in self._graphs.items()}
         rows = list(rig.rows)
         masks = _visible_masks(tracks, rows) & ~rig.outlier[None] & np.isfinite(rig.P[:, 0])[None]
-        keep = masks.sum(1) >= MIN_TRACKS
+        keep = (masks.sum(1) >= MIN_TRACKS) & (spread(rig.P, masks) >= MIN_SPREAD)
         rows = [r for r, k in zip(rows, keep, strict=True) if k]
         Z, W, _, _ = robust_summaries(rig.P, tracks.p_w[rows] - rig.c, masks[keep], rig.huber_k, rig.sigma)
+        good = well_posed(rig.P, W)
+        rows, Z, W = [r for r, g in zip(rows, good, strict=True) if g], Z[good], W[good]
+        if len(rows) < MIN_FRAMES:  # nothing well posed to rebuild from: keep the graphs as they are
+            return
         rig.rows = rows
         rig.Z = dict(zip(rows, Z, strict=True))
         rig.Wsum = dict(zip(rows, W, strict=True))
@@ -613,7 +661,7 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
         return None, int(dyn.sum()), f"too few tracks (at most {int(counts.max())} visible in one frame)"
     rig = _Rigid(huber_k=cfg.huber_k, point_sigma_max=cfg.point_sigma)
     rig.grow(N)
-    a = int(np.argmax(counts >= min(MIN_ANCHOR_TRACKS, counts.max())))
+    a = _anchor_row(tracks.p_w, masks, min(MIN_ANCHOR_TRACKS, int(counts.max())))
     if online is not None and len(online.get("outlier_ids", ())):
         # Tracks the online pass already found inconsistent stay out (matched by track id).
         rig.outlier |= np.isin(np.asarray(tracks.track_ids), online["outlier_ids"])
@@ -627,6 +675,8 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
     # poses ← robust Kabsch on the landmarks; tracks that fit no rigid motion are dropped.
     p_a = tracks.p_w - rig.c
     for it in range(4):
+        if len(rig.rows) < MIN_FRAMES:  # no well-posed rows left to alternate on
+            break
         rig.sigma = rig.estimate_sigma()
         sel = rig.rows
         Zs = np.array([rig.Z[r] for r in sel])
@@ -644,13 +694,15 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
             Pbar[ok] = Pbar[ok] @ R[0].T + t[0]
         rig.P = Pbar
         m = masks & np.isfinite(rig.P[:, 0])[None] & ~rig.outlier[None]
-        keep = [r for r in range(T) if m[r].sum() >= MIN_TRACKS]
+        sp = spread(rig.P, m)
+        keep = [r for r in range(T) if m[r].sum() >= MIN_TRACKS and sp[r] >= MIN_SPREAD]
         if not keep:
             break
         Z, W, r, s_frame = robust_summaries(rig.P, p_a[keep], m[keep], cfg.huber_k, rig.sigma)
-        rig.rows = keep
-        rig.Z = dict(zip(keep, Z, strict=True))
-        rig.Wsum = dict(zip(keep, W, strict=True))
+        good = well_posed(rig.P, W)
+        rig.rows = [k for k, g in zip(keep, good, strict=True) if g]
+        rig.Z = dict(zip(rig.rows, Z[good], strict=True))
+        rig.Wsum = dict(zip(rig.rows, W[good], strict=True))
         rig._sig_samples = list(s_frame)
         res2 = np.nansum(np.where(m[keep], r, np.nan) ** 2, axis=0)
         nobs = m[keep].sum(0)
@@ -659,7 +711,7 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
             rig.flag_outliers()
     sel = rig.rows
     if len(sel) < MIN_FRAMES:
-        return None, int(dyn.sum()), f"too few frames with ≥ {MIN_TRACKS} tracks ({len(sel)})"
+        return None, int(dyn.sum()), f"too few frames with ≥ {MIN_TRACKS} well-spread tracks ({len(sel)})"
     Z = np.array([rig.Z[r] for r in sel])
     W = rig.weights(sel)
     W[:, rig.outlier] = 0.0
@@ -670,7 +722,7 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
     Lam = point_information(rig.P, W, rig.sigma)
     a_idx = sel.index(rig.anchor_row) if rig.anchor_row in sel else 0
     noise = GraphNoise(twist_sigma=cfg.twist_sigma, theta_sigma=np.deg2rad(cfg.theta_prior_sigma_deg),
-                       huber_k=None)
+                       huber_k=FRAME_HUBER)
     fits = {}
     for kind in (REVOLUTE, PRISMATIC):
         # From the closed form on the whole segment, and warm from the online solution (a few LM steps

@@ -249,3 +249,66 @@ def test_final_refinement_escapes_a_bad_online_basin():
     assert est.type == REVOLUTE
     assert np.degrees(axis_angle_error(est.axis, axis)) < 1.0
     assert axis_distance(est.origin, est.axis, q, axis) < 0.01
+
+
+def test_spread_and_well_posed_rows():
+    from estimator.backend import MIN_SPREAD, spread, well_posed
+
+    rng = np.random.default_rng(4)
+    line = np.c_[np.linspace(-0.2, 0.2, 10), rng.normal(0, 0.001, 10), np.zeros(10)]
+    plane = np.c_[rng.uniform(-0.2, 0.2, 10), rng.uniform(-0.1, 0.1, 10), np.zeros(10)]
+    P = np.vstack([line, plane])
+    M = np.zeros((3, 20), bool)
+    M[0, :10] = True  # the line
+    M[1, 10:] = True  # the plane: two extents fix all three rotations
+    M[2, 10:12] = True  # two points
+    sp = spread(P, M)
+    assert sp[0] < 0.002 and sp[1] > 0.03 and sp[2] == 0.0
+    assert well_posed(P, M.astype(float)).tolist() == [False, True, False]
+    assert sp[1] == pytest.approx(np.linalg.svd(plane - plane.mean(0), compute_uv=False)[1] / np.sqrt(10))
+    assert MIN_SPREAD > sp[0]
+
+
+def test_collinear_early_rows_do_not_turn_a_drawer_revolute():
+    """At a segment's start the hand hides most of a drawer front: the first rows see six tracks along
+    its edge, which leave the rotation about that line to the noise. The anchor comes from a later row
+    whose tracks fix all three rotations, and the drawer stays prismatic with its axis."""
+    from estimator.backend import _refine
+
+    rng = np.random.default_rng(5)
+    T, N = 40, 60
+    axis = np.array([0.0, 0.0, 1.0])  # pulled towards the camera
+    P = np.c_[rng.uniform(-0.2, 0.2, N), rng.uniform(-0.1, 0.1, N), np.zeros(N)] + np.array([0.3, 0.0, 1.2])
+    edge = np.arange(6)
+    P[edge, 1] = -0.1 + rng.normal(0, 0.001, 6)  # the front's lower edge: a line
+    p = np.empty((T, N, 3))
+    for t, s in enumerate(0.25 * (0.5 - 0.5 * np.cos(np.pi * np.linspace(0, 1, T)))):
+        p[t] = P + s * axis + rng.normal(0, 0.003, (N, 3))
+    vis = np.ones((T, N), bool)
+    vis[:6, 6:] = False  # the first frames: the edge only
+    est, n, reason = _refine(_tracks(p, vis), GraphConfig(), None)
+    assert est is not None, reason
+    assert est.type == PRISMATIC
+    assert np.degrees(axis_angle_error(est.axis, axis)) < 1.0
+
+
+def test_recorded_hard_drawer_with_pose_jitter_stays_prismatic():
+    """World tracks recorded from a generated hard sequence (`artistream synth --scene kitchen --preset
+    hard --seed 4`, the second drawer_2 interaction, frames 319–357; ground-truth poses with 1 mm and
+    0.05° of white jitter per frame; the front-end's dynamic tracks, float32). Its first rows see a
+    handful of tracks along the drawer's edge, and a few frames' pose summaries are off by more than
+    their information says. Before the spread test and the robust frame kernel, the final refinement
+    raised on this segment (no row left to alternate on) or typed it revolute at 89°."""
+    from pathlib import Path
+
+    d = np.load(Path(__file__).parent / "data" / "kitchen_hard_drawer2_jitter.npz")
+    p, vis = d["p_w"].astype(float), d["visible"]
+    T, N = vis.shape
+    est = SegmentEstimator(GraphConfig(), 0)
+    for t in range(8, T + 1, 8):  # the chunk updates the front-end would send
+        est.update(WorldTracks(0, d["frames"][:t], p[:t], vis[:t], np.arange(N), np.ones(N, bool)),
+                   int(d["frames"][t - 1]))
+    res = est.finalize(WorldTracks(0, d["frames"], p, vis, np.arange(N), np.ones(N, bool)))
+    assert res.status == "ok", res.status
+    assert res.joint.type == PRISMATIC
+    assert np.degrees(axis_angle_error(res.joint.axis, np.array([0.0, -1.0, 0.0]))) < 1.0
