@@ -142,15 +142,18 @@ def well_posed(P: np.ndarray, W: np.ndarray) -> np.ndarray:
     return (used.sum(1) >= MIN_TRACKS) & (spread(P, used) >= MIN_SPREAD)
 
 
-def _anchor_row(p_w: np.ndarray, masks: np.ndarray, min_tracks: int) -> int | None:
-    """The first row with `min_tracks` visible tracks spread at least MIN_SPREAD; else the best-spread
-    row with `min_tracks`; None when no row has them."""
+def _anchor_row(p_w: np.ndarray, masks: np.ndarray, min_tracks: int, share: float = 0.0) -> int | None:
+    """The first row whose visible tracks spread at least MIN_SPREAD and number at least `min_tracks`
+    and `share` × the most any row has; else the best-spread row with `min_tracks`; None when no row
+    has them. An early anchor keeps θ = 0 near the segment start; online, where the anchor's landmarks
+    are the only ones until rows get summarised, one that sees few of the tracks can leave no row well
+    posed, so the online choice asks for half the most tracks."""
     counts = masks.sum(1)
     rows = np.flatnonzero(counts >= min_tracks)
     if len(rows) == 0:
         return None
     sp = np.array([spread(p_w[r], masks[r][None])[0] for r in rows])
-    good = rows[sp >= MIN_SPREAD]
+    good = rows[(sp >= MIN_SPREAD) & (counts[rows] >= share * counts.max())]
     return int(good[0]) if len(good) else int(rows[np.argmax(sp)])
 
 
@@ -423,6 +426,13 @@ class SegmentEstimator:
 
     def _update(self, tracks: WorldTracks, frame: int) -> JointEstimate | None:
         T, N = tracks.visible.shape
+        if self._graphs is None and self._rigid.anchor_row >= 0 and len(self._rigid.rows) < MIN_FRAMES:
+            # An anchor whose tracks leave too few well-posed rows is a dead end: rows are summarised
+            # only on tracks with landmarks, and landmarks come from summarised rows. Nothing is in a
+            # graph yet, so start over and choose the anchor again among all rows, with the tracks
+            # the front-end has found dynamic since (a flap edge-on: 7 tracks on row 12, 49 by row 48).
+            self._rigid = _Rigid(huber_k=self.cfg.huber_k, point_sigma_max=self.cfg.point_sigma)
+            self._rows_done = self._cols_done = 0
         rig = self._rigid
         rig.grow(N)
         if len(self._pending_outliers) < N:
@@ -444,7 +454,7 @@ class SegmentEstimator:
             # tracked from the segment start, so look for the anchor from row 0, not from the new rows.
             new_rows = list(range(T))
             masks = _visible_masks(tracks, new_rows)
-            a = _anchor_row(tracks.p_w, masks, MIN_ANCHOR_TRACKS)
+            a = _anchor_row(tracks.p_w, masks, MIN_ANCHOR_TRACKS, share=0.5)
             if a is None:
                 self._rows_done = T
                 return None
@@ -661,10 +671,13 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
         return None, int(dyn.sum()), f"too few tracks (at most {int(counts.max())} visible in one frame)"
     rig = _Rigid(huber_k=cfg.huber_k, point_sigma_max=cfg.point_sigma)
     rig.grow(N)
-    a = _anchor_row(tracks.p_w, masks, min(MIN_ANCHOR_TRACKS, int(counts.max())))
     if online is not None and len(online.get("outlier_ids", ())):
         # Tracks the online pass already found inconsistent stay out (matched by track id).
         rig.outlier |= np.isin(np.asarray(tracks.track_ids), online["outlier_ids"])
+    usable = masks & ~rig.outlier[None]
+    if usable.sum(1).max() < MIN_TRACKS:
+        return None, int(dyn.sum()), "too few tracks besides the online pass's outliers"
+    a = _anchor_row(tracks.p_w, usable, min(MIN_ANCHOR_TRACKS, int(usable.sum(1).max())))
     rig.set_anchor(a, tracks.p_w[a], masks[a] & ~rig.outlier)
     rig.summarise(rows[a:], tracks.p_w[a:], masks[a:])
     # First outlier pass against the anchor landmarks, before averaging lets a wrong track's landmark

@@ -312,3 +312,33 @@ def test_recorded_hard_drawer_with_pose_jitter_stays_prismatic():
     assert res.status == "ok", res.status
     assert res.joint.type == PRISMATIC
     assert np.degrees(axis_angle_error(res.joint.axis, np.array([0.0, -1.0, 0.0]))) < 1.0
+
+
+def test_an_anchor_that_leaves_no_well_posed_row_is_chosen_again():
+    """Online, the anchor is chosen when the first tracks turn dynamic. If its tracks, as later rows see
+    them, fix no rotation (here four of them along a line) and the other tracks have no landmark yet,
+    no row can be summarised and the live estimate never comes; before the graph starts the anchor is
+    chosen again among all rows."""
+    rng = np.random.default_rng(6)
+    T, N = 48, 60
+    axis, q = np.array([0.0, 0.0, 1.0]), np.array([0.5, 1.0, 0.0])
+    P = q + rng.uniform([0.05, -0.02, -0.4], [0.6, 0.02, 0.4], (N, 3))  # a door leaf beside its hinge
+    P[:6] = q + np.array([0.3, 0.0, 0.0]) + rng.uniform(-0.02, 0.02, (6, 3))  # a small cluster: the anchor's
+    P[:4, 1:] = (q + np.array([0.3, 0.0, 0.0]))[1:] + rng.normal(0, 0.0005, (4, 2))  # four of them on a line
+    P[:4, 0] = q[0] + 0.3 + np.linspace(-0.02, 0.02, 4)
+    p = np.empty((T, N, 3))
+    for t, th in enumerate(np.linspace(0, np.radians(60), T)):
+        p[t] = (P - q) @ so3_exp(axis * th).T + q + rng.normal(0, 0.001, (N, 3))
+    vis = np.zeros((T, N), bool)
+    vis[:, :4] = True
+    vis[:10, 4:6] = True  # the cluster's off-line tracks die early
+    vis[10:, 6:] = True  # the rest of the leaf, from row 10
+    est = SegmentEstimator(GraphConfig(), 0)
+    live = None
+    for t in range(8, T + 1, 8):
+        dyn = np.zeros(N, bool)
+        dyn[:6] = True
+        dyn[6:] = t > 16  # the front-end calls the leaf's tracks dynamic later
+        live = est.update(_tracks(p[:t], vis[:t], dyn), t - 1) or live
+    assert live is not None and live.type == REVOLUTE
+    assert np.degrees(axis_angle_error(live.axis, axis)) < 3.0
