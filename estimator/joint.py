@@ -125,9 +125,19 @@ def fit_model(
     return ModelFit(kind, p, rho2, num_params(kind, len(frames)), g)
 
 
-def select(fits: dict[str, ModelFit], n_obs: float) -> str:
-    """The joint type with the lower BIC."""
-    return min(fits, key=lambda k: fits[k].bic(n_obs))
+def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0) -> str:
+    """The joint type with the lower BIC; a revolute joint that swings less than `min_swing` rad over
+    the segment yields to the prismatic fit. Over a small swing a wide arc is nearly a line (a door
+    of 0.6 m opened 10° leaves its chord by 9 mm), and a few degrees of spurious rotation — odometry
+    error, tracks drifting on the part — then make a drawer "revolute" about an axis a metre away.
+    Measured on generated sequences (replays with ground-truth, jittered and Open3D poses): true
+    revolute swings 17–57°, the drawers' false revolute fits 1–10° (one at 19°)."""
+    kind = min(fits, key=lambda k: fits[k].bic(n_obs))
+    if kind == REVOLUTE and PRISMATIC in fits and min_swing > 0:
+        th = np.asarray(fits[kind].params.thetas, dtype=float)
+        if len(th) and np.ptp(th) < min_swing:
+            return PRISMATIC
+    return kind
 
 
 def to_estimate(
@@ -238,5 +248,5 @@ def fit_poses(T_wp: np.ndarray, cfg: GraphConfig | None = None) -> JointEstimate
     dof = max(n - num_params(REVOLUTE, M), 1) / n
     for f in fits.values():
         f.rho2 *= dof
-    kind = select(fits, n)
+    kind = select(fits, n, np.radians(cfg.min_revolute_swing_deg))
     return to_estimate(fits[kind], anchor)

@@ -157,3 +157,26 @@ def test_real_door_is_revolute_with_axis_of_its_rotations():
     w = np.linalg.svd(r[big], full_matrices=False)[2][0]
     assert np.degrees(axis_angle_error(j.axis, w)) < 5.0
     assert np.degrees(j.theta_range[1] - j.theta_range[0]) > 45  # the door really opens
+
+
+def test_a_revolute_fit_that_barely_swings_yields_to_the_prismatic_one():
+    from estimator.graph import JointParams
+    from estimator.joint import ModelFit, num_params, select
+
+    M = 30
+    frames = np.arange(M)
+
+    def fits(swing_deg, rho2_rev, rho2_pri):
+        rev = JointParams(REVOLUTE, np.eye(4), None, np.eye(4), frames, np.radians(np.linspace(0, swing_deg, M)))
+        pri = JointParams(PRISMATIC, None, np.array([1.0, 0, 0]), np.eye(4), frames, np.linspace(0, 0.2, M))
+        return {REVOLUTE: ModelFit(REVOLUTE, rev, rho2_rev, num_params(REVOLUTE, M)),
+                PRISMATIC: ModelFit(PRISMATIC, pri, rho2_pri, num_params(PRISMATIC, M))}
+
+    n = 3000.0
+    assert select(fits(8.0, 100.0, 130.0), n) == REVOLUTE  # BIC alone: revolute by 30 − 2·ln n
+    assert select(fits(8.0, 100.0, 130.0), n, np.radians(12.0)) == PRISMATIC  # a wide arc of 8°
+    assert select(fits(40.0, 100.0, 130.0), n, np.radians(12.0)) == REVOLUTE  # a door's swing
+    assert select(fits(8.0, 200.0, 130.0), n, np.radians(12.0)) == PRISMATIC  # BIC already prismatic
+    one = fits(8.0, 100.0, 130.0)
+    del one[PRISMATIC]
+    assert select(one, n, np.radians(12.0)) == REVOLUTE  # nothing to yield to
