@@ -43,7 +43,7 @@ graph:
   twist_sigma: 0.1
   theta_prior_sigma_deg: 25.0
   huber_k: 1.345
-  min_revolute_swing_deg: 12.0  # a revolute fit swinging less is typed prismatic (0: BIC alone)
+  min_revolute_swing_deg: 8.0   # a revolute fit swinging less is typed prismatic (0: BIC alone)
 viz:
   image_every: 1
   depth_every: 5

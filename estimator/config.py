@@ -79,7 +79,7 @@ class GraphConfig:
     twist_sigma: float = _f(0.1, min=0.0, help="twist prior noise")
     theta_prior_sigma_deg: float = _f(25.0, min=0.0, help="deg: prior on each theta_m")
     huber_k: float = _f(1.345, min=0.0, help="Huber threshold of the robust point factors")
-    min_revolute_swing_deg: float = _f(12.0, min=0.0, help="deg: a revolute fit swinging less is "
+    min_revolute_swing_deg: float = _f(8.0, min=0.0, help="deg: a revolute fit swinging less is "
                                        "typed prismatic (0: BIC alone)")
 
 
