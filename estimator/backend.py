@@ -268,18 +268,18 @@ class _Rigid:
         out = []
         for _ in range(2):
             m = masks & np.isfinite(self.P[:, 0])[None] & ~self.outlier[None]
-            ok = (m.sum(1) >= MIN_TRACKS) & (spread(self.P, m) >= MIN_SPREAD) & ~done
+            ok = (m.sum(1) >= MIN_TRACKS) & ~done
             if not ok.any():
                 break
             idx = np.flatnonzero(ok)
             pa = p_w[idx] - self.c
             sig = self.sigma if np.isfinite(self.sigma) else None
             Z, W, r, s_frame = robust_summaries(self.P, pa, m[idx], self.huber_k, sig)
-            done |= ok
             good = well_posed(self.P, W)
-            if not good.any():
-                continue
+            if not good.any():  # no new landmarks either: a second pass would see the same
+                break
             idx, pa, Z, W, r, s_frame = idx[good], pa[good], Z[good], W[good], r[good], s_frame[good]
+            done[idx] = True
             self._sig_samples.extend(float(x) for x in s_frame)
             used = m[idx]
             self.res2 += np.where(used, np.nan_to_num(r) ** 2, 0.0).sum(0)
@@ -552,7 +552,7 @@ class SegmentEstimator:
         init = {k: g.params() for k, g in self._graphs.items()}
         rows = list(rig.rows)
         masks = _visible_masks(tracks, rows) & ~rig.outlier[None] & np.isfinite(rig.P[:, 0])[None]
-        keep = (masks.sum(1) >= MIN_TRACKS) & (spread(rig.P, masks) >= MIN_SPREAD)
+        keep = masks.sum(1) >= MIN_TRACKS
         rows = [r for r, k in zip(rows, keep, strict=True) if k]
         Z, W, _, _ = robust_summaries(rig.P, tracks.p_w[rows] - rig.c, masks[keep], rig.huber_k, rig.sigma)
         good = well_posed(rig.P, W)
@@ -707,8 +707,7 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
             Pbar[ok] = Pbar[ok] @ R[0].T + t[0]
         rig.P = Pbar
         m = masks & np.isfinite(rig.P[:, 0])[None] & ~rig.outlier[None]
-        sp = spread(rig.P, m)
-        keep = [r for r in range(T) if m[r].sum() >= MIN_TRACKS and sp[r] >= MIN_SPREAD]
+        keep = [r for r in range(T) if m[r].sum() >= MIN_TRACKS]
         if not keep:
             break
         Z, W, r, s_frame = robust_summaries(rig.P, p_a[keep], m[keep], cfg.huber_k, rig.sigma)
