@@ -131,7 +131,7 @@ def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0) -> s
     of 0.6 m opened 10° leaves its chord by 9 mm), and a few degrees of spurious rotation — odometry
     error, tracks drifting on the part — then make a drawer "revolute" about an axis a metre away.
     Measured on generated sequences (replays with ground-truth, jittered and Open3D poses): true
-    revolute swings 17–57°, and 8.4° for a flap whose tracks die as it turns edge-on; the drawers'
+    revolute swings 17–57°, and 8.4–11.6° for a flap whose tracks die as it turns edge-on; the drawers'
     false revolute fits 1–10° (one at 19°)."""
     kind = min(fits, key=lambda k: fits[k].bic(n_obs))
     if kind == REVOLUTE and PRISMATIC in fits and min_swing > 0:
