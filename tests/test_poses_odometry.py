@@ -153,3 +153,61 @@ def test_open3d_after_a_blind_gap_a_weak_alignment_is_not_a_pose(seq):
                                    depth=np.ascontiguousarray(f.depth[:, ::-1]), hand_mask=None)
     assert p(mirrored).T_wc is None
     assert p(seq[7], seq[7].hand_mask).T_wc is not None
+
+
+def _drawer_pull(frames: int = 25, pull_per_frame: float = 0.015):
+    """A static camera 0.6 m in front of and 0.35 m above a kitchen drawer (320×240), which stays shut
+    for 4 frames and is then pulled out `pull_per_frame` m a frame. Returns the frames (the first one
+    carries the true pose, which anchors the world), the true T_wc, and the drawer's pixels at rest:
+    what a hull of points tracked on its front covers, which leaves out the box behind the front and the
+    front's growth as it comes closer."""
+    import cv2
+
+    from streamer.synth.camera import intrinsics, look_at
+    from streamer.synth.geometry import rt
+    from streamer.synth.render import Renderer
+    from streamer.synth.scene import build_scene
+
+    W, H = 320, 240
+    scene = build_scene("kitchen", 3, hard=False)
+    K = intrinsics(W, H)
+    renderer = Renderer(scene, K, (W, H))
+    k = next(i for i, p in enumerate(scene.parts) if p.type == "prismatic")
+    part = scene.parts[k]
+    c = part.center + 0.6 * part.normal + np.array([0.0, 0.0, 0.35])
+    T_wc = rt(look_at(c, part.center + 0.15 * part.normal), c)
+    rng = np.random.default_rng(0)
+    out, rest = [], None
+    for i in range(frames + 1):
+        theta = np.zeros(len(scene.parts))
+        theta[k] = pull_per_frame * max(0, i - 4)
+        r = renderer.render(T_wc, theta, None)
+        z = np.where(np.isfinite(r.z), r.z, 0.0).astype(np.float32)
+        z += (rng.normal(0.0, 0.0015, z.shape) * (z > 0)).astype(np.float32)
+        rgb = (np.clip(r.color, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)
+        out.append(Frame(index=i, timestamp=i / 15, rgb=rgb, depth=z, K=K, T_wc=T_wc if i == 0 else None))
+        if i == 0:
+            rest = cv2.dilate((r.owner == k).astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    return out, T_wc, rest
+
+
+def test_open3d_drops_what_disagrees_with_the_static_scene_while_a_part_moves():
+    """The exclusion mask misses part of a moving drawer (its box, its front's growth): the odometry must
+    not follow it. Frames are checked against the last keyframe taken while little was excluded, and
+    pixels that no longer agree with that static scene are left out. Measured: the static camera's
+    estimate stays within 2–4 mm over 31 cm of pull with the check, and follows the drawer by 103 mm
+    without it."""
+    frames, T_wc, rest = _drawer_pull()
+    drift = {}
+    for threshold in (0.0, 0.02):
+        p = Open3dPoses(OdometryConfig(), moving_threshold=threshold)
+        errors = []
+        for f in frames:
+            est = p(f, rest)
+            assert est.T_wc is not None, est.reason
+            errors.append(np.linalg.norm(est.T_wc[:3, 3] - T_wc[:3, 3]))
+        drift[threshold] = max(errors)
+        if threshold > 0:
+            assert p.moving_pixels > 0
+    assert drift[0.0] > 0.03, drift  # the failure this guards against is real here
+    assert drift[0.02] < 0.01, drift

@@ -38,9 +38,23 @@ sequences (from rest, 4 cm of motion: 40–70 mm error against < 1 mm for this o
 
 Each image's gain is normalised (mean intensity over the pixels used) so that auto-exposure changes are
 not read as motion. Frames are aligned at a reduced resolution (`downscale`). The hand and the moving
-part (`exclude`) are removed by zeroing their depth, which removes them from both terms; an optional
-re-solve without pixels that disagree with the keyframe's geometry (`moving_threshold` > 0) is off by
-default: a part that starts to move slowly drags the estimate before it crosses any threshold.
+part (`exclude`) are removed by zeroing their depth, which removes them from both terms.
+
+Why a static-scene check: `exclude` misses part of a moving object — the hull of the points tracked on
+a drawer's front leaves out its box behind the front and the front's growth as it comes closer (kitchen
+hard: 40–55 % of a drawer that fills 60 % of the view). What is left in drags the alignment, and more so
+once the keyframe is renewed mid-interaction: the new keyframe holds the same moving pixels, a frame's
+step of motion away, and they agree. So while more than `clean_max_excluded` of a frame is excluded (a
+part is being operated), the aligned frame is checked against the last keyframe taken while little was
+excluded (the static scene): pixels that land more than `moving_threshold` (plus the sensor's noise)
+in front of or behind that keyframe's surface have moved since, and the frame is re-solved without
+them; the reduced frame is what later frames and keyframes see. The part's displacement since that
+keyframe grows with every frame, so it crosses the threshold however slowly it moves. Only regions of
+such pixels touching the excluded area count (what moves is the operated object; a wrong pose would
+instead put disagreement all over the view). The removal is not capped: a drawer pulled towards the
+camera may take most of the view, and keeping half of it in drags the estimate by centimetres (the
+drawer-pull test: 46 mm with a cap at half the pixels, 2–4 mm without); the re-solve must still pass
+`min_fitness`, else the frame keeps its first solution.
 Poses are in the OpenCV camera frame; the world is anchored at the first frame's pose (its
 ground-truth pose when it has one, else identity).
 """
@@ -118,8 +132,9 @@ class Open3dPoses:
         jump_rotation_deg: float = 3.0,
         min_fitness: float = 0.2,
         two_starts: bool = True,
-        moving_threshold: float = 0.0,
+        moving_threshold: float = 0.02,
         moving_min_fraction: float = 0.02,
+        clean_max_excluded: float = 0.1,
         max_keyframes: int = 100,
         revisit_translation: float = 0.02,
         revisit_rotation_deg: float = 1.0,
@@ -144,10 +159,12 @@ class Open3dPoses:
         self.two_starts = two_starts
         self.moving_threshold = moving_threshold
         self.moving_min_fraction = moving_min_fraction
-        self.moving_pixels = 0
+        self.clean_max_excluded = clean_max_excluded
+        self.moving_pixels = 0  # pixels the static-scene check removed from the last frame it changed
         self._Ks = None
         self._intrinsic = None
         self._kf = None  # (rgbd, T_w_k)
+        self._clean = None  # the last keyframe taken while at most `clean_max_excluded` was excluded
         self._prev = None  # (rgbd, T_w_c) of the last tracked frame
         self._T_k_prev = np.eye(4)
         self._velocity = np.eye(4)  # T_prev_c of the last step: the constant-velocity prediction
@@ -225,6 +242,36 @@ class Open3dPoses:
         mask[v[moved], u[moved]] = True
         return mask
 
+    def _without_moving(self, cur: _View, exclude: np.ndarray, T_w_k: np.ndarray, T_k_c: np.ndarray,
+                        fitness: float) -> tuple[_View, np.ndarray, float]:
+        """The static-scene check (module docstring): `cur` without the pixels that disagree with the
+        last clean keyframe, re-solved against the current keyframe — or everything unchanged when
+        there is nothing to remove or the check is not trusted."""
+        if self._clean is None or self._clean[0] is self._kf[0]:
+            return cur, T_k_c, fitness  # the alignment itself was against the static scene
+        clean, T_w_s = self._clean
+        moving = self._moving(cur, clean, se3_inv(T_w_s) @ T_w_k @ T_k_c)
+        s = self.downscale
+        h, w = cur.depth.shape
+        near = cv2.dilate(np.asarray(exclude, np.uint8)[s // 2 :: s, s // 2 :: s][:h, :w],
+                          np.ones((31, 31), np.uint8)) > 0
+        _, regions = cv2.connectedComponents(moving.astype(np.uint8), connectivity=8)
+        touching = np.unique(regions[near & moving])
+        moving = np.isin(regions, touching[touching > 0])
+        n = int(moving.sum())
+        if n <= self.moving_min_fraction * cur.n:
+            return cur, T_k_c, fitness
+        depth = cur.depth.copy()
+        depth[moving] = 0.0
+        still = self._view(cur.gray, depth)
+        if still.n < 500:
+            return cur, T_k_c, fitness
+        T2, fit2 = self._align(still, self._kf[0], T_k_c)
+        if fit2 < self.min_fitness:
+            return cur, T_k_c, fitness
+        self.moving_pixels = n
+        return still, T2, fit2
+
     def _score(self, cur: _View, kf: _View, T_k_c: np.ndarray) -> float:
         """Photometric disagreement of an alignment (lower is better): the mean absolute difference of
         gain-normalised intensity over the pixels whose geometry agrees, with pixels that leave the
@@ -275,6 +322,7 @@ class Open3dPoses:
             self._prev = (cur, self.T_w_c0.copy())
             self.keyframes, self._lost = 1, 0
             self._keep(self._kf)
+            self._clean = self._kf
             return PoseEstimate(self.T_w_c0.copy())
         kf_view, T_w_k = self._kf
         # Re-acquiring after frames without a pose, the camera may have turned far (kitchen hard: 100°
@@ -310,19 +358,9 @@ class Open3dPoses:
             self.keyframes += 1
             self._keep(self._kf)
             T_w_k, (T_k_c, fitness, _) = T_w_p, best
-        if self.moving_threshold > 0:
-            # Things that move besides the camera (a door the hand swings, if `exclude` missed it) drag
-            # the alignment; drop the pixels that disagree with the keyframe's geometry and re-solve.
-            moving = self._moving(cur, self._kf[0], T_k_c)
-            if moving.sum() > self.moving_min_fraction * cur.n:
-                depth = cur.depth.copy()
-                depth[moving] = 0.0
-                still = self._view(cur.gray, depth)
-                if still.n >= 500:
-                    T2, fit2 = self._align(still, self._kf[0], T_k_c)
-                    if fit2 >= self.min_fitness:
-                        T_k_c, fitness = T2, fit2
-                        self.moving_pixels = int(moving.sum())
+        excluded = 0.0 if exclude is None else float(np.mean(exclude))
+        if self.moving_threshold > 0 and excluded > self.clean_max_excluded:
+            cur, T_k_c, fitness = self._without_moving(cur, exclude, T_w_k, T_k_c, fitness)
         T_w_c = T_w_k @ T_k_c
         self._velocity = se3_inv(self._prev[1]) @ T_w_c if self._lost == 0 else np.eye(4)
         self._lost = 0
@@ -344,6 +382,8 @@ class Open3dPoses:
                 self._T_k_prev = np.eye(4)
                 self.keyframes += 1
                 self._keep(self._kf)
+                if excluded <= self.clean_max_excluded:
+                    self._clean = self._kf
         return PoseEstimate(T_w_c)
 
     def _lose(self, reason: str) -> PoseEstimate:
