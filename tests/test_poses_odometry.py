@@ -211,3 +211,48 @@ def test_open3d_drops_what_disagrees_with_the_static_scene_while_a_part_moves():
             assert p.moving_pixels > 0
     assert drift[0.0] > 0.03, drift  # the failure this guards against is real here
     assert drift[0.02] < 0.01, drift
+
+
+def test_open3d_relocalises_after_a_jump_beyond_the_dense_basin():
+    """A handheld camera can turn and shift more in one frame than the dense pyramid converges from
+    (or move on while frames are lost). Both dense starts then land in a wrong basin whose geometry still
+    fits — sliding along the wall it faces — and the old odometry accepted it. Sparse ORB matches, lifted
+    with depth and solved by PnP RANSAC, need no start; refined densely, the photometric disagreement
+    picks them. Measured (kitchen wall 1.4 m away): 99 and 376 mm wrong without, 1.5–3 mm with."""
+    from estimator.geometry import se3_inv
+    from streamer.synth.camera import intrinsics, look_at
+    from streamer.synth.geometry import rt
+    from streamer.synth.render import Renderer
+    from streamer.synth.scene import build_scene
+
+    W, H = 320, 240
+    scene = build_scene("kitchen", 3, hard=False)
+    K = intrinsics(W, H)
+    renderer = Renderer(scene, K, (W, H))
+    part = scene.parts[0]
+    c = part.center + 1.4 * part.normal + np.array([0.0, 0.0, 0.3])
+    T0 = rt(look_at(c, part.center), c)
+    rng = np.random.default_rng(0)
+
+    def frame(i, T_wc):
+        r = renderer.render(T_wc, np.zeros(len(scene.parts)), None)
+        z = np.where(np.isfinite(r.z), r.z, 0.0).astype(np.float32)
+        z += (rng.normal(0.0, 0.0015, z.shape) * (z > 0)).astype(np.float32)
+        rgb = (np.clip(r.color, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)
+        return Frame(index=i, timestamp=i / 15, rgb=rgb, depth=z, K=K, T_wc=T_wc if i == 0 else None)
+
+    axis = np.array([0.3, 1.0, 0.1]) / np.linalg.norm([0.3, 1.0, 0.1])
+    direction = np.array([1.0, 0.2, 0.1]) / np.linalg.norm([1.0, 0.2, 0.1])
+    for step, deg in ((0.1, 5.0), (0.2, 10.0)):
+        T1 = T0 @ se3_exp(np.r_[np.radians(deg) * axis, step * direction])
+        frames = [frame(0, T0), frame(1, T1)]
+        error = {}
+        for relocalise in (False, True):
+            p = Open3dPoses(OdometryConfig(), relocalise=relocalise)
+            p(frames[0])
+            est = p(frames[1])
+            error[relocalise] = np.inf if est.T_wc is None else np.linalg.norm((se3_inv(T1) @ est.T_wc)[:3, 3])
+            if relocalise:
+                assert p.relocalisations == 1
+        assert error[False] > 0.05, error  # the wrong basin is real here
+        assert error[True] < 0.01, error

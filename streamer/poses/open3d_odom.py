@@ -25,11 +25,23 @@ the previous frame", and the result whose photometric disagreement with the keyf
 jumps away from the prediction is re-solved against the previous frame, which becomes the keyframe.
 After frames without a pose (a covered view, a transit too fast for the pyramid) only a keyframe-grade
 overlap re-acquires tracking: the camera may have turned far meanwhile, and a weak match is then a
-wrong basin. There is no relocalisation (no search through the kept keyframes): a view that no
-longer overlaps the last keyframe or frame stays unknown (office hard: from a 30 cm, 22° per frame
-transit at frame ~297 to the end). A 4-level pyramid (coarsest 40×30 for 640×480 input) lets fast
-transits converge — the synthetic camera moves up to 12 cm and 6° per frame between interactions on
-easy sequences.
+wrong basin. A 4-level pyramid (coarsest 40×30 for 640×480 input) lets fast transits converge — the
+synthetic camera moves up to 12 cm and 6° per frame between interactions on easy sequences.
+
+Why sparse relocalisation: beyond the pyramid's basin (a 10 cm, 5° step facing a wall 1.4 m away is
+already beyond it) both dense starts converge to a wrong basin whose geometry still fits — a slide
+along the wall — and nothing flags it. So whenever the keyframe alignment fails or jumps, ORB features
+of the frame are matched to those of the last tracked frame and of the keyframe, lifted with the
+reference's depth and solved by PnP RANSAC; that pose, refined densely, joins the dense candidates
+(keyframe-grade fitness required) and the photometric disagreement picks among them. It needs no
+start, so it also re-acquires a camera that moved on while frames were lost, as long as the view still
+overlaps the last tracked frame or keyframe; while lost, `relocalise_keyframes` kept keyframes a frame
+are also tried in turn (a place seen before), each accepted only if the dense refinement leaves its
+sparse pose nearly unchanged. Every other candidate must lie within a handheld camera's step of the
+last pose (`max_step_*`, times the frames since it). Not solved: a transit fast and blurred enough
+that no frame overlaps the last tracked one (office hard 5: 12 cm, 11° a frame, 70–300 ORB features
+left) into a place not seen before stays unknown until the camera comes back to a kept keyframe with
+keyframe-grade overlap, which on that sequence it never does.
 
 Backend: `o3d.pipelines.odometry.compute_rgbd_odometry` with `RGBDOdometryJacobianFromHybridTerm`.
 Open3D's tensor pipeline (`o3d.t.pipelines.odometry.rgbd_odometry_multi_scale`, `Method.Hybrid`) is
@@ -94,6 +106,19 @@ class _View:
     gray: np.ndarray
     depth: np.ndarray
     gain: float
+    features: tuple | None = None  # (pixels (n, 2), ORB descriptors) once `_features` computed them
+
+
+@dataclass
+class _Candidate:
+    """A pose for a frame the keyframe alignment failed on: T_ref_c against `ref` (view, T_w_ref), from
+    a dense start (`dense`), sparse matches to the last frame or keyframe (`sparse`) or to a kept
+    keyframe while lost (`stored`)."""
+
+    ref: tuple
+    T_ref_c: np.ndarray
+    fitness: float
+    kind: str
 
 
 def _motion(T: np.ndarray) -> tuple[float, float]:
@@ -112,7 +137,10 @@ class Open3dPoses:
     `jump_translation` m / `jump_rotation_deg` from the constant-velocity prediction is distrusted.
     At most `max_keyframes` keyframes are kept for revisits (0: no revisits; ~1.2 MB each at
     downscale 2 for 640×480); a revisit may correct the running pose by at most `revisit_translation`
-    m / `revisit_rotation_deg`.
+    m / `revisit_rotation_deg`. `relocalise`: try sparse ORB + PnP poses when the dense alignment fails
+    or jumps (each needs `sparse_min_inliers` RANSAC inliers; while lost, also against
+    `relocalise_keyframes` kept keyframes a frame); a recovered pose more than `max_step_translation` m
+    / `max_step_rotation_deg` a frame from the last one is rejected.
     """
 
     name = "open3d"
@@ -138,6 +166,11 @@ class Open3dPoses:
         max_keyframes: int = 100,
         revisit_translation: float = 0.02,
         revisit_rotation_deg: float = 1.0,
+        max_step_translation: float = 0.3,
+        max_step_rotation_deg: float = 30.0,
+        relocalise: bool = True,
+        relocalise_keyframes: int = 8,
+        sparse_min_inliers: int = 30,
     ):
         self.o3d = _open3d()
         self.cfg = cfg or OdometryConfig()
@@ -173,6 +206,14 @@ class Open3dPoses:
         self._kept: list[tuple[_View, np.ndarray]] = []  # keyframes kept for revisits: (view, T_w_k)
         self.keyframes = 0
         self.recoveries = 0
+        self.relocalisations = 0
+        self.relocalise = relocalise
+        self.max_step_translation, self.max_step_rotation = max_step_translation, np.radians(max_step_rotation_deg)
+        self.relocalise_keyframes = int(relocalise_keyframes)
+        self._cursor = 0  # the next kept keyframe to try while lost (round robin)
+        self.sparse_min_inliers = int(sparse_min_inliers)
+        self._orb = cv2.ORB_create(nfeatures=1500, fastThreshold=7, edgeThreshold=19, patchSize=19)
+        self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self.revisits = 0
         self._lost = 0  # frames without a pose since the last tracked one
 
@@ -341,23 +382,34 @@ class Open3dPoses:
                     or self._score(cur, kf_view, T_k_c2) < self._score(cur, kf_view, T_k_c)):
                 T_k_c, fitness = T_k_c2, fitness2
         if fitness < min_fit or not self._plausible(se3_inv(self._T_k_prev) @ T_k_c):
-            # Wrong basin or lost overlap with the keyframe: re-solve against the previous frame,
-            # from the prediction and from rest, and keep the better-fitting answer.
-            prev_view, T_w_p = self._prev
-            best = None
+            # Wrong basin or lost overlap with the keyframe: re-solve against the previous frame, from
+            # the prediction and from rest, and from sparse matches, which need no start (a turn faster
+            # than the pyramid's basin, or a camera that moved on while frames were lost, leaves both
+            # dense starts in a wrong basin whose geometry still fits, e.g. sliding along a wall). The
+            # photometric disagreement picks among them.
+            candidates = []
             for init in (self._velocity, np.eye(4)):
-                T_p_c, fit = self._align(cur, prev_view, init)
+                T_p_c, fit = self._align(cur, self._prev[0], init)
                 if fit >= min_fit:
-                    score = self._score(cur, prev_view, T_p_c)
-                    if best is None or score < best[2]:
-                        best = (T_p_c, fit, score)
-            if best is None:
+                    candidates.append(_Candidate(self._prev, T_p_c, fit, "dense"))
+            if self.relocalise:
+                candidates += self._sparse_candidates(cur)
+            # A handheld camera does not move more than `max_step` between frames (30 cm, 30° at
+            # 15 Hz: the fastest synthetic transits are 30 cm, 22°): a larger step is a wrong basin
+            # that happens to fit, such as a plane matched to another plane (office hard: 68°). A kept
+            # keyframe matched while lost has no such bound: the camera may be anywhere by then.
+            candidates = [c for c in candidates if c.kind == "stored" or self._within_step(
+                se3_inv(self._prev[1]) @ c.ref[1] @ c.T_ref_c, self._lost + 1)]
+            if not candidates:
                 return self._lose("open3d: RGB-D odometry found no consistent alignment")
+            best = min(candidates, key=lambda c: self._score(cur, c.ref[0], c.T_ref_c))
             self.recoveries += 1
-            self._kf = (prev_view, T_w_p)
-            self.keyframes += 1
-            self._keep(self._kf)
-            T_w_k, (T_k_c, fitness, _) = T_w_p, best
+            self.relocalisations += best.kind != "dense"
+            if best.ref[0] is not self._kf[0]:
+                self._kf = best.ref
+                self.keyframes += 1
+                self._keep(self._kf)
+            T_w_k, T_k_c, fitness = best.ref[1], best.T_ref_c, best.fitness
         excluded = 0.0 if exclude is None else float(np.mean(exclude))
         if self.moving_threshold > 0 and excluded > self.clean_max_excluded:
             cur, T_k_c, fitness = self._without_moving(cur, exclude, T_w_k, T_k_c, fitness)
@@ -385,6 +437,72 @@ class Open3dPoses:
                 if excluded <= self.clean_max_excluded:
                     self._clean = self._kf
         return PoseEstimate(T_w_c)
+
+    def _within_step(self, T_prev_c: np.ndarray, frames: int) -> bool:
+        t, r = _motion(T_prev_c)
+        return t <= self.max_step_translation * frames and r <= self.max_step_rotation * frames
+
+    def _features(self, view: _View) -> tuple[np.ndarray, np.ndarray | None]:
+        if view.features is None:
+            keypoints, descriptors = self._orb.detectAndCompute(np.clip(view.gray, 0, 255).astype(np.uint8), None)
+            view.features = (np.array([k.pt for k in keypoints], np.float32).reshape(-1, 2), descriptors)
+        return view.features
+
+    def _sparse(self, cur: _View, ref: _View) -> np.ndarray | None:
+        """T_ref_c from ORB matches, with no initial guess: `ref`'s keypoints lifted with its depth,
+        PnP RANSAC on `cur`'s. Only keypoints with valid depth in both count, so the hand and the moving
+        part (their depth is zeroed) take no part. None when too few matches agree."""
+        uv_c, des_c = self._features(cur)
+        uv_r, des_r = self._features(ref)
+        if des_c is None or des_r is None or len(uv_c) < 2 or len(uv_r) < 2:
+            return None
+        pairs = [m[0] for m in self._matcher.knnMatch(des_r, des_c, k=2)
+                 if len(m) == 2 and m[0].distance < 0.8 * m[1].distance]
+        if len(pairs) < self.sparse_min_inliers:
+            return None
+        uv_r = uv_r[[m.queryIdx for m in pairs]]
+        uv_c = uv_c[[m.trainIdx for m in pairs]]
+        rows = lambda uv, v: np.clip(np.round(uv[:, 1]).astype(int), 0, v.depth.shape[0] - 1)  # noqa: E731
+        cols = lambda uv, v: np.clip(np.round(uv[:, 0]).astype(int), 0, v.depth.shape[1] - 1)  # noqa: E731
+        z = ref.depth[rows(uv_r, ref), cols(uv_r, ref)].astype(np.float64)
+        ok = (z > 0) & (cur.depth[rows(uv_c, cur), cols(uv_c, cur)] > 0)
+        if ok.sum() < self.sparse_min_inliers:
+            return None
+        Ks = self._Ks
+        uv_r, uv_c, z = uv_r[ok], uv_c[ok], z[ok]
+        p_r = np.stack([(uv_r[:, 0] - Ks[0, 2]) / Ks[0, 0] * z, (uv_r[:, 1] - Ks[1, 2]) / Ks[1, 1] * z, z], 1)
+        found, rvec, tvec, inliers = cv2.solvePnPRansac(
+            p_r, uv_c.astype(np.float64), Ks, None, iterationsCount=200, reprojectionError=2.0,
+            confidence=0.999)
+        if not found or inliers is None or len(inliers) < self.sparse_min_inliers:
+            return None
+        T_c_r = np.eye(4)
+        T_c_r[:3, :3], T_c_r[:3, 3] = cv2.Rodrigues(rvec)[0], np.ravel(tvec)
+        return se3_inv(T_c_r)
+
+    def _sparse_candidates(self, cur: _View) -> list[_Candidate]:
+        """Sparse poses against the last tracked frame and the
+        keyframe — and, while lost, `relocalise_keyframes` of the kept keyframes in turn — refined
+        densely; kept only with keyframe-grade fitness (a relocalisation needs more evidence than
+        tracking does). A kept keyframe's pose must also survive the refinement nearly unchanged: it
+        has no running estimate to agree with."""
+        refs = [self._prev] + ([self._kf] if self._kf[0] is not self._prev[0] else [])
+        stored = []
+        if self._lost > 0 and self._kept:
+            n = len(self._kept)
+            stored = [self._kept[(self._cursor + i) % n] for i in range(min(self.relocalise_keyframes, n))]
+            self._cursor = (self._cursor + len(stored)) % n
+            stored = [kf for kf in stored if all(kf[0] is not ref[0] for ref in refs)]
+        out = []
+        for ref, kind in [(ref, "sparse") for ref in refs] + [(kf, "stored") for kf in stored]:
+            T0 = self._sparse(cur, ref[0])
+            if T0 is None:
+                continue
+            T, fit = self._align(cur, ref[0], T0)
+            t, r = _motion(se3_inv(T0) @ T)
+            if fit >= self.kf_min_fitness and (kind == "sparse" or (t <= 0.05 and r <= np.radians(5.0))):
+                out.append(_Candidate(ref, T, fit, kind))
+        return out
 
     def _lose(self, reason: str) -> PoseEstimate:
         # The motion before the gap predicts nothing after it.
