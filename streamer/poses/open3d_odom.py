@@ -66,7 +66,14 @@ such pixels touching the excluded area count (what moves is the operated object;
 instead put disagreement all over the view). The removal is not capped: a drawer pulled towards the
 camera may take most of the view, and keeping half of it in drags the estimate by centimetres (the
 drawer-pull test: 46 mm with a cap at half the pixels, 2–4 mm without); the re-solve must still pass
-`min_fitness`, else the frame keeps its first solution.
+`min_fitness`, else the frame keeps its first solution. Not solved: in a long interaction the camera
+may turn 25–35° away from the clean keyframe; disocclusions and small pose errors then make static
+pixels disagree as well, the check removes most of the static scene along with the part, and the
+alignments that follow fail (kitchen hard from frame 342, kitchen hard 5 from frame 46). Guards tried
+on recorded exclusion masks: a bound on the clean keyframe's distance (20 cm, 16°), flagging only
+pixels in front of its surface, and a bound on the disagreement far from the mask raised kitchen
+hard's ATE from 0.68 % to 1.8, 1.1 and 1.5 % (the last also fails the drawer-pull test); a minimum
+overlap with the clean keyframe left kitchen hard 5 lost from frame 46.
 Poses are in the OpenCV camera frame; the world is anchored at the first frame's pose (its
 ground-truth pose when it has one, else identity).
 """
