@@ -60,3 +60,5 @@ odometry:
   pixel_stride: 4
   max_points_per_voxel: 5
   max_iterations: 30
+  open3d_moving_threshold: 0.02
+  open3d_relocalise: true

@@ -37,6 +37,9 @@ class OdometryConfig:
     pixel_stride: int = _f(4, min=1, help="depth subsampling for odometry")
     max_points_per_voxel: int = _f(5, min=1, help="KISS-ICP map points per voxel (dense RGB-D: few)")
     max_iterations: int = _f(30, min=1, help="KISS-ICP ICP iterations per frame")
+    open3d_moving_threshold: float = _f(0.02, min=0.0, help="m: Open3D static-scene check while a part is "
+                                        "operated (0: off; off loses less on hard sequences, drags on easy ones)")
+    open3d_relocalise: bool = _f(True, help="Open3D: sparse ORB + PnP poses when the dense alignment fails")
 
 
 @dataclass

@@ -102,6 +102,16 @@ def test_factory_builds_each_method(tmp_path):
         make_pose_provider(str(tmp_path / "missing.txt"), src)
 
 
+def test_open3d_options_come_from_the_config():
+    from streamer.config import load_config
+
+    default = make_pose_provider("open3d", None, load_config())
+    assert default.moving_threshold == 0.02 and default.relocalise
+    cfg = load_config([], ["odometry.open3d_moving_threshold=0", "odometry.open3d_relocalise=false"])
+    p = make_pose_provider("open3d", None, cfg)
+    assert p.moving_threshold == 0.0 and not p.relocalise
+
+
 # --- trajectory files ------------------------------------------------------------------------------
 
 def test_tum_file_gives_each_frame_its_pose(tmp_path):

@@ -49,7 +49,8 @@ def make_pose_provider(spec: str, source=None, cfg=None) -> PoseProvider:
     if spec == "open3d":
         from streamer.poses.open3d_odom import Open3dPoses
 
-        return Open3dPoses(_odometry_config(cfg))
+        odo = _odometry_config(cfg)
+        return Open3dPoses(odo, moving_threshold=odo.open3d_moving_threshold, relocalise=odo.open3d_relocalise)
     path = Path(spec)
     if path.suffix or path.exists() or "/" in spec:
         from streamer.poses.file import TrajectoryFilePoses
