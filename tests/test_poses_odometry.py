@@ -155,6 +155,34 @@ def test_open3d_after_a_blind_gap_a_weak_alignment_is_not_a_pose(seq):
     assert p(seq[7], seq[7].hand_mask).T_wc is not None
 
 
+class _Kitchen:
+    """Frames rendered directly from the generator's kitchen (seed 3, 320×240), with the sensor's depth
+    noise: for cases no generated sequence isolates. The first frame rendered carries its true pose,
+    which anchors the odometry's world."""
+
+    def __init__(self):
+        from streamer.synth.camera import intrinsics
+        from streamer.synth.render import Renderer
+        from streamer.synth.scene import build_scene
+
+        self.scene = build_scene("kitchen", 3, hard=False)
+        self.K = intrinsics(320, 240)
+        self.renderer = Renderer(self.scene, self.K, (320, 240))
+        self.rng = np.random.default_rng(0)
+        self.count = 0
+
+    def frame(self, T_wc: np.ndarray, theta: np.ndarray | None = None):
+        """(Frame, the render's per-pixel owner) at T_wc with part states theta (None: all shut)."""
+        theta = np.zeros(len(self.scene.parts)) if theta is None else theta
+        r = self.renderer.render(T_wc, theta, None)
+        z = np.where(np.isfinite(r.z), r.z, 0.0).astype(np.float32)
+        z += (self.rng.normal(0.0, 0.0015, z.shape) * (z > 0)).astype(np.float32)
+        rgb = (np.clip(r.color, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)
+        i, self.count = self.count, self.count + 1
+        return Frame(index=i, timestamp=i / 15, rgb=rgb, depth=z, K=self.K,
+                     T_wc=T_wc if i == 0 else None), r.owner
+
+
 def _drawer_pull(frames: int = 25, pull_per_frame: float = 0.015):
     """A static camera 0.6 m in front of and 0.35 m above a kitchen drawer (320×240), which stays shut
     for 4 frames and is then pulled out `pull_per_frame` m a frame. Returns the frames (the first one
@@ -163,31 +191,22 @@ def _drawer_pull(frames: int = 25, pull_per_frame: float = 0.015):
     front's growth as it comes closer."""
     import cv2
 
-    from streamer.synth.camera import intrinsics, look_at
+    from streamer.synth.camera import look_at
     from streamer.synth.geometry import rt
-    from streamer.synth.render import Renderer
-    from streamer.synth.scene import build_scene
 
-    W, H = 320, 240
-    scene = build_scene("kitchen", 3, hard=False)
-    K = intrinsics(W, H)
-    renderer = Renderer(scene, K, (W, H))
-    k = next(i for i, p in enumerate(scene.parts) if p.type == "prismatic")
-    part = scene.parts[k]
-    c = part.center + 0.6 * part.normal + np.array([0.0, 0.0, 0.35])
-    T_wc = rt(look_at(c, part.center + 0.15 * part.normal), c)
-    rng = np.random.default_rng(0)
+    kitchen = _Kitchen()
+    parts = kitchen.scene.parts
+    k = next(i for i, p in enumerate(parts) if p.type == "prismatic")
+    c = parts[k].center + 0.6 * parts[k].normal + np.array([0.0, 0.0, 0.35])
+    T_wc = rt(look_at(c, parts[k].center + 0.15 * parts[k].normal), c)
     out, rest = [], None
     for i in range(frames + 1):
-        theta = np.zeros(len(scene.parts))
+        theta = np.zeros(len(parts))
         theta[k] = pull_per_frame * max(0, i - 4)
-        r = renderer.render(T_wc, theta, None)
-        z = np.where(np.isfinite(r.z), r.z, 0.0).astype(np.float32)
-        z += (rng.normal(0.0, 0.0015, z.shape) * (z > 0)).astype(np.float32)
-        rgb = (np.clip(r.color, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)
-        out.append(Frame(index=i, timestamp=i / 15, rgb=rgb, depth=z, K=K, T_wc=T_wc if i == 0 else None))
+        frame, owner = kitchen.frame(T_wc, theta)
+        out.append(frame)
         if i == 0:
-            rest = cv2.dilate((r.owner == k).astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+            rest = cv2.dilate((owner == k).astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
     return out, T_wc, rest
 
 
@@ -220,32 +239,19 @@ def test_open3d_relocalises_after_a_jump_beyond_the_dense_basin():
     with depth and solved by PnP RANSAC, need no start; refined densely, the photometric disagreement
     picks them. Measured (kitchen wall 1.4 m away): 99 and 376 mm wrong without, 1.5–3 mm with."""
     from estimator.geometry import se3_inv
-    from streamer.synth.camera import intrinsics, look_at
+    from streamer.synth.camera import look_at
     from streamer.synth.geometry import rt
-    from streamer.synth.render import Renderer
-    from streamer.synth.scene import build_scene
 
-    W, H = 320, 240
-    scene = build_scene("kitchen", 3, hard=False)
-    K = intrinsics(W, H)
-    renderer = Renderer(scene, K, (W, H))
-    part = scene.parts[0]
+    part = _Kitchen().scene.parts[0]
     c = part.center + 1.4 * part.normal + np.array([0.0, 0.0, 0.3])
     T0 = rt(look_at(c, part.center), c)
-    rng = np.random.default_rng(0)
-
-    def frame(i, T_wc):
-        r = renderer.render(T_wc, np.zeros(len(scene.parts)), None)
-        z = np.where(np.isfinite(r.z), r.z, 0.0).astype(np.float32)
-        z += (rng.normal(0.0, 0.0015, z.shape) * (z > 0)).astype(np.float32)
-        rgb = (np.clip(r.color, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)
-        return Frame(index=i, timestamp=i / 15, rgb=rgb, depth=z, K=K, T_wc=T_wc if i == 0 else None)
 
     axis = np.array([0.3, 1.0, 0.1]) / np.linalg.norm([0.3, 1.0, 0.1])
     direction = np.array([1.0, 0.2, 0.1]) / np.linalg.norm([1.0, 0.2, 0.1])
     for step, deg in ((0.1, 5.0), (0.2, 10.0)):
         T1 = T0 @ se3_exp(np.r_[np.radians(deg) * axis, step * direction])
-        frames = [frame(0, T0), frame(1, T1)]
+        kitchen = _Kitchen()  # anew for each step: its first frame anchors the world
+        frames = [kitchen.frame(T0)[0], kitchen.frame(T1)[0]]
         error = {}
         for relocalise in (False, True):
             p = Open3dPoses(OdometryConfig(), relocalise=relocalise)
