@@ -242,16 +242,17 @@ def test_open3d_relocalises_after_a_jump_beyond_the_dense_basin():
     from streamer.synth.camera import look_at
     from streamer.synth.geometry import rt
 
-    part = _Kitchen().scene.parts[0]
+    kitchen = _Kitchen()
+    part = kitchen.scene.parts[0]
     c = part.center + 1.4 * part.normal + np.array([0.0, 0.0, 0.3])
     T0 = rt(look_at(c, part.center), c)
+    first = kitchen.frame(T0)[0]  # carries the true pose, which anchors each provider's world
 
     axis = np.array([0.3, 1.0, 0.1]) / np.linalg.norm([0.3, 1.0, 0.1])
     direction = np.array([1.0, 0.2, 0.1]) / np.linalg.norm([1.0, 0.2, 0.1])
     for step, deg in ((0.1, 5.0), (0.2, 10.0)):
         T1 = T0 @ se3_exp(np.r_[np.radians(deg) * axis, step * direction])
-        kitchen = _Kitchen()  # anew for each step: its first frame anchors the world
-        frames = [kitchen.frame(T0)[0], kitchen.frame(T1)[0]]
+        frames = [first, kitchen.frame(T1)[0]]
         error = {}
         for relocalise in (False, True):
             p = Open3dPoses(OdometryConfig(), relocalise=relocalise)

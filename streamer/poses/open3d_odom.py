@@ -86,7 +86,8 @@ import cv2
 import numpy as np
 
 from estimator.frame import Frame
-from estimator.geometry import project_to_so3, se3_inv, so3_log
+from estimator.geometry import make_T, project_to_so3, se3_inv, so3_log
+from estimator.lifting import backproject
 from streamer.config import OdometryConfig
 from streamer.poses.base import PoseEstimate, untrusted
 from streamer.poses.kiss_icp import anchor
@@ -126,6 +127,14 @@ class _Candidate:
     T_ref_c: np.ndarray
     fitness: float
     kind: str
+
+
+def _depth_at(view: _View, uv: np.ndarray) -> np.ndarray:
+    """The view's depth at the pixels nearest to `uv` (N, 2) (0: none)."""
+    h, w = view.depth.shape
+    u = np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1)
+    return view.depth[v, u].astype(np.float64)
 
 
 def _motion(T: np.ndarray) -> tuple[float, float]:
@@ -469,30 +478,24 @@ class Open3dPoses:
             return None
         uv_r = uv_r[[m.queryIdx for m in pairs]]
         uv_c = uv_c[[m.trainIdx for m in pairs]]
-        rows = lambda uv, v: np.clip(np.round(uv[:, 1]).astype(int), 0, v.depth.shape[0] - 1)  # noqa: E731
-        cols = lambda uv, v: np.clip(np.round(uv[:, 0]).astype(int), 0, v.depth.shape[1] - 1)  # noqa: E731
-        z = ref.depth[rows(uv_r, ref), cols(uv_r, ref)].astype(np.float64)
-        ok = (z > 0) & (cur.depth[rows(uv_c, cur), cols(uv_c, cur)] > 0)
+        z = _depth_at(ref, uv_r)
+        ok = (z > 0) & (_depth_at(cur, uv_c) > 0)
         if ok.sum() < self.sparse_min_inliers:
             return None
-        Ks = self._Ks
-        uv_r, uv_c, z = uv_r[ok], uv_c[ok], z[ok]
-        p_r = np.stack([(uv_r[:, 0] - Ks[0, 2]) / Ks[0, 0] * z, (uv_r[:, 1] - Ks[1, 2]) / Ks[1, 1] * z, z], 1)
+        p_r = backproject(uv_r[ok], z[ok], self._Ks)
         found, rvec, tvec, inliers = cv2.solvePnPRansac(
-            p_r, uv_c.astype(np.float64), Ks, None, iterationsCount=200, reprojectionError=2.0,
+            p_r, uv_c[ok].astype(np.float64), self._Ks, None, iterationsCount=200, reprojectionError=2.0,
             confidence=0.999)
         if not found or inliers is None or len(inliers) < self.sparse_min_inliers:
             return None
-        T_c_r = np.eye(4)
-        T_c_r[:3, :3], T_c_r[:3, 3] = cv2.Rodrigues(rvec)[0], np.ravel(tvec)
-        return se3_inv(T_c_r)
+        return se3_inv(make_T(cv2.Rodrigues(rvec)[0], np.ravel(tvec)))
 
     def _sparse_candidates(self, cur: _View) -> list[_Candidate]:
-        """Sparse poses against the last tracked frame and the
-        keyframe — and, while lost, `relocalise_keyframes` of the kept keyframes in turn — refined
-        densely; kept only with keyframe-grade fitness (a relocalisation needs more evidence than
-        tracking does). A kept keyframe's pose must also survive the refinement nearly unchanged: it
-        has no running estimate to agree with."""
+        """Sparse poses against the last tracked frame and the keyframe — and, while lost,
+        `relocalise_keyframes` of the kept keyframes in turn — refined densely; kept only with
+        keyframe-grade fitness (a relocalisation needs more evidence than tracking does). A kept
+        keyframe's pose must also survive the refinement nearly unchanged: it has no running estimate
+        to agree with."""
         refs = [self._prev] + ([self._kf] if self._kf[0] is not self._prev[0] else [])
         stored = []
         if self._lost > 0 and self._kept:
