@@ -263,3 +263,60 @@ def test_open3d_relocalises_after_a_jump_beyond_the_dense_basin():
                 assert p.relocalisations == 1
         assert error[False] > 0.05, error  # the wrong basin is real here
         assert error[True] < 0.01, error
+
+
+def test_open3d_starts_a_new_map_after_losing_track_and_joins_the_old_one_when_back():
+    """Lost in a place not seen before (here: six frames without depth while the camera turns 70°), the
+    odometry used to stay unknown until the camera came back to a kept keyframe. Now, after `reset_after`
+    frames, it tracks on in a new map: anchored at the last pose seen (so off by the turn), but
+    consistent within itself. Turning back, a kept keyframe of the first map is matched and the new map
+    is re-expressed in the first one's frame. Measured: map 1 within 0.5° and 2 cm of the true motion
+    relative to its first frame over its 44° of turn; after the join (22° from the first view) within
+    0.2° and 1–4 mm of the truth."""
+    import dataclasses
+
+    from estimator.geometry import se3_inv
+    from streamer.synth.camera import look_at
+    from streamer.synth.geometry import rt
+
+    kitchen = _Kitchen()
+    part = kitchen.scene.parts[0]
+    c = part.center + 1.4 * part.normal + np.array([0.0, 0.0, 0.3])
+    T0 = rt(look_at(c, part.center), c)
+
+    def turned(deg):  # about the camera's own vertical (its y axis points down)
+        return T0 @ se3_exp(np.r_[0.0, np.radians(deg), 0.0, 0.0, 0.0, 0.0])
+
+    truth = [turned(0.5 * i) for i in range(4)] + [None] * 6 + [turned(70.0 - 4.0 * i) for i in range(18)]
+    frames = []
+    for T in truth:
+        f = kitchen.frame(T0 if T is None else T)[0]
+        frames.append(dataclasses.replace(f, depth=np.zeros_like(f.depth)) if T is None else f)
+
+    def rotation_deg(T):
+        return np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1)))
+
+    for reset_after, expect_resets in ((0, 0), (5, 1)):
+        p = Open3dPoses(OdometryConfig(), reset_after=reset_after)
+        est = [p(f) for f in frames]
+        assert p.resets == expect_resets
+        lost = [i for i, e in enumerate(est) if e.T_wc is None]
+        if reset_after == 0:
+            assert lost[:6] == list(range(4, 10)) and len(lost) > 6  # the turned view stays unknown
+            continue
+        assert lost == list(range(4, 10))  # the blind frames only: the first turned view starts map 1
+        maps = [e.map for e in est]
+        assert maps[:4] == [0] * 4 and maps[10] == 1
+        ones = [i for i, m in enumerate(maps) if m == 1 and est[i].T_wc is not None]
+        assert len(ones) >= 5
+        a = ones[0]
+        for i in ones[1:]:  # within map 1, motion relative to its first frame is right
+            E = se3_inv(se3_inv(truth[a]) @ truth[i]) @ se3_inv(est[a].T_wc) @ est[i].T_wc
+            assert rotation_deg(E) < 0.8 and np.linalg.norm(E[:3, 3]) < 0.03
+        assert rotation_deg(se3_inv(truth[a]) @ est[a].T_wc) > 60  # its anchor is the last pose seen
+        assert p.joins == 1 and maps[-1] == 0
+        joined = list(range(ones[-1] + 1, len(frames)))
+        assert joined and all(maps[i] == 0 for i in joined)
+        for i in joined:
+            E = se3_inv(truth[i]) @ est[i].T_wc
+            assert rotation_deg(E) < 0.3 and np.linalg.norm(E[:3, 3]) < 0.008

@@ -2,7 +2,7 @@
 
     from streamer.poses import make_pose_provider
     poses = make_pose_provider("kiss-icp", source, cfg)   # gt | kiss-icp | open3d | PATH
-    estimate = poses(frame, exclude=mask)                 # PoseEstimate(T_wc or None, reason)
+    estimate = poses(frame, exclude=mask)                 # PoseEstimate(T_wc or None, reason, map)
 
 With odometry (`kiss-icp`, `open3d`) the world is the odometry's own, anchored at the first processed
 frame's ground-truth pose when the sequence has one (else identity); results computed on such poses
@@ -50,7 +50,8 @@ def make_pose_provider(spec: str, source=None, cfg=None) -> PoseProvider:
         from streamer.poses.open3d_odom import Open3dPoses
 
         odo = _odometry_config(cfg)
-        return Open3dPoses(odo, moving_threshold=odo.open3d_moving_threshold, relocalise=odo.open3d_relocalise)
+        return Open3dPoses(odo, moving_threshold=odo.open3d_moving_threshold, relocalise=odo.open3d_relocalise,
+                           reset_after=odo.open3d_reset_after)
     path = Path(spec)
     if path.suffix or path.exists() or "/" in spec:
         from streamer.poses.file import TrajectoryFilePoses

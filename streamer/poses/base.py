@@ -14,6 +14,7 @@ from estimator.frame import Frame
 class PoseEstimate:
     T_wc: np.ndarray | None  # (4, 4) camera-to-world, None when unknown
     reason: str = ""  # why unknown
+    map: int = 0  # the world frame T_wc is in: odometry that restarts after losing track starts a new one
 
 
 class PoseProvider(Protocol):

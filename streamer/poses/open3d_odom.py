@@ -38,10 +38,20 @@ start, so it also re-acquires a camera that moved on while frames were lost, as 
 overlaps the last tracked frame or keyframe; while lost, `relocalise_keyframes` kept keyframes a frame
 are also tried in turn (a place seen before), each accepted only if the dense refinement leaves its
 sparse pose nearly unchanged. Every other candidate must lie within a handheld camera's step of the
-last pose (`max_step_*`, times the frames since it). Not solved: a transit fast and blurred enough
-that no frame overlaps the last tracked one (office hard 5: 12 cm, 11° a frame, 70–300 ORB features
-left) into a place not seen before stays unknown until the camera comes back to a kept keyframe with
-keyframe-grade overlap, which on that sequence it never does.
+last pose (`max_step_*`, times the frames since it).
+
+Why maps: a transit fast and blurred enough that no frame overlaps the last tracked one (office hard 5:
+12 cm, 11° a frame, 70–300 ORB features left), or a static-scene check whose reference went stale
+(below), loses track in a place not seen before, and the camera may never come back close enough to a
+kept keyframe (office hard 5's revisits: dense fitness 0.23–0.39 from the true pose). Staying unknown
+until then left 24–90 % of each hard sequence without a pose. So after `reset_after` frames without one,
+tracking starts again from the next frame with depth, as a new map: anchored where the camera was last
+seen (a guess, off by the unknown motion while lost), its poses tagged with a new map id
+(`PoseEstimate.map`). Poses of one map are consistent with each other, not with those of another map.
+While in such a map, `join_keyframes` kept keyframes of older maps a frame are tried as places seen
+before (sparse pose, dense refinement, keyframe-grade fitness); when one matches, the current map is
+re-expressed in that older map's frame, and its id is resumed (a join). Downstream, the map id keeps a
+segment from mixing worlds (`streamer.commands.run`) and evaluation registers each map on its own.
 
 Backend: `o3d.pipelines.odometry.compute_rgbd_odometry` with `RGBDOdometryJacobianFromHybridTerm`.
 Open3D's tensor pipeline (`o3d.t.pipelines.odometry.rgbd_odometry_multi_scale`, `Method.Hybrid`) is
@@ -69,11 +79,13 @@ drawer-pull test: 46 mm with a cap at half the pixels, 2–4 mm without); the re
 `min_fitness`, else the frame keeps its first solution. Not solved: in a long interaction the camera
 may turn 25–35° away from the clean keyframe; disocclusions and small pose errors then make static
 pixels disagree as well, the check removes most of the static scene along with the part, and the
-alignments that follow fail (kitchen hard from frame 342, kitchen hard 5 from frame 46). Guards tried
+alignments that follow fail (kitchen hard at frame 342, kitchen hard 5 at frame 46; tracking then goes
+on in a new map, see "Why maps"). Guards tried
 on recorded exclusion masks: a bound on the clean keyframe's distance (20 cm, 16°), flagging only
 pixels in front of its surface, and a bound on the disagreement far from the mask raised kitchen
 hard's ATE from 0.68 % to 1.8, 1.1 and 1.5 % (the last also fails the drawer-pull test); a minimum
 overlap with the clean keyframe left kitchen hard 5 lost from frame 46.
+
 Poses are in the OpenCV camera frame; the world is anchored at the first frame's pose (its
 ground-truth pose when it has one, else identity).
 """
@@ -127,6 +139,7 @@ class _Candidate:
     T_ref_c: np.ndarray
     fitness: float
     kind: str
+    map: int  # the map `ref` belongs to
 
 
 def _depth_at(view: _View, uv: np.ndarray) -> np.ndarray:
@@ -156,7 +169,9 @@ class Open3dPoses:
     m / `revisit_rotation_deg`. `relocalise`: try sparse ORB + PnP poses when the dense alignment fails
     or jumps (each needs `sparse_min_inliers` RANSAC inliers; while lost, also against
     `relocalise_keyframes` kept keyframes a frame); a recovered pose more than `max_step_translation` m
-    / `max_step_rotation_deg` a frame from the last one is rejected.
+    / `max_step_rotation_deg` a frame from the last one is rejected. After `reset_after` frames without a
+    pose a new map starts (0: never); while in one, `join_keyframes` kept keyframes of older maps a frame
+    are tried for a join (module docstring).
     """
 
     name = "open3d"
@@ -187,6 +202,8 @@ class Open3dPoses:
         relocalise: bool = True,
         relocalise_keyframes: int = 8,
         sparse_min_inliers: int = 30,
+        reset_after: int = 5,
+        join_keyframes: int = 2,
     ):
         self.o3d = _open3d()
         self.cfg = cfg or OdometryConfig()
@@ -219,7 +236,7 @@ class Open3dPoses:
         self._velocity = np.eye(4)  # T_prev_c of the last step: the constant-velocity prediction
         self.max_keyframes = int(max_keyframes)
         self.revisit_translation, self.revisit_rotation = revisit_translation, np.radians(revisit_rotation_deg)
-        self._kept: list[tuple[_View, np.ndarray]] = []  # keyframes kept for revisits: (view, T_w_k)
+        self._kept: list[tuple[_View, np.ndarray, int]] = []  # kept keyframes: (view, T_w_k, map)
         self.keyframes = 0
         self.recoveries = 0
         self.relocalisations = 0
@@ -232,6 +249,12 @@ class Open3dPoses:
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self.revisits = 0
         self._lost = 0  # frames without a pose since the last tracked one
+        self.reset_after = int(reset_after)
+        self.join_keyframes = int(join_keyframes)
+        self.map = 0  # the current map: poses of different maps are not registered to each other
+        self.resets = 0
+        self.joins = 0
+        self._join_cursor = 0
 
     def _rgbd(self, frame: Frame, exclude: np.ndarray | None) -> _View:
         s = self.downscale
@@ -372,15 +395,8 @@ class Open3dPoses:
         n_valid = cur.n
         if n_valid < 500:
             return self._lose(f"open3d: only {n_valid} valid depth pixels")
-        if self._kf is None:
-            if self.T_w_c0 is None:
-                self.T_w_c0 = anchor(frame)
-            self._kf = (cur, self.T_w_c0.copy())
-            self._prev = (cur, self.T_w_c0.copy())
-            self.keyframes, self._lost = 1, 0
-            self._keep(self._kf)
-            self._clean = self._kf
-            return PoseEstimate(self.T_w_c0.copy())
+        if self._kf is None or (self.reset_after and self._lost >= self.reset_after):
+            return self._start_map(frame, cur)
         kf_view, T_w_k = self._kf
         # Re-acquiring after frames without a pose, the camera may have turned far (kitchen hard: 100°
         # in 9 frames while the view was covered): only a keyframe-grade overlap is evidence enough,
@@ -407,7 +423,7 @@ class Open3dPoses:
             for init in (self._velocity, np.eye(4)):
                 T_p_c, fit = self._align(cur, self._prev[0], init)
                 if fit >= min_fit:
-                    candidates.append(_Candidate(self._prev, T_p_c, fit, "dense"))
+                    candidates.append(_Candidate(self._prev, T_p_c, fit, "dense", self.map))
             if self.relocalise:
                 candidates += self._sparse_candidates(cur)
             # A handheld camera does not move more than `max_step` between frames (30 cm, 30° at
@@ -421,10 +437,12 @@ class Open3dPoses:
             best = min(candidates, key=lambda c: self._score(cur, c.ref[0], c.T_ref_c))
             self.recoveries += 1
             self.relocalisations += best.kind != "dense"
+            self.map = best.map  # a kept keyframe of an older map, matched while lost, resumes that map
             if best.ref[0] is not self._kf[0]:
                 self._kf = best.ref
                 self.keyframes += 1
-                self._keep(self._kf)
+                if best.kind != "stored":  # a stored one is kept already
+                    self._keep(self._kf)
             T_w_k, T_k_c, fitness = best.ref[1], best.T_ref_c, best.fitness
         excluded = 0.0 if exclude is None else float(np.mean(exclude))
         if self.moving_threshold > 0 and excluded > self.clean_max_excluded:
@@ -452,7 +470,57 @@ class Open3dPoses:
                 self._keep(self._kf)
                 if excluded <= self.clean_max_excluded:
                     self._clean = self._kf
-        return PoseEstimate(T_w_c)
+        if self.map > 0 and self.relocalise:
+            T_w_c = self._join(cur, T_w_c)
+        return PoseEstimate(T_w_c, map=self.map)
+
+    def _start_map(self, frame: Frame, cur: _View) -> PoseEstimate:
+        """Start a map at this frame: the first one at the world's anchor; after `reset_after` frames
+        without a pose, a new one where the camera was last seen. That is only a guess, its offset from
+        the old map unknown (the motion while lost), so its poses carry a new map id until a kept
+        keyframe of an older map is matched (`_join`)."""
+        if self._kf is None:
+            if self.T_w_c0 is None:
+                self.T_w_c0 = anchor(frame)
+            T_w_c = self.T_w_c0.copy()
+        else:
+            T_w_c = self._prev[1].copy()
+            self.resets += 1
+            self.map = self.resets
+        self._kf = (cur, T_w_c)
+        self._prev = (cur, T_w_c.copy())
+        self._clean = self._kf
+        self._T_k_prev, self._velocity = np.eye(4), np.eye(4)
+        self.keyframes += 1
+        self._lost = 0
+        self._keep(self._kf)
+        return PoseEstimate(T_w_c.copy(), map=self.map)
+
+    def _join(self, cur: _View, T_w_c: np.ndarray) -> np.ndarray:
+        """While in a map started after losing track, try `join_keyframes` kept keyframes of older maps
+        a frame (round robin) as places seen before: when `cur` matches one (sparse pose, refined
+        densely, keyframe-grade fitness, nearly unchanged by the refinement), the current map is
+        re-expressed in that older map's frame and tracking goes on there. Returns T_w_c in the map
+        tracked after this frame."""
+        older = [kf for kf in self._kept if kf[2] < self.map]
+        for i in range(min(self.join_keyframes, len(older))):
+            view, T_w_k, m = older[(self._join_cursor + i) % len(older)]
+            T0 = self._sparse(cur, view)
+            if T0 is None:
+                continue
+            T_k_c, fit = self._align(cur, view, T0)
+            t, r = _motion(se3_inv(T0) @ T_k_c)
+            if fit < self.kf_min_fitness or t > 0.05 or r > np.radians(5.0):
+                continue
+            C = T_w_k @ T_k_c @ se3_inv(T_w_c)  # the current map's frame → map m's frame
+            self._kept = [(v, C @ T, m) if mk == self.map else (v, T, mk) for v, T, mk in self._kept]
+            self._kf, self._prev = (self._kf[0], C @ self._kf[1]), (self._prev[0], C @ self._prev[1])
+            self._clean = (self._clean[0], C @ self._clean[1])
+            self.map = m
+            self.joins += 1
+            return C @ T_w_c
+        self._join_cursor += self.join_keyframes
+        return T_w_c
 
     def _within_step(self, T_prev_c: np.ndarray, frames: int) -> bool:
         t, r = _motion(T_prev_c)
@@ -504,14 +572,14 @@ class Open3dPoses:
             self._cursor = (self._cursor + len(stored)) % n
             stored = [kf for kf in stored if all(kf[0] is not ref[0] for ref in refs)]
         out = []
-        for ref, kind in [(ref, "sparse") for ref in refs] + [(kf, "stored") for kf in stored]:
+        for ref, kind, m in [(ref, "sparse", self.map) for ref in refs] + [(kf[:2], "stored", kf[2]) for kf in stored]:
             T0 = self._sparse(cur, ref[0])
             if T0 is None:
                 continue
             T, fit = self._align(cur, ref[0], T0)
             t, r = _motion(se3_inv(T0) @ T)
             if fit >= self.kf_min_fitness and (kind == "sparse" or (t <= 0.05 and r <= np.radians(5.0))):
-                out.append(_Candidate(ref, T, fit, kind))
+                out.append(_Candidate(ref, T, fit, kind, m))
         return out
 
     def _lose(self, reason: str) -> PoseEstimate:
@@ -520,10 +588,10 @@ class Open3dPoses:
         self._velocity = np.eye(4)
         return PoseEstimate(None, reason)
 
-    def _keep(self, kf: tuple[_View, np.ndarray]) -> None:
+    def _keep(self, kf: tuple[_View, np.ndarray]) -> None:  # in the current map
         # The first keyframes of a place are the least drifted: once full, the store keeps them.
         if len(self._kept) < self.max_keyframes:
-            self._kept.append(kf)
+            self._kept.append((kf[0], kf[1], self.map))
 
     def _revisit(self, cur: _View, T_w_c: np.ndarray, score: float):
         """(view, T_w_k, T_k_c) of the kept keyframe nearest to `T_w_c` (within the keyframe radius, not
@@ -532,8 +600,8 @@ class Open3dPoses:
         is a wrong basin) and agrees with it photometrically at least as well as with the current
         keyframe (`score`); else None."""
         best, best_d = None, 1.0
-        for view, T_w_k in self._kept:
-            if view is self._kf[0]:
+        for view, T_w_k, m in self._kept:
+            if view is self._kf[0] or m != self.map:
                 continue
             t, r = _motion(se3_inv(T_w_k) @ T_w_c)
             d = max(t / self.kf_translation, r / self.kf_rotation)  # < 1: inside the keyframe radius
