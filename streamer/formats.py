@@ -56,6 +56,7 @@ class Trajectory:
     timestamps: np.ndarray  # (N,)
     T: np.ndarray  # (N, 4, 4)
     source: str = ""
+    maps: np.ndarray | None = None  # (N,) int: the map each pose is in (odometry that restarted), None: one
 
     def __len__(self) -> int:
         return len(self.timestamps)
@@ -83,18 +84,19 @@ class Trajectory:
         return out
 
 
-def _clean(timestamps: list[float], poses: list[np.ndarray], source: str) -> Trajectory:
+def _clean(timestamps: list[float], poses: list[np.ndarray], source: str, maps: list[int] | None = None) -> Trajectory:
     """Sort by time and drop duplicates (keeping the first); warn when the file was not monotonic."""
     t = np.asarray(timestamps, float)
     T = np.asarray(poses, float).reshape(-1, 4, 4)
+    m = np.zeros(len(t), int) if maps is None else np.asarray(maps, int)
     if len(t) and np.any(np.diff(t) < 0):
         log.warning("%s: timestamps are not monotonic; sorting them", source)
     order = np.argsort(t, kind="stable")
-    t, T = t[order], T[order]
+    t, T, m = t[order], T[order], m[order]
     keep = np.concatenate([[True], np.diff(t) > 0]) if len(t) else np.zeros(0, bool)
     if (~keep).any():
         log.warning("%s: %d duplicate timestamps dropped", source, (~keep).sum())
-    return Trajectory(t[keep], T[keep], source)
+    return Trajectory(t[keep], T[keep], source, None if maps is None else m[keep])
 
 
 def _rows(path: Path) -> list[tuple[int, list[str]]]:
@@ -107,16 +109,16 @@ def _rows(path: Path) -> list[tuple[int, list[str]]]:
 
 
 def _parse_pose_rows(path: Path, rows, parse) -> Trajectory:
-    """Apply `parse(fields) -> (t, T)` to each row; a row with a NaN or a zero quaternion is dropped
-    with a warning (a gap), a row that is not numbers stops with the file and line."""
-    ts, Ts, bad = [], [], 0
+    """Apply `parse(fields) -> (t, T)` or `(t, T, map)` to each row; a row with a NaN or a zero
+    quaternion is dropped with a warning (a gap), a row that is not numbers stops with the file and line."""
+    ts, Ts, maps, bad = [], [], [], 0
     for n, fields in rows:
         try:
             values = [float(x) for x in fields]
         except ValueError:
             raise InputError(f"{path}:{n}: expected numbers, got {' '.join(fields)!r}") from None
         try:
-            t, T = parse(values)
+            t, T, *m = parse(values)
         except InputError as e:
             bad += 1
             if bad <= 3:
@@ -124,27 +126,46 @@ def _parse_pose_rows(path: Path, rows, parse) -> Trajectory:
             continue
         ts.append(t)
         Ts.append(T)
+        maps.append(int(m[0]) if m else 0)
     if not ts:
         raise InputError(f"{path}: no valid pose")
-    return _clean(ts, Ts, str(path))
+    return _clean(ts, Ts, str(path), maps if any(maps) else None)
+
+
+_MAP_COMMENT = re.compile(r"^\s*#\s*map\s+(\d+)\s*$")
 
 
 def read_tum(path: str | Path) -> Trajectory:
-    """TUM RGB-D trajectory: `timestamp tx ty tz qx qy qz qw` per line, '#' comments."""
+    """TUM RGB-D trajectory: `timestamp tx ty tz qx qy qz qw` per line, '#' comments. A comment
+    `# map M` (written by `write_tum` for odometry that restarted) puts the rows after it in map M."""
     path = Path(path)
 
     rows = _rows(path)
     for n, fields in rows:
         if len(fields) != 8:
             raise InputError(f"{path}:{n}: expected 8 values 'timestamp tx ty tz qx qy qz qw', got {len(fields)}")
-    return _parse_pose_rows(path, rows, lambda v: (v[0], pose_from_xyz_quat(v[1:4], v[4:8])))
+    starts = [(n, int(m.group(1))) for n, line in enumerate(path.read_text().splitlines(), 1)
+              if (m := _MAP_COMMENT.match(line))]
+    if starts:
+        lines = [n for n, _ in starts]
+        in_map = [starts[i - 1][1] if i else 0 for i in np.searchsorted(lines, [n for n, _ in rows])]
+        rows = [(n, [*fields, str(m)]) for (n, fields), m in zip(rows, in_map, strict=True)]
+    return _parse_pose_rows(path, rows, lambda v: (v[0], pose_from_xyz_quat(v[1:4], v[4:8]), *v[8:]))
 
 
-def write_tum(path: str | Path, timestamps: np.ndarray, T: np.ndarray) -> None:
+def write_tum(path: str | Path, timestamps: np.ndarray, T: np.ndarray, maps: np.ndarray | None = None) -> None:
+    """One line per known pose (rows with NaN are left out). With `maps` (N,), a `# map M` comment
+    starts each run of rows in map M once any pose is outside map 0 (TUM readers skip comments)."""
     lines = ["# timestamp tx ty tz qx qy qz qw"]
-    for t, pose in zip(timestamps, T, strict=True):
-        if not np.all(np.isfinite(pose)):
+    known = np.isfinite(np.asarray(T, float).reshape(len(T), -1)).all(axis=1)
+    tag = maps is not None and bool(np.any(np.asarray(maps)[known] != 0))
+    current = None
+    for i, (t, pose) in enumerate(zip(timestamps, T, strict=True)):
+        if not known[i]:
             continue
+        if tag and maps[i] != current:
+            current = int(maps[i])
+            lines.append(f"# map {current}")
         xyz, q = xyz_quat_from_pose(pose)
         lines.append(f"{t:.9f} " + " ".join(f"{x:.6f}" for x in xyz) + " " + " ".join(f"{x:.9f}" for x in q))
     Path(path).write_text("\n".join(lines) + "\n")

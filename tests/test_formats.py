@@ -79,6 +79,33 @@ def test_tum_roundtrip_property(tmp_path_factory, rows):
     back = read_tum(p)
     np.testing.assert_allclose(back.timestamps, t)
     np.testing.assert_allclose(back.T, T, atol=1e-5)
+    assert back.maps is None  # one map: no map comments, a plain TUM file
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(poses, st.integers(0, 3), st.booleans()), min_size=1, max_size=20))
+def test_tum_roundtrip_keeps_the_map_of_each_pose_property(tmp_path_factory, rows):
+    """Odometry that restarted writes `# map M` comments; reading them back gives each pose its map, and
+    unknown poses (NaN rows, left out of the file) do not shift the maps of the others."""
+    T = np.stack([np.block([[Rotation.from_quat(q).as_matrix(), np.c_[xyz]], [np.zeros((1, 3)), 1]])
+                  for (xyz, q), _, _ in rows])
+    maps = np.array([m for _, m, _ in rows])
+    known = np.array([k for _, _, k in rows])
+    T[~known] = np.nan
+    t = 1000.0 + np.arange(len(rows)) * 0.1
+    p = tmp_path_factory.mktemp("tum") / "traj.txt"
+    write_tum(p, t, T, maps)
+    if not known.any():
+        with pytest.raises(InputError, match="no valid pose"):
+            read_tum(p)
+        return
+    back = read_tum(p)
+    np.testing.assert_allclose(back.timestamps, t[known])
+    np.testing.assert_allclose(back.T, T[known], atol=1e-5)
+    if (maps[known] == 0).all():
+        assert back.maps is None and "# map" not in p.read_text()
+    else:
+        np.testing.assert_array_equal(back.maps, maps[known])
 
 
 def test_nearest_association_and_tolerance(caplog):

@@ -115,6 +115,15 @@ def test_open3d_options_come_from_the_config():
 
 # --- trajectory files ------------------------------------------------------------------------------
 
+def test_a_tum_file_with_maps_gives_each_frame_its_map(tmp_path):
+    T = trajectory(20)
+    maps = np.repeat([0, 2, 0], [8, 7, 5])  # restarted at frame 8, joined back at frame 15
+    path = tmp_path / "t.txt"
+    write_tum(path, stamps(20), T, maps)
+    p = TrajectoryFilePoses(path, stamps(20))
+    assert [p(frame(i)).map for i in range(20)] == maps.tolist()
+
+
 def test_tum_file_gives_each_frame_its_pose(tmp_path):
     T = trajectory(20)
     path = tmp_path / "t.txt"

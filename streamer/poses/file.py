@@ -77,6 +77,9 @@ class TrajectoryFilePoses:
         self._T_wc = np.full((len(self.timestamps), 4, 4), np.nan)
         ok = dt <= self.tolerance
         self._T_wc[ok] = traj.T[idx[ok]]
+        self._maps = np.zeros(len(self.timestamps), int)  # `# map M` comments of a restarted odometry's TUM
+        if traj.maps is not None:
+            self._maps[ok] = traj.maps[idx[ok]]
         if len(self.timestamps) and not ok.any():
             raise InputError(
                 f"{self.path}: no pose within {self.tolerance * 1e3:.0f} ms of any frame: the file covers "
@@ -101,4 +104,4 @@ class TrajectoryFilePoses:
             return PoseEstimate(
                 None, f"{self.path.name}: no pose within {self.tolerance * 1e3:.0f} ms "
                       f"(nearest {self._dt[i] * 1e3:.0f} ms away)")
-        return PoseEstimate(self._T_wc[i].copy())
+        return PoseEstimate(self._T_wc[i].copy(), map=int(self._maps[i]))
