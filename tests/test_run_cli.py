@@ -33,7 +33,7 @@ def test_results_schema(small_seq, tmp_path):
     assert r["articulations"], "the generated interaction was not detected"
     for a in r["articulations"]:
         assert set(a) >= {"id", "object_id", "segment", "type", "axis", "origin", "twist", "theta_range",
-                          "num_tracks", "axis_sigma_deg", "first_estimate_frame", "status"}
+                          "num_tracks", "axis_sigma_deg", "first_estimate_frame", "status", "map"}
         assert a["status"] == "ok" or a["status"].startswith("failed: ")
         assert len(a["segment"]) == 2 and a["segment"][0] <= a["segment"][1]
     assert not list(tmp_path.glob(".results.json.*"))  # the temp file was renamed away
@@ -78,3 +78,31 @@ def test_ctrl_c_writes_finished_segments_and_closes_the_recording(small_seq, tmp
     rerun = shutil.which("rerun") or os.path.join(os.path.dirname(sys.executable), "rerun")
     verify = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True, env=ENV)
     assert verify.returncode == 0, verify.stderr
+
+
+def test_a_segment_stays_in_the_map_it_started_in(small_seq, tmp_path):
+    """Poses of a restarted odometry come in maps whose worlds are not registered to each other (here map
+    1's world is map 0's turned 34° and shifted). A segment lifted through both would mix two worlds: it
+    keeps the map of its first posed frame, frames of another map are not used, and the result says its
+    map. Measured: the door's axis 0.0° from map 1's truth when the switch comes before the segment,
+    4.4° from the ground-truth run's when it comes halfway through (half of the swing is left)."""
+    import numpy as np
+
+    from estimator.geometry import se3_exp
+    from streamer.formats import write_tum
+    from streamer.sources import open_source
+
+    src = open_source(small_seq)
+    T, t = np.asarray(src.gt.T_wc), np.asarray(src.timestamps)
+    W = se3_exp(np.r_[0.0, 0.0, 0.6, 0.3, -0.2, 0.1])
+    assert main(["--quiet", "run", str(small_seq), "--results", str(tmp_path / "gt.json")]) == 0
+    (gt,) = json.loads((tmp_path / "gt.json").read_text())["articulations"]
+    assert gt["map"] == 0 and gt["segment"][0] < 40 < 60 < gt["segment"][1]
+    for switch, expect_map, axis in ((10, 1, W[:3, :3] @ gt["axis"]), (50, 0, np.asarray(gt["axis"]))):
+        maps = (np.arange(len(T)) >= switch).astype(int)
+        write_tum(tmp_path / "t.txt", t, np.where(maps[:, None, None] == 1, W @ T, T), maps)
+        out = tmp_path / f"r{switch}.json"
+        assert main(["--quiet", "run", str(small_seq), "--poses", str(tmp_path / "t.txt"), "--results", str(out)]) == 0
+        (a,) = json.loads(out.read_text())["articulations"]
+        assert a["status"] == "ok" and a["map"] == expect_map and a["type"] == gt["type"]
+        assert np.degrees(np.arccos(min(1.0, abs(np.dot(a["axis"], axis))))) < 8.0

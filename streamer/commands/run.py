@@ -17,6 +17,7 @@ from streamer.cli import add_config_arguments
 from streamer.config import load_config
 from streamer.errors import FrameError
 from streamer.playback import Playback, Skipped, parse_playback
+from streamer.poses.base import PoseEstimate
 from streamer.results import stage_stats, write_json_atomic
 
 log = logging.getLogger("artistream.run")
@@ -48,7 +49,34 @@ def config_from_args(args):
 class RunOutput:
     results: dict  # SPEC §6
     frames: np.ndarray  # (N,) indices of the processed frames
-    T_wc: np.ndarray  # (N, 4, 4) the poses used for them (NaN where unknown)
+    T_wc: np.ndarray  # (N, 4, 4) the provider's poses of them (NaN where unknown)
+    maps: np.ndarray  # (N,) int, the map each pose is in (-1 where unknown)
+
+
+class SegmentMaps:
+    """Keeps each segment in one world. Odometry that lost track restarts in a new map (and may later
+    join an older one), and poses of different maps are not registered to each other: a segment's
+    tracks lifted through both would mix two worlds. So the open segment keeps the map of its first
+    frame with a pose, and a frame whose pose is in another map is shown but not used for estimation
+    (SPEC §9), like a frame without a pose. `of_segment` gives each segment's map: the world its axes
+    are in. Not guarded: a map change within the pre-roll frames a segment reaches back over."""
+
+    def __init__(self):
+        self.of_segment: dict[int, int] = {}
+        self._segment: int | None = None
+
+    def pose(self, pose: PoseEstimate) -> PoseEstimate:
+        """`pose` as the estimator may use it for the open segment."""
+        m = self.of_segment.get(self._segment) if self._segment is not None else None
+        if pose.T_wc is not None and m is not None and pose.map != m:
+            return PoseEstimate(None, f"pose in map {pose.map}, the open segment's world is map {m}", pose.map)
+        return pose
+
+    def update(self, segment_id: int | None, pose: PoseEstimate) -> None:
+        """After the estimator's step on a frame with `pose`: the segment open now, if any."""
+        self._segment = segment_id
+        if segment_id is not None and segment_id not in self.of_segment and pose.T_wc is not None:
+            self.of_segment[segment_id] = pose.map
 
 
 def run_sequence(args, cfg=None, sink=None) -> RunOutput:
@@ -71,7 +99,8 @@ def run_sequence(args, cfg=None, sink=None) -> RunOutput:
     stages: dict[str, list[float]] = {}
     frames = skipped = no_pose = 0
     frame = None
-    used_frames, used_T_wc = [], []
+    used_frames, used_T_wc, used_maps = [], [], []
+    segment_maps, last_map = SegmentMaps(), 0
     interrupted = False
     sink.start(source)
     t_start = time.perf_counter()
@@ -89,15 +118,22 @@ def run_sequence(args, cfg=None, sink=None) -> RunOutput:
             t0 = time.perf_counter()
             pose = poses(item, exclude=estimator.exclusion_mask() if poses.uses_exclude else None)
             stages.setdefault("pose", []).append((time.perf_counter() - t0) * 1e3)
-            frame = item.with_pose(pose.T_wc)
-            used_frames.append(frame.index)
+            used_frames.append(item.index)
             used_T_wc.append(pose.T_wc if pose.T_wc is not None else np.full((4, 4), np.nan))
-            if pose.T_wc is None:
+            used_maps.append(pose.map if pose.T_wc is not None else -1)
+            if pose.T_wc is not None and pose.map != last_map:
+                log.warning("frame %d: odometry continues in map %d (was %d)", item.index, pose.map, last_map)
+                sink.warn(f"frame {item.index}: odometry continues in map {pose.map} (was {last_map})", item.index)
+                last_map = pose.map
+            used = segment_maps.pose(pose)
+            frame = item.with_pose(used.T_wc)
+            if used.T_wc is None:
                 no_pose += 1
                 if no_pose <= 3 or no_pose % 100 == 0:
-                    log.warning("frame %d has no pose (%s): shown, not used for estimation", frame.index, pose.reason)
-                sink.warn(f"frame {frame.index}: no pose ({pose.reason})", frame.index)
+                    log.warning("frame %d has no pose (%s): shown, not used for estimation", frame.index, used.reason)
+                sink.warn(f"frame {frame.index}: no pose ({used.reason})", frame.index)
             out = estimator.step(frame)
+            segment_maps.update(out.segment_id, used)
             t1 = time.perf_counter()
             sink.log(frame, out)
             stages.setdefault("sink", []).append((time.perf_counter() - t1) * 1e3)
@@ -124,7 +160,7 @@ def run_sequence(args, cfg=None, sink=None) -> RunOutput:
         "skipped_frames": skipped,
         "dropped_frames": playback.dropped,
         "poses": args.poses,
-        "articulations": [r.to_json() for r in estimator.results],
+        "articulations": [{**r.to_json(), "map": segment_maps.of_segment.get(r.id, 0)} for r in estimator.results],
         "timing": {"fps": frames / wall if wall > 0 else 0.0, "per_stage_ms": stage_stats(stages)},
     }
     if interrupted:
@@ -138,7 +174,8 @@ def run_sequence(args, cfg=None, sink=None) -> RunOutput:
         sink.close()
     if interrupted:
         raise KeyboardInterrupt
-    return RunOutput(results, np.asarray(used_frames, int), np.asarray(used_T_wc).reshape(-1, 4, 4))
+    return RunOutput(results, np.asarray(used_frames, int), np.asarray(used_T_wc).reshape(-1, 4, 4),
+                     np.asarray(used_maps, int))
 
 
 def main(args) -> int:
