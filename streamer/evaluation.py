@@ -4,7 +4,9 @@ Predicted segments are matched one-to-one to ground-truth segments by 1-D IoU > 
 scored by the axis angle θ_err, for revolute joints the axis-line distance d, and the joint type.
 Results whose poses came from odometry live in the estimated world frame: pass `world_align`, the
 transform from that frame to the ground-truth world (`align_world`, fitted over the whole trajectory
-from the full camera poses)."""
+from the full camera poses). Odometry that restarted after losing track has one world per map, each
+registered on its own frames (`align_maps`), as multi-map SLAM is evaluated; each result is carried by
+the alignment of the map it says it is in."""
 
 from __future__ import annotations
 
@@ -61,6 +63,20 @@ def align_world(T_est: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
     return align_poses(T_est, T_gt)
 
 
+def align_maps(T_est: np.ndarray, T_gt: np.ndarray, maps: np.ndarray) -> dict[int, np.ndarray]:
+    """{map: gt_T_map} for every map with at least 3 frames known in both (`align_world` on its frames).
+    maps: (N,) the map of each estimated pose (-1: unknown)."""
+    T_est, maps = np.asarray(T_est, float), np.asarray(maps)
+    out = {}
+    for m in np.unique(maps[maps >= 0]):
+        T_m = np.where((maps == m)[:, None, None], T_est, np.nan)
+        try:
+            out[int(m)] = align_world(T_m, T_gt)
+        except ValueError:
+            log.warning("map %d: fewer than 3 frames with ground truth; its results cannot be registered", m)
+    return out
+
+
 @dataclass
 class Match:
     sequence: str
@@ -75,8 +91,10 @@ class Match:
 
 
 def score_sequence(results: dict, gt: GroundTruth, scene: str = "",
-                   world_align: np.ndarray | None = None) -> tuple[list[Match], dict]:
-    """Matches of one sequence's results (SPEC §6 dict) and its detection counts."""
+                   world_align: np.ndarray | dict[int, np.ndarray] | None = None) -> tuple[list[Match], dict]:
+    """Matches of one sequence's results (SPEC §6 dict) and its detection counts. world_align: one
+    transform for all results, or {map: transform} (`align_maps`); a result in a map without one
+    cannot be put in the ground-truth world and is scored as failed."""
     arts = results["articulations"]
     pred = [tuple(a["segment"]) for a in arts]
     truth = [(s.start, s.end) for s in gt.segments]
@@ -90,11 +108,16 @@ def score_sequence(results: dict, gt: GroundTruth, scene: str = "",
                         results["sequence"], (seg.start, seg.end))
             continue
         ok = art["status"] == "ok"
+        align = world_align.get(art.get("map", 0)) if isinstance(world_align, dict) else world_align
+        if ok and isinstance(world_align, dict) and align is None:
+            log.warning("%s: segment %s is in map %s, which has no alignment; scored as failed",
+                        results["sequence"], tuple(art["segment"]), art.get("map", 0))
+            ok = False
         theta = d = float("nan")
         if ok:
             axis, origin = np.asarray(art["axis"], float), np.asarray(art["origin"], float)
-            if world_align is not None:
-                axis, origin = world_align[:3, :3] @ axis, world_align[:3, :3] @ origin + world_align[:3, 3]
+            if align is not None:
+                axis, origin = align[:3, :3] @ axis, align[:3, :3] @ origin + align[:3, 3]
             theta = np.degrees(axis_angle_error(axis, axis_gt.axis))
             if axis_gt.type == "revolute":
                 d = axis_distance(origin, axis, axis_gt.position, axis_gt.axis)

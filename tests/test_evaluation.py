@@ -5,7 +5,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from streamer.evaluation import align_world, iou_1d, match_segments, score_sequence, summarize
+from estimator.geometry import se3_exp
+from streamer.evaluation import align_maps, align_world, iou_1d, match_segments, score_sequence, summarize
 from streamer.sources.base import GroundTruth, GtAxis, GtSegment
 
 
@@ -83,3 +84,34 @@ def test_world_alignment_uses_orientations_on_a_nearly_collinear_path():
     A = align_world(T_est, T_gt)
     np.testing.assert_allclose(A[:3, :3], M[:3, :3], atol=1e-9)
     np.testing.assert_allclose(A[:3, 3], M[:3, 3], atol=0.01)
+
+
+def test_each_map_is_registered_on_its_own_frames_and_carries_its_results():
+    """Odometry that restarted: frames 0–19 in map 0 (world turned 0.7 rad from the truth), 20–39 in
+    map 1 (turned otherwise), one frame unknown. Each map's alignment is recovered from its own frames,
+    each result is carried by its map's, and a result in a map that cannot be registered is a failure."""
+    rng = np.random.default_rng(1)
+    T_gt = np.repeat(np.eye(4)[None], 40, 0)
+    T_gt[:, :3, 3] = rng.normal(size=(40, 3))
+    M = [se3_exp(np.r_[0.0, 0.0, 0.7, 1.0, 2.0, 3.0]), se3_exp(np.r_[0.5, -0.2, 0.0, 0.0, 1.0, 0.0])]
+    maps = np.repeat([0, 1], 20)
+    maps[7] = -1
+    T_est = np.stack([np.linalg.inv(M[m]) @ T for m, T in zip(np.maximum(maps, 0), T_gt, strict=True)])
+    T_est[7] = np.nan
+    A = align_maps(T_est, T_gt, maps)
+    assert set(A) == {0, 1}
+    for m in (0, 1):
+        np.testing.assert_allclose(A[m], M[m], atol=1e-9)
+
+    door = GtAxis("door", np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), "revolute", "EASY")
+    gt = GroundTruth(axes={"door": door},
+                     segments=[GtSegment(0, 10, "door"), GtSegment(20, 30, "door"), GtSegment(40, 50, "door")])
+    arts = []
+    for seg, m in (((0, 10), 0), ((20, 30), 1), ((40, 50), 2)):  # each estimate exact in its own map's world
+        Minv = np.linalg.inv(M[min(m, 1)])
+        arts.append({**_art(seg, "revolute", list(Minv[:3, :3] @ door.axis),
+                            list(Minv[:3, :3] @ door.position + Minv[:3, 3])), "map": m})
+    matches, _ = score_sequence({"sequence": "s", "articulations": arts}, gt, world_align=A)
+    assert [m.theta_err_deg for m in matches[:2]] == pytest.approx([0.0, 0.0], abs=1e-6)
+    assert [m.d_m for m in matches[:2]] == pytest.approx([0.0, 0.0], abs=1e-6)
+    assert matches[2].pred_type is None and np.isnan(matches[2].theta_err_deg)  # map 2: no alignment

@@ -43,7 +43,7 @@ def _run_one(seq: Path, args: argparse.Namespace, out: Path):
 
 def main(args) -> int:
     from streamer.commands.run import config_from_args
-    from streamer.evaluation import align_world, format_summary, score_sequence, summarize
+    from streamer.evaluation import align_maps, format_summary, score_sequence, summarize
     from streamer.sources import open_source
 
     config_from_args(args)  # validate before any work
@@ -62,7 +62,7 @@ def main(args) -> int:
         source, results = open_source(seq), run.results
         align = None
         if args.poses != "gt" and source.gt.T_wc is not None:
-            align = align_world(run.T_wc, source.gt.T_wc[run.frames])
+            align = align_maps(run.T_wc, source.gt.T_wc[run.frames], run.maps)
         m, c = score_sequence(results, source.gt, scene=seq.parent.name, world_align=align)
         matches += m
         counts.append(c)
