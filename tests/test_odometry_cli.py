@@ -56,3 +56,34 @@ def test_odometry_bad_input_exits_2(seq, tmp_path, capsys):
     assert main(["odometry", str(seq), "odometry.voxel_size=-1", "--out", str(tmp_path / "t.txt")]) == 2
     assert "odometry.voxel_size" in capsys.readouterr().err
     assert main(["odometry", str(seq), "--out", str(tmp_path / "t.txt"), "--start", "999"]) == 2
+
+
+def test_odometry_reports_each_map_on_its_own(seq, tmp_path, capsys, monkeypatch):
+    """A provider that restarted after losing track: frames 0–9 in map 0, 10–19 in map 1 whose world
+    is map 0's turned and shifted. Each map is aligned on its own (both exact here), the TUM file marks
+    the maps, and `--poses` reads them back."""
+    import streamer.poses
+    from estimator.geometry import se3_exp
+    from streamer.poses.base import PoseEstimate
+    from streamer.sources.arti4d import Arti4DSequence
+
+    source = Arti4DSequence(seq)
+    W = se3_exp(np.r_[0.2, 0.4, 0.0, 0.5, 0.0, -0.3])
+
+    class Restarted:
+        name, uses_exclude = "restarted", False
+
+        def __call__(self, frame, exclude=None):
+            T = source.gt.T_wc[frame.index]
+            return PoseEstimate(T, map=0) if frame.index < 10 else PoseEstimate(W @ T, map=1)
+
+    monkeypatch.setattr(streamer.poses, "make_pose_provider", lambda *a, **k: Restarted())
+    out = tmp_path / "traj.txt"
+    assert main(["--quiet", "odometry", str(seq), "--method", "open3d", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "2 maps" in printed and "map 0 10 frames, map 1 10 frames" in printed
+    for m in (0, 1):
+        line = next(ln for ln in printed.splitlines() if ln.startswith(f"map {m}: ATE "))
+        assert float(line.split()[3]) < 0.01  # cm: each map exact in its own world
+    p = TrajectoryFilePoses(out, source.timestamps)
+    assert [p(source[i]).map for i in range(N)] == [0] * 10 + [1] * 10

@@ -112,7 +112,7 @@ def test_acceptance_scale_sequence(tmp_path):
     source = Arti4DSequence(path)
     oracle = OracleExclusion(Path(path), source.timestamps)
     for make, bound in ((Open3dPoses, 2.0), (KissIcpPoses, 8.0)):
-        _, T, _ = estimate_trajectory(source, make(OdometryConfig()), exclude=oracle)
+        _, T, _, _ = estimate_trajectory(source, make(OdometryConfig()), exclude=oracle)
         a = ate(T, source.gt.T_wc)
         assert a.frames == len(source) and a.percent <= bound, (make.__name__, a.percent)
 
@@ -230,6 +230,21 @@ def test_open3d_drops_what_disagrees_with_the_static_scene_while_a_part_moves():
             assert p.moving_pixels > 0
     assert drift[0.0] > 0.03, drift  # the failure this guards against is real here
     assert drift[0.02] < 0.01, drift
+
+
+def test_open3d_after_a_long_covered_view_the_same_place_resumes_the_first_map(seq):
+    """A hand over the lens for longer than `reset_after` frames is no reason for a new map: the view
+    after it is tried against the last tracked frame and the kept keyframes first."""
+    import dataclasses
+
+    p = Open3dPoses(OdometryConfig(), reset_after=3)
+    for i in range(4):
+        p(seq[i], seq[i].hand_mask)
+    for i in range(4, 12):
+        assert p(dataclasses.replace(seq[i], depth=np.zeros_like(seq[i].depth))).T_wc is None
+    est = p(seq[12], seq[12].hand_mask)
+    assert est.T_wc is not None and est.map == 0 and p.resets == 0
+    assert np.linalg.norm(est.T_wc[:3, 3] - seq.gt.T_wc[12][:3, 3]) < 0.02
 
 
 def test_open3d_relocalises_after_a_jump_beyond_the_dense_basin():

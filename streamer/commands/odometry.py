@@ -10,6 +10,11 @@ ground-truth hand masks when it has them (`hand_masks/`); the moving part is not
 `oracle` also masks the object being operated during its interaction, from the synthetic sequences'
 `labels/` and `matched_cues.csv` (an upper bound for what `run` achieves with its own masks);
 `none` masks nothing.
+
+Odometry that lost track and restarted (Open3D, `odometry.open3d_reset_after`) gives poses in several
+maps whose worlds are not registered to each other: the TUM file then marks each run of rows with a
+`# map M` comment (read back by `--poses PATH`), and ATE, ATE-rot and RPE are printed per map, each map
+aligned on its own frames.
 """
 
 from __future__ import annotations
@@ -83,12 +88,13 @@ class OracleExclusion:
 def estimate_trajectory(source, provider, start: int = 0, stop: int | None = None, quiet: bool = True,
                         exclude=None):
     """Run `provider` over source[start:stop]. Returns (indices, T_wc (N,4,4) NaN where unknown,
-    per-frame wall and CPU milliseconds (N, 2)). A frame that cannot be decoded is skipped with a warning.
-    exclude: frame → mask (default: the frame's hand mask)."""
+    per-frame wall and CPU milliseconds (N, 2), the map of each pose (N,), -1 where unknown). A frame
+    that cannot be decoded is skipped with a warning. exclude: frame → mask (default: the frame's hand
+    mask)."""
     from streamer.errors import FrameError
 
     stop = len(source) if stop is None else min(stop, len(source))
-    indices, T, ms = [], [], []
+    indices, T, ms, maps = [], [], [], []
     unknown = 0
     for i in tqdm(range(start, stop), unit="frame", disable=quiet, desc=getattr(source, "name", "")):
         try:
@@ -108,7 +114,9 @@ def estimate_trajectory(source, provider, start: int = 0, stop: int | None = Non
             if unknown <= 3:
                 log.warning("frame %d: no pose (%s)", i, est.reason)
         T.append(est.T_wc if est.T_wc is not None else np.full((4, 4), np.nan))
-    return np.array(indices, dtype=int), np.array(T).reshape(-1, 4, 4), np.array(ms).reshape(-1, 2)
+        maps.append(est.map if est.T_wc is not None else -1)
+    return (np.array(indices, dtype=int), np.array(T).reshape(-1, 4, 4), np.array(ms).reshape(-1, 2),
+            np.array(maps, dtype=int))
 
 
 def main(args) -> int:
@@ -116,7 +124,6 @@ def main(args) -> int:
     from streamer.errors import InputError
     from streamer.formats import write_tum
     from streamer.poses import make_pose_provider
-    from streamer.poses.metrics import ate, ate_rot, rpe
     from streamer.sources import open_source
 
     cfg = load_config(args.config, args.overrides)  # validated before any data is read
@@ -131,33 +138,48 @@ def main(args) -> int:
     elif args.exclude == "none":
         def exclude(frame):
             return np.zeros(frame.depth.shape, bool)
-    idx, T_wc, ms = estimate_trajectory(source, provider, args.start, stop, quiet=args.quiet, exclude=exclude)
+    idx, T_wc, ms, maps = estimate_trajectory(source, provider, args.start, stop, quiet=args.quiet, exclude=exclude)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_tum(out, np.asarray(source.timestamps)[idx], T_wc)
-    known = np.isfinite(T_wc.reshape(len(T_wc), -1)).all(axis=1)
+    write_tum(out, np.asarray(source.timestamps)[idx], T_wc, maps)
+    known = maps >= 0
     print(f"{args.method}: {known.sum()} of {len(idx)} frames with a pose, written to {out}; "
           f"{np.median(ms[:, 0]):.1f} ms/frame median ({np.median(ms[:, 1]):.1f} ms CPU), "
           f"{np.percentile(ms[:, 0], 95):.1f} ms p95")
+    ids = np.unique(maps[known])
+    if len(ids) > 1:
+        print(f"{len(ids)} maps (tracking restarted after losing it; maps are not registered to each other): "
+              + ", ".join(f"map {m} {(maps == m).sum()} frames" for m in ids))
     T_gt = getattr(source.gt, "T_wc", None)
     if T_gt is None:
         print("no ground-truth poses: no ATE")
         return 0
     T_gt = np.asarray(T_gt)[idx]
-    both = known & np.isfinite(T_gt.reshape(len(T_gt), -1)).all(axis=1)
+    fps = 1.0 / np.median(np.diff(source.timestamps)) if len(source.timestamps) > 1 else 15.0
+    for m in ids:
+        T_m = T_wc if len(ids) == 1 else np.where((maps == m)[:, None, None], T_wc, np.nan)
+        _report(T_m, T_gt, fps, "" if len(ids) == 1 else f"map {m}: ")
+    if not len(ids):
+        print("no frame has a pose: no ATE")
+    return 0
+
+
+def _report(T_wc: np.ndarray, T_gt: np.ndarray, fps: float, prefix: str) -> None:
+    """ATE, ATE-rot and RPE of one trajectory (NaN rows unknown) against the ground truth."""
+    from streamer.poses.metrics import ate, ate_rot, rpe
+
+    both = np.isfinite(T_wc.reshape(len(T_wc), -1)).all(axis=1) & np.isfinite(T_gt.reshape(len(T_gt), -1)).all(axis=1)
     if both.sum() < 2:
-        print("fewer than 2 frames with both an estimated and a ground-truth pose: no ATE")
-        return 0
+        print(f"{prefix}fewer than 2 frames with both an estimated and a ground-truth pose: no ATE")
+        return
     a = ate(T_wc, T_gt)
     rot = ate_rot(T_wc, T_gt)
     r1 = rpe(T_wc, T_gt, delta=1)
-    fps = 1.0 / np.median(np.diff(source.timestamps)) if len(source.timestamps) > 1 else 15.0
     d = max(1, int(round(fps)))
     r_s = rpe(T_wc, T_gt, delta=d)
-    print(f"ATE {a.rmse * 100:.2f} cm RMSE ({a.percent:.2f} % of the {a.path_length:.2f} m path; "
+    print(f"{prefix}ATE {a.rmse * 100:.2f} cm RMSE ({a.percent:.2f} % of the {a.path_length:.2f} m path; "
           f"max {a.max * 100:.2f} cm) after SE(3) alignment, {a.frames} frames")
-    print(f"ATE-rot {rot.rmse_deg:.2f} deg RMSE (median {rot.median_deg:.2f}, max {rot.max_deg:.2f}) "
+    print(f"{prefix}ATE-rot {rot.rmse_deg:.2f} deg RMSE (median {rot.median_deg:.2f}, max {rot.max_deg:.2f}) "
           "after full-pose alignment")
-    print(f"RPE per frame {r1.trans_rmse * 1000:.2f} mm, {r1.rot_rmse_deg:.3f} deg; "
+    print(f"{prefix}RPE per frame {r1.trans_rmse * 1000:.2f} mm, {r1.rot_rmse_deg:.3f} deg; "
           f"per {d} frames {r_s.trans_rmse * 1000:.1f} mm, {r_s.rot_rmse_deg:.2f} deg")
-    return 0

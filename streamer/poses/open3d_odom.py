@@ -45,7 +45,8 @@ Why maps: a transit fast and blurred enough that no frame overlaps the last trac
 (below), loses track in a place not seen before, and the camera may never come back close enough to a
 kept keyframe (office hard 5's revisits: dense fitness 0.23–0.39 from the true pose). Staying unknown
 until then left 24–90 % of each hard sequence without a pose. So after `reset_after` frames without one,
-tracking starts again from the next frame with depth, as a new map: anchored where the camera was last
+the next frame with depth that still re-acquires nothing (the last frame, the keyframe, kept keyframes)
+starts tracking again as a new map: anchored where the camera was last
 seen (a guess, off by the unknown motion while lost), its poses tagged with a new map id
 (`PoseEstimate.map`). Poses of one map are consistent with each other, not with those of another map.
 While in such a map, `join_keyframes` kept keyframes of older maps a frame are tried as places seen
@@ -395,7 +396,7 @@ class Open3dPoses:
         n_valid = cur.n
         if n_valid < 500:
             return self._lose(f"open3d: only {n_valid} valid depth pixels")
-        if self._kf is None or (self.reset_after and self._lost >= self.reset_after):
+        if self._kf is None:
             return self._start_map(frame, cur)
         kf_view, T_w_k = self._kf
         # Re-acquiring after frames without a pose, the camera may have turned far (kitchen hard: 100°
@@ -433,6 +434,8 @@ class Open3dPoses:
             candidates = [c for c in candidates if c.kind == "stored" or self._within_step(
                 se3_inv(self._prev[1]) @ c.ref[1] @ c.T_ref_c, self._lost + 1)]
             if not candidates:
+                if self.reset_after and self._lost >= self.reset_after:
+                    return self._start_map(frame, cur)  # lost for good here: track on in a new map
                 return self._lose("open3d: RGB-D odometry found no consistent alignment")
             best = min(candidates, key=lambda c: self._score(cur, c.ref[0], c.T_ref_c))
             self.recoveries += 1
@@ -475,10 +478,10 @@ class Open3dPoses:
         return PoseEstimate(T_w_c, map=self.map)
 
     def _start_map(self, frame: Frame, cur: _View) -> PoseEstimate:
-        """Start a map at this frame: the first one at the world's anchor; after `reset_after` frames
-        without a pose, a new one where the camera was last seen. That is only a guess, its offset from
-        the old map unknown (the motion while lost), so its poses carry a new map id until a kept
-        keyframe of an older map is matched (`_join`)."""
+        """Start a map at this frame: the first one at the world's anchor; when a frame with depth still
+        finds no alignment after `reset_after` frames without a pose, a new one where the camera was last
+        seen. That is only a guess, its offset from the old map unknown (the motion while lost), so its
+        poses carry a new map id until a kept keyframe of an older map is matched (`_join`)."""
         if self._kf is None:
             if self.T_w_c0 is None:
                 self.T_w_c0 = anchor(frame)
