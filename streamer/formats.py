@@ -346,3 +346,42 @@ def read_calibration(path: str | Path) -> Calibration:
     if not isinstance(flipped, bool):
         raise InputError(f"{path}: 'flipped' must be true or false")
     return Calibration(_transform(data, "base_T_depth", path), _transform(data, "depth_T_rgb", path), flipped)
+
+
+
+class MaskRecording:
+    """Per-frame boolean masks of one size (the exclusion masks `run --record-exclusion` gave the
+    odometry), kept packed (1 bit a pixel: 38 KB a 640×480 frame) and saved as a compressed `.npz`:
+    `frames` (N,), `shape` (H, W), `packed` (N, ⌈H·W/8⌉)."""
+
+    def __init__(self):
+        self.frames: list[int] = []
+        self.packed: list[np.ndarray] = []
+        self.shape: tuple[int, int] | None = None
+
+    def add(self, index: int, mask: np.ndarray) -> None:
+        mask = np.asarray(mask, bool)
+        if self.shape is None:
+            self.shape = mask.shape
+        elif mask.shape != self.shape:
+            raise ValueError(f"mask of frame {index} is {mask.shape}, the recording's {self.shape}")
+        self.frames.append(int(index))
+        self.packed.append(np.packbits(mask.ravel()))
+
+    def save(self, path: str | Path) -> None:
+        packed = np.stack(self.packed) if self.packed else np.zeros((0, 0), np.uint8)
+        np.savez_compressed(path, frames=np.asarray(self.frames, int), shape=np.asarray(self.shape or (0, 0), int),
+                            packed=packed)
+
+
+def read_masks(path: str | Path) -> dict[int, np.ndarray]:
+    """The masks of a `MaskRecording`, by frame index."""
+    path = Path(path)
+    try:
+        with np.load(path) as z:
+            frames, shape, packed = z["frames"], tuple(int(x) for x in z["shape"]), z["packed"]
+    except (OSError, ValueError, KeyError) as e:
+        raise InputError(f"{path}: not a mask recording of run --record-exclusion ({e})") from None
+    n = shape[0] * shape[1]
+    return {int(i): np.unpackbits(row, count=n).reshape(shape).astype(bool)
+            for i, row in zip(frames, packed, strict=True)}

@@ -12,10 +12,12 @@ from scipy.spatial.transform import Rotation
 
 from streamer.errors import InputError
 from streamer.formats import (
+    MaskRecording,
     Trajectory,
     read_calibration,
     read_camera_info,
     read_droid_csv,
+    read_masks,
     read_odom_csv,
     read_trajectory,
     read_tum,
@@ -106,6 +108,34 @@ def test_tum_roundtrip_keeps_the_map_of_each_pose_property(tmp_path_factory, row
         assert back.maps is None and "# map" not in p.read_text()
     else:
         np.testing.assert_array_equal(back.maps, maps[known])
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(1, 13), st.integers(1, 11), st.lists(st.integers(0, 500), max_size=6, unique=True),
+       st.integers(0, 2**32 - 1))
+def test_mask_recording_roundtrip_property(tmp_path_factory, h, w, frames, seed):
+    """Bit-packed masks come back exactly, by frame, whatever H·W is modulo 8."""
+    rng = np.random.default_rng(seed)
+    masks = {i: rng.random((h, w)) < 0.3 for i in frames}
+    rec = MaskRecording()
+    for i, m in masks.items():
+        rec.add(i, m)
+    p = tmp_path_factory.mktemp("masks") / "m.npz"
+    rec.save(p)
+    back = read_masks(p)
+    assert set(back) == set(masks)
+    for i, m in masks.items():
+        np.testing.assert_array_equal(back[i], m)
+
+
+def test_mask_recording_rejects_mixed_sizes_and_bad_files(tmp_path):
+    rec = MaskRecording()
+    rec.add(0, np.zeros((4, 5), bool))
+    with pytest.raises(ValueError, match="frame 1"):
+        rec.add(1, np.zeros((5, 4), bool))
+    (tmp_path / "x.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="mask recording"):
+        read_masks(tmp_path / "x.npz")
 
 
 def test_nearest_association_and_tolerance(caplog):

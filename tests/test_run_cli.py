@@ -106,3 +106,32 @@ def test_a_segment_stays_in_the_map_it_started_in(small_seq, tmp_path):
         (a,) = json.loads(out.read_text())["articulations"]
         assert a["status"] == "ok" and a["map"] == expect_map and a["type"] == gt["type"]
         assert np.degrees(np.arccos(min(1.0, abs(np.dot(a["axis"], axis))))) < 8.0
+
+
+def test_recorded_exclusion_replays_the_odometry_of_a_run(small_seq, tmp_path, capsys):
+    """`run --record-exclusion` saves what its odometry was told to ignore (the hand, the hull of the
+    open segment's tracks); `odometry --exclude PATH.npz` replays the odometry alone on it and gives the
+    run's trajectory (Open3D is deterministic here: measured 1e-10)."""
+    import argparse
+
+    import numpy as np
+
+    from streamer.commands.run import run_sequence
+    from streamer.formats import read_masks, read_tum
+
+    masks = tmp_path / "exclude.npz"
+    args = argparse.Namespace(seq=str(small_seq), poses="open3d", hands=None, tracker=None, playback="fast",
+                              rerun="none", results=None, start=0, frames=None, strict=False, quiet=True,
+                              config=[], overrides=[], record_exclusion=str(masks))
+    run = run_sequence(args)
+    recorded = read_masks(masks)
+    assert len(recorded) > 50 and max(m.mean() for m in recorded.values()) > 0.05  # a part was excluded
+    out = tmp_path / "replay.txt"
+    assert main(["--quiet", "odometry", str(small_seq), "--method", "open3d", "--exclude", str(masks),
+                 "--out", str(out)]) == 0
+    replay = read_tum(out)
+    known = np.isfinite(run.T_wc).all(axis=(1, 2))
+    assert len(replay) == known.sum()
+    np.testing.assert_allclose(replay.T, run.T_wc[known], atol=1e-5)  # TUM keeps 6 decimals
+    assert main(["odometry", str(small_seq), "--exclude", str(tmp_path / "nope.npz"), "--out", str(out)]) == 2
+    assert "no such file" in capsys.readouterr().err

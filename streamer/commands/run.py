@@ -16,6 +16,7 @@ from tqdm import tqdm
 from streamer.cli import add_config_arguments
 from streamer.config import load_config
 from streamer.errors import FrameError
+from streamer.formats import MaskRecording
 from streamer.playback import Playback, Skipped, parse_playback
 from streamer.poses.base import PoseEstimate
 from streamer.results import stage_stats, write_json_atomic
@@ -35,6 +36,8 @@ def add_arguments(p) -> None:
     p.add_argument("--start", type=int, default=0, help="first frame")
     p.add_argument("--frames", type=int, default=None, help="process at most N frames")
     p.add_argument("--strict", action="store_true", help="a corrupt or missing frame is fatal")
+    p.add_argument("--record-exclusion", metavar="PATH.npz", help="save the mask of pixels each frame's "
+                   "odometry was told to ignore (hand, moving part), for `odometry --exclude PATH.npz`")
     add_config_arguments(p)
 
 
@@ -101,6 +104,7 @@ def run_sequence(args, cfg=None, sink=None) -> RunOutput:
     frame = None
     used_frames, used_T_wc, used_maps = [], [], []
     segment_maps, last_map = SegmentMaps(), 0
+    recording = MaskRecording() if getattr(args, "record_exclusion", None) else None
     interrupted = False
     sink.start(source)
     t_start = time.perf_counter()
@@ -116,7 +120,10 @@ def run_sequence(args, cfg=None, sink=None) -> RunOutput:
                 sink.warn(f"frame {item.index} skipped: {item.error}", item.index)
                 continue
             t0 = time.perf_counter()
-            pose = poses(item, exclude=estimator.exclusion_mask() if poses.uses_exclude else None)
+            exclude = estimator.exclusion_mask() if poses.uses_exclude or recording is not None else None
+            if recording is not None and exclude is not None:
+                recording.add(item.index, exclude)
+            pose = poses(item, exclude=exclude if poses.uses_exclude else None)
             stages.setdefault("pose", []).append((time.perf_counter() - t0) * 1e3)
             used_frames.append(item.index)
             used_T_wc.append(pose.T_wc if pose.T_wc is not None else np.full((4, 4), np.nan))
@@ -168,6 +175,8 @@ def run_sequence(args, cfg=None, sink=None) -> RunOutput:
     try:
         if args.results:  # before the sink closes: closing a served viewer may wait for the user
             write_json_atomic(Path(args.results), results)
+        if recording is not None:
+            recording.save(args.record_exclusion)
     finally:
         if interrupted and hasattr(sink, "wait_on_close"):
             sink.wait_on_close = False  # the user already pressed Ctrl-C once
