@@ -335,3 +335,24 @@ def test_open3d_starts_a_new_map_after_losing_track_and_joins_the_old_one_when_b
         for i in joined:
             E = se3_inv(truth[i]) @ est[i].T_wc
             assert rotation_deg(E) < 0.3 and np.linalg.norm(E[:3, 3]) < 0.008
+
+
+def test_open3d_maps_share_the_kept_keyframe_store():
+    """A full store keeps its first keyframes, but a map started after losing track gets a share: the
+    largest map gives up the keyframe nearest to another of its own (the newest on a tie), until both
+    hold as many."""
+    p = Open3dPoses(OdometryConfig(), max_keyframes=4)
+
+    def at(x):
+        T = np.eye(4)
+        T[0, 3] = x
+        return T
+
+    for x in (0.0, 0.01, 0.5, 1.0):
+        p._keep((object(), at(x)))
+    p._keep((object(), at(2.0)))  # full, one map: nothing changes
+    assert [T[0, 3] for _, T, _ in p._kept] == [0.0, 0.01, 0.5, 1.0]
+    p.map = 1
+    for x in (5.0, 6.0, 7.0):
+        p._keep((object(), at(x)))
+    assert [(T[0, 3], m) for _, T, m in p._kept] == [(0.0, 0), (0.5, 0), (5.0, 1), (6.0, 1)]

@@ -10,14 +10,14 @@ aligned to the current keyframe, so error grows only when the keyframe changes �
 moved or turned far enough from it, or when the overlap with it drops.
 
 Why revisits: a handheld camera in a room keeps coming back to views it has seen (it turns from one
-cabinet to the next and back). Keyframes are kept (up to `max_keyframes`, at the reduced resolution,
-with their poses); when the keyframe must change and a kept keyframe lies within the keyframe radius
-of the current pose, the frame is aligned to that old keyframe and, if it overlaps well, moves less
-than 2 cm / 1° from the running estimate and agrees photometrically at least as well as with the
-current keyframe, the old keyframe becomes the reference and the frame's pose is re-expressed
-through it. Drift then stops growing in places already mapped, instead
-of accumulating with every new keyframe (a frame-to-model scheme without the model's cost: one
-extra alignment per keyframe change).
+cabinet to the next and back). Keyframes are kept (the first `max_keyframes`, shared between maps, at
+the reduced resolution, with their poses); when the keyframe must change and a kept keyframe lies
+within the keyframe radius of the current pose, the frame is aligned to that old keyframe and, if it
+overlaps well, moves less than 2 cm / 1° from the running estimate and agrees photometrically at least
+as well as with the current keyframe, the old keyframe becomes the reference and the frame's pose is
+re-expressed through it. Drift then stops growing in places already mapped, instead of accumulating
+with every new keyframe (a frame-to-model scheme without the model's cost: one extra alignment per
+keyframe change).
 
 Basins: each alignment starts twice, from the constant-velocity prediction and from "no motion since
 the previous frame", and the result whose photometric disagreement with the keyframe is lower wins
@@ -591,10 +591,33 @@ class Open3dPoses:
         self._velocity = np.eye(4)
         return PoseEstimate(None, reason)
 
-    def _keep(self, kf: tuple[_View, np.ndarray]) -> None:  # in the current map
-        # The first keyframes of a place are the least drifted: once full, the store keeps them.
-        if len(self._kept) < self.max_keyframes:
-            self._kept.append((kf[0], kf[1], self.map))
+    def _keep(self, kf: tuple[_View, np.ndarray]) -> None:
+        """Keep `kf` (in the current map) for revisits, joins and relocalisation. The first keyframes of
+        a place are the least drifted, so a full store keeps what it has, except that maps share it: a
+        map started after losing track would otherwise keep nothing once the first map had filled the
+        store (kitchen and lab hard: full at the restart, frames 347 and 343 of 450), and could neither
+        revisit nor be joined. So while the current map holds fewer than the largest one, that map gives
+        up the keyframe that covers least: the one nearest to another of its own."""
+        if self.max_keyframes <= 0:
+            return
+        if len(self._kept) >= self.max_keyframes:
+            counts = np.bincount([m for _, _, m in self._kept])
+            big = int(np.argmax(counts))
+            if counts[big] <= (counts[self.map] if self.map < len(counts) else 0) + 1:
+                return
+            mine = [i for i, k in enumerate(self._kept) if k[2] == big][::-1]  # ties: the newest goes
+            self._kept.pop(mine[int(np.argmin([self._nearest(self._kept[i][1], mine, i) for i in mine]))])
+        self._kept.append((kf[0], kf[1], self.map))
+
+    def _nearest(self, T_w_k: np.ndarray, among: list[int], skip: int) -> float:
+        """Distance from T_w_k to the nearest kept keyframe in `among` (indices, not `skip`), in keyframe
+        radii (as `_revisit` measures it)."""
+        d = np.inf
+        for j in among:
+            if j != skip:
+                t, r = _motion(se3_inv(self._kept[j][1]) @ T_w_k)
+                d = min(d, max(t / self.kf_translation, r / self.kf_rotation))
+        return d
 
     def _revisit(self, cur: _View, T_w_c: np.ndarray, score: float):
         """(view, T_w_k, T_k_c) of the kept keyframe nearest to `T_w_c` (within the keyframe radius, not
