@@ -1,0 +1,62 @@
+"""`artistream evaluate` end to end on a generated sequence: metrics.json against the sequence's own
+ground truth, with ground-truth poses, with a trajectory file in two maps (each registered on its own),
+and with Open3D odometry."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from streamer.cli import main
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    from streamer.synth import generate
+
+    root = tmp_path_factory.mktemp("evaluate") / "kitchen"
+    generate(root / "door", scene="kitchen", preset="easy", seed=3, frames=150, size=(320, 240), progress=False)
+    return root.parent
+
+
+def _metrics(root, out, *extra):
+    assert main(["--quiet", "evaluate", str(root), "--out", str(out), *extra]) == 0
+    return json.loads((out / "metrics.json").read_text())
+
+
+def test_evaluate_scores_a_generated_sequence(root, tmp_path):
+    m = _metrics(root, tmp_path / "gt")
+    assert m["detection"]["recall"] == 1.0 and m["detection"]["precision"] == 1.0
+    rev = m["overall"]["revolute"]
+    assert rev["n"] == 1 and rev["type_accuracy"] == 1.0 and rev["theta_err_deg"] < 3.0
+    assert (tmp_path / "gt" / "door.json").is_file()
+
+
+def test_evaluate_registers_each_map_of_a_trajectory_on_its_own(root, tmp_path):
+    """Ground-truth poses written as a two-map trajectory whose map 1 (from frame 80, after the door's
+    segment) is the world turned 34°: scored map by map, the door's error is the ground-truth run's
+    (measured 0.42°); one alignment over both maps gives 15.6°."""
+    from estimator.geometry import se3_exp
+    from streamer.formats import write_tum
+    from streamer.sources import open_source
+
+    src = open_source(root / "kitchen" / "door")
+    T, t = np.asarray(src.gt.T_wc), np.asarray(src.timestamps)
+    maps = (np.arange(len(T)) >= 80).astype(int)
+    W = se3_exp(np.r_[0.0, 0.0, 0.6, 0.3, -0.2, 0.1])
+    write_tum(tmp_path / "traj.txt", t, np.where(maps[:, None, None] == 1, W @ T, T), maps)
+    gt = _metrics(root, tmp_path / "gt")["overall"]["revolute"]["theta_err_deg"]
+    m = _metrics(root, tmp_path / "file", "--poses", str(tmp_path / "traj.txt"))
+    (art,) = json.loads((tmp_path / "file" / "door.json").read_text())["articulations"]
+    assert art["map"] == 0 and art["segment"][1] < 80
+    assert m["overall"]["revolute"]["theta_err_deg"] == pytest.approx(gt, abs=0.05)
+
+
+@pytest.mark.slow
+def test_evaluate_with_open3d_odometry(root, tmp_path):
+    m = _metrics(root, tmp_path / "o3d", "--poses", "open3d")
+    assert m["poses"] == "open3d" and m["detection"]["recall"] == 1.0
+    rev = m["overall"]["revolute"]
+    assert rev["type_accuracy"] == 1.0 and rev["theta_err_deg"] < 5.0
