@@ -87,3 +87,13 @@ def test_odometry_reports_each_map_on_its_own(seq, tmp_path, capsys, monkeypatch
         assert float(line.split()[3]) < 0.01  # cm: each map exact in its own world
     p = TrajectoryFilePoses(out, source.timestamps)
     assert [p(source[i]).map for i in range(N)] == [0] * 10 + [1] * 10
+
+
+def test_odometry_rejects_a_mask_recording_of_another_size(seq, tmp_path, capsys):
+    from streamer.formats import MaskRecording
+
+    rec = MaskRecording()
+    rec.add(0, np.zeros((10, 12), bool))
+    rec.save(tmp_path / "m.npz")
+    assert main(["odometry", str(seq), "--exclude", str(tmp_path / "m.npz"), "--out", str(tmp_path / "t.txt")]) == 2
+    assert "(10, 12)" in capsys.readouterr().err
