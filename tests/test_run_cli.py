@@ -108,30 +108,45 @@ def test_a_segment_stays_in_the_map_it_started_in(small_seq, tmp_path):
         assert np.degrees(np.arccos(min(1.0, abs(np.dot(a["axis"], axis))))) < 8.0
 
 
-def test_recorded_exclusion_replays_the_odometry_of_a_run(small_seq, tmp_path, capsys):
+def test_recorded_exclusion_replays_the_odometry_inputs_of_a_run(small_seq, tmp_path, capsys, monkeypatch):
     """`run --record-exclusion` saves what its odometry was told to ignore (the hand, the hull of the
-    open segment's tracks); `odometry --exclude PATH.npz` replays the odometry alone on it and gives the
-    run's trajectory (Open3D is deterministic here: measured 1e-10)."""
-    import argparse
-
+    open segment's tracks); `odometry --exclude PATH.npz` gives the odometry exactly those masks again,
+    frame by frame. A spy provider (ground-truth poses, so both runs are deterministic) records what it
+    is given in each."""
     import numpy as np
 
-    from streamer.commands.run import run_sequence
-    from streamer.formats import read_masks, read_tum
+    import streamer.poses
+    from streamer.formats import read_masks
+    from streamer.poses.base import PoseEstimate, untrusted
+    from streamer.sources import open_source
 
+    source = open_source(small_seq)
+    spies = []
+
+    class Spy:
+        name, uses_exclude = "spy", True
+
+        def __init__(self):
+            self.seen = {}
+            spies.append(self)
+
+        def __call__(self, frame, exclude=None):
+            used = untrusted(frame, exclude)  # what a provider works with
+            self.seen[frame.index] = None if used is None else used.copy()
+            return PoseEstimate(source.gt.T_wc[frame.index])
+
+    monkeypatch.setattr(streamer.poses, "make_pose_provider", lambda *a, **k: Spy())
     masks = tmp_path / "exclude.npz"
-    args = argparse.Namespace(seq=str(small_seq), poses="open3d", hands=None, tracker=None, playback="fast",
-                              rerun="none", results=None, start=0, frames=None, strict=False, quiet=True,
-                              config=[], overrides=[], record_exclusion=str(masks))
-    run = run_sequence(args)
+    assert main(["--quiet", "run", str(small_seq), "--poses", "spy", "--record-exclusion", str(masks)]) == 0
     recorded = read_masks(masks)
     assert len(recorded) > 50 and max(m.mean() for m in recorded.values()) > 0.05  # a part was excluded
     out = tmp_path / "replay.txt"
     assert main(["--quiet", "odometry", str(small_seq), "--method", "open3d", "--exclude", str(masks),
                  "--out", str(out)]) == 0
-    replay = read_tum(out)
-    known = np.isfinite(run.T_wc).all(axis=(1, 2))
-    assert len(replay) == known.sum()
-    np.testing.assert_allclose(replay.T, run.T_wc[known], atol=1e-5)  # TUM keeps 6 decimals
+    run, replay = spies
+    assert set(run.seen) == set(replay.seen) == set(range(len(source)))
+    for i, m in run.seen.items():
+        r = replay.seen[i]
+        assert (m is None and (r is None or not r.any())) or np.array_equal(m, r), i
     assert main(["odometry", str(small_seq), "--exclude", str(tmp_path / "nope.npz"), "--out", str(out)]) == 2
     assert "no such file" in capsys.readouterr().err

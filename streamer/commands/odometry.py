@@ -52,8 +52,10 @@ class RecordedExclusion:
     """The masks a `run --record-exclusion PATH.npz` gave its odometry (the hand and the hull of the
     open segment's tracks, as the estimator saw them), replayed: the odometry alone, on the inputs it
     had inside `run`, in a fraction of the time (no tracking, no back-end). A frame the recording does
-    not have gets the frame's own hand mask, as in `run`. Replays are exact for a deterministic provider
-    (Open3D here: the same trajectory to 1e-12 on a 450-frame sequence)."""
+    not have gets the frame's own hand mask, as in `run`. The provider gets exactly the masks it had;
+    whether it then gives exactly the trajectory it gave depends on the provider: Open3D usually does
+    (to 1e-10–1e-12 here), but its multi-threaded sums are not always deterministic, and one test run
+    parted from the run it replayed at a basin choice (frame 52 of 150, 27 cm)."""
 
     def __init__(self, path: Path):
         from streamer.errors import InputError
