@@ -348,7 +348,11 @@ class Open3dPoses:
         if still.n < 500:
             return cur, T_k_c, fitness
         T2, fit2 = self._align(still, self._kf[0], T_k_c)
-        if fit2 < self.min_fitness:
+        # Removing what moved corrects the pose by what the part dragged it in one frame (millimetres to
+        # a part's step); a re-solve that jumps further has lost its basin on the reduced view (a 150-frame
+        # test sequence: 27 cm, in some runs only: Open3D's sums are not always deterministic).
+        t, r = _motion(se3_inv(T_k_c) @ T2)
+        if fit2 < self.min_fitness or t > self.jump_translation or r > self.jump_rotation:
             return cur, T_k_c, fitness
         self.moving_pixels = n
         return still, T2, fit2
