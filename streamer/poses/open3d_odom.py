@@ -80,12 +80,14 @@ drawer-pull test: 46 mm with a cap at half the pixels, 2–4 mm without); the re
 `min_fitness`, else the frame keeps its first solution. Not solved: in a long interaction the camera
 may turn 25–35° away from the clean keyframe; disocclusions and small pose errors then make static
 pixels disagree as well, the check removes most of the static scene along with the part, and the
-alignments that follow fail (kitchen hard at frame 342, kitchen hard 5 at frame 46; tracking then goes
-on in a new map, see "Why maps"). Guards tried
+alignments that follow fail (kitchen hard at frame 344; tracking then goes on in a new map, see "Why
+maps"). Guards tried
 on recorded exclusion masks: a bound on the clean keyframe's distance (20 cm, 16°), flagging only
 pixels in front of its surface, and a bound on the disagreement far from the mask raised kitchen
 hard's ATE from 0.68 % to 1.8, 1.1 and 1.5 % (the last also fails the drawer-pull test); a minimum
-overlap with the clean keyframe left kitchen hard 5 lost from frame 46.
+overlap with the clean keyframe left kitchen hard 5 lost from frame 46. What did cure kitchen hard 5's
+loss at frame 46 (it now tracks to frame 416) is bounding the re-solve: removing what moved may correct
+the pose by a part's step, not by more than the jump bounds.
 
 Poses are in the OpenCV camera frame; the world is anchored at the first frame's pose (its
 ground-truth pose when it has one, else identity).
