@@ -507,21 +507,16 @@ class Open3dPoses:
 
     def _join(self, cur: _View, T_w_c: np.ndarray) -> np.ndarray:
         """While in a map started after losing track, try `join_keyframes` kept keyframes of older maps
-        a frame (round robin) as places seen before: when `cur` matches one (sparse pose, refined
-        densely, keyframe-grade fitness, nearly unchanged by the refinement), the current map is
-        re-expressed in that older map's frame and tracking goes on there. Returns T_w_c in the map
-        tracked after this frame."""
+        a frame (round robin) as places seen before: when `cur` relocalises to one (`_relocalise_to`,
+        as to any kept keyframe), the current map is re-expressed in that older map's frame and
+        tracking goes on there. Returns T_w_c in the map tracked after this frame."""
         older = [kf for kf in self._kept if kf[2] < self.map]
         for i in range(min(self.join_keyframes, len(older))):
             view, T_w_k, m = older[(self._join_cursor + i) % len(older)]
-            T0 = self._sparse(cur, view)
-            if T0 is None:
+            found = self._relocalise_to(cur, view, unchanged=True)
+            if found is None:
                 continue
-            T_k_c, fit = self._align(cur, view, T0)
-            t, r = _motion(se3_inv(T0) @ T_k_c)
-            if fit < self.kf_min_fitness or t > 0.05 or r > np.radians(5.0):
-                continue
-            C = T_w_k @ T_k_c @ se3_inv(T_w_c)  # the current map's frame → map m's frame
+            C = T_w_k @ found[0] @ se3_inv(T_w_c)  # the current map's frame → map m's frame
             self._kept = [(v, C @ T, m) if mk == self.map else (v, T, mk) for v, T, mk in self._kept]
             self._kf, self._prev = (self._kf[0], C @ self._kf[1]), (self._prev[0], C @ self._prev[1])
             self._clean = (self._clean[0], C @ self._clean[1])
@@ -568,11 +563,8 @@ class Open3dPoses:
         return se3_inv(make_T(cv2.Rodrigues(rvec)[0], np.ravel(tvec)))
 
     def _sparse_candidates(self, cur: _View) -> list[_Candidate]:
-        """Sparse poses against the last tracked frame and the keyframe — and, while lost,
-        `relocalise_keyframes` of the kept keyframes in turn — refined densely; kept only with
-        keyframe-grade fitness (a relocalisation needs more evidence than tracking does). A kept
-        keyframe's pose must also survive the refinement nearly unchanged: it has no running estimate
-        to agree with."""
+        """Relocalisations (`_relocalise_to`) against the last tracked frame and the keyframe — and,
+        while lost, `relocalise_keyframes` of the kept keyframes in turn."""
         refs = [self._prev] + ([self._kf] if self._kf[0] is not self._prev[0] else [])
         stored = []
         if self._lost > 0 and self._kept:
@@ -582,14 +574,23 @@ class Open3dPoses:
             stored = [kf for kf in stored if all(kf[0] is not ref[0] for ref in refs)]
         out = []
         for ref, kind, m in [(ref, "sparse", self.map) for ref in refs] + [(kf[:2], "stored", kf[2]) for kf in stored]:
-            T0 = self._sparse(cur, ref[0])
-            if T0 is None:
-                continue
-            T, fit = self._align(cur, ref[0], T0)
-            t, r = _motion(se3_inv(T0) @ T)
-            if fit >= self.kf_min_fitness and (kind == "sparse" or (t <= 0.05 and r <= np.radians(5.0))):
-                out.append(_Candidate(ref, T, fit, kind, m))
+            found = self._relocalise_to(cur, ref[0], unchanged=kind == "stored")
+            if found is not None:
+                out.append(_Candidate(ref, *found, kind, m))
         return out
+
+    def _relocalise_to(self, cur: _View, ref: _View, unchanged: bool) -> tuple[np.ndarray, float] | None:
+        """(T_ref_c, fitness) from sparse matches refined densely, if the fitness is keyframe-grade (a
+        relocalisation needs more evidence than tracking does) and, with `unchanged`, the refinement
+        leaves the sparse pose within 5 cm / 5°: a kept keyframe has no running estimate to agree with."""
+        T0 = self._sparse(cur, ref)
+        if T0 is None:
+            return None
+        T, fit = self._align(cur, ref, T0)
+        t, r = _motion(se3_inv(T0) @ T)
+        if fit < self.kf_min_fitness or (unchanged and (t > 0.05 or r > np.radians(5.0))):
+            return None
+        return T, fit
 
     def _lose(self, reason: str) -> PoseEstimate:
         # The motion before the gap predicts nothing after it.
@@ -621,9 +622,14 @@ class Open3dPoses:
         d = np.inf
         for j in among:
             if j != skip:
-                t, r = _motion(se3_inv(self._kept[j][1]) @ T_w_k)
-                d = min(d, max(t / self.kf_translation, r / self.kf_rotation))
+                d = min(d, self._radii(se3_inv(self._kept[j][1]) @ T_w_k))
         return d
+
+    def _radii(self, T: np.ndarray) -> float:
+        """How far a relative pose moves, in keyframe radii (the larger of its translation and rotation,
+        each over the keyframe threshold)."""
+        t, r = _motion(T)
+        return max(t / self.kf_translation, r / self.kf_rotation)
 
     def _revisit(self, cur: _View, T_w_c: np.ndarray, score: float):
         """(view, T_w_k, T_k_c) of the kept keyframe nearest to `T_w_c` (within the keyframe radius, not
@@ -635,8 +641,7 @@ class Open3dPoses:
         for view, T_w_k, m in self._kept:
             if view is self._kf[0] or m != self.map:
                 continue
-            t, r = _motion(se3_inv(T_w_k) @ T_w_c)
-            d = max(t / self.kf_translation, r / self.kf_rotation)  # < 1: inside the keyframe radius
+            d = self._radii(se3_inv(T_w_k) @ T_w_c)  # < 1: inside the keyframe radius
             if d < best_d:
                 best, best_d = (view, T_w_k), d
         if best is None:
