@@ -34,6 +34,14 @@ def test_evaluate_scores_a_generated_sequence(root, tmp_path):
     assert (tmp_path / "gt" / "door.json").is_file()
 
 
+def test_evaluate_runs_sequences_in_worker_processes(root, tmp_path):
+    """--workers > 1 ships the options to a process pool (the parsed namespace once held the command's
+    module, which cannot be pickled); the metrics are the serial run's."""
+    serial = _metrics(root, tmp_path / "serial")
+    pooled = _metrics(root, tmp_path / "pooled", "--workers", "2")
+    assert pooled["overall"] == serial["overall"] and pooled["detection"] == serial["detection"]
+
+
 def test_evaluate_registers_each_map_of_a_trajectory_on_its_own(root, tmp_path):
     """Ground-truth poses written as a two-map trajectory whose map 1 (from frame 80, after the door's
     segment) is the world turned 34°: scored map by map, the door's error is the ground-truth run's

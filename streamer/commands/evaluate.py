@@ -53,8 +53,11 @@ def main(args) -> int:
         raise InputError(f"{root}: no sequence found (expected rgb/ and depth/ folders, or rgb.txt)")
     out.mkdir(parents=True, exist_ok=True)
     if args.workers > 1:
+        # Workers get the options only: the parsed namespace also holds the command's module (`_module`),
+        # which cannot be pickled.
+        job = argparse.Namespace(**{k: v for k, v in vars(args).items() if not k.startswith("_")})
         with ProcessPoolExecutor(args.workers) as pool:
-            all_results = list(pool.map(_run_one, seqs, [args] * len(seqs), [out] * len(seqs)))
+            all_results = list(pool.map(_run_one, seqs, [job] * len(seqs), [out] * len(seqs)))
     else:
         all_results = [_run_one(s, args, out) for s in seqs]
     matches, counts = [], []
