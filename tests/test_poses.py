@@ -355,7 +355,9 @@ def test_full_pose_alignment_is_well_conditioned_where_positions_are_not():
     T_est[:, :3, 3] += rng.normal(scale=0.01, size=(n, 3))
 
     def angle(A):
-        return np.degrees(np.arccos(np.clip((np.trace(A[:3, :3].T @ M[:3, :3]) - 1) / 2, -1, 1)))
+        # ‖R₁ − R₂‖_F = 2√2·sin(θ/2): exact near 0, where arccos of the trace loses half the digits
+        # (its floor is ~1e-6° in float64, which this assertion sits at).
+        return np.degrees(2 * np.arcsin(min(1.0, np.linalg.norm(A[:3, :3] - M[:3, :3]) / (2 * np.sqrt(2)))))
 
     assert angle(align_poses(T_est, T_gt)) < 1e-6
     assert np.linalg.norm(align_poses(T_est, T_gt)[:3, 3] - M[:3, 3]) < 0.01
