@@ -186,3 +186,39 @@ def test_motion_prior_lets_lk_follow_fast_motion():
         results[prior is None] = (v.mean(), err)
     assert results[False][0] > 0.8 and results[False][1] < 0.3  # with the prior
     assert results[True][0] < 0.5  # without it most points are lost
+
+
+def test_contrast_normalisation_keeps_lk_on_target_under_exposure_changes():
+    """Auto-exposure that drifts frame to frame and a shading gradient sliding over the image break LK's
+    brightness constancy: raw LK drifts, LK on locally contrast-normalised frames stays on target."""
+    tex = texture(3)
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    imgs = []
+    for t, g in enumerate(frames(30, tex)):
+        gain = 1.0 + 0.25 * np.sin(0.5 * t)  # ±25 % exposure, ±12 % from one frame to the next
+        shade = 1.0 + 0.4 * (xx - 2.0 * t) / W  # light falling off across the view, moving with it
+        imgs.append(np.clip(g * gain * shade - 20 * np.sin(0.3 * t), 0, 255).astype(np.uint8))
+    mask = np.zeros((H, W), bool)
+    mask[30:-30, 30:-30] = True
+    q = gftt_in_mask(imgs[0], mask, 150)
+
+    def median_error(sigma):
+        trk = LKTracker(window=16, step=8, normalize_sigma=sigma)
+        trk.start()
+        for t, g in enumerate(imgs):
+            trk.feed(t, g)
+            if t == 0:
+                trk.add_queries(0, q)
+        tw = trk.tracks()
+        errs = []
+        for t in range(1, len(imgs)):
+            gt = apply_h(homography(t), q)
+            inside = (gt[:, 0] > 12) & (gt[:, 0] < W - 12) & (gt[:, 1] > 12) & (gt[:, 1] < H - 12)
+            v = tw.visible[t] & inside
+            errs.append(np.linalg.norm(tw.uv[t, v] - gt[v], axis=1))
+        return float(np.median(np.concatenate(errs))), float(tw.visible[1:].mean())
+
+    raw, raw_vis = median_error(0.0)
+    norm, norm_vis = median_error(10.0)
+    assert norm < 0.5 and norm < 0.5 * raw
+    assert norm_vis >= raw_vis

@@ -12,7 +12,8 @@ __all__ = ["LKTracker", "PointTracker", "TrackWindow", "make_tracker"]
 def make_tracker(cfg: TrackingConfig, device: str = "cpu") -> PointTracker:
     """`tracking.backend`: lk | cotracker3 (needs the extra `artistream[cotracker]` and a checkpoint)."""
     if cfg.backend == "lk":
-        return LKTracker(window=cfg.window, step=cfg.step, backward=cfg.backward)
+        return LKTracker(window=cfg.window, step=cfg.step, backward=cfg.backward,
+                         normalize_sigma=cfg.lk_normalize_sigma)
     if cfg.backend == "cotracker3":
         # Imported here: the adapter pulls in torch and the optional `cotracker` package.
         from estimator.tracking.cotracker import CoTrackerTracker

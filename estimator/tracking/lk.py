@@ -15,6 +15,10 @@ from its last sighting, around where its neighbours' motion puts it (`_recover`:
 patch matched by ZNCC), which bridges one-frame glitches and short occlusions; the frames in between
 are interpolated and marked not visible. Points unseen for longer are dropped; fresh queries on later
 keyframes replace them.
+
+With `normalize_sigma` > 0, LK aligns locally contrast-normalised copies of the frames
+(`normalize_contrast`), robust to exposure and shading changes; the patch checks above still compare the
+frames themselves (ZNCC is already invariant to gain and offset, and normalisation amplifies noise).
 """
 
 from __future__ import annotations
@@ -46,6 +50,26 @@ def patch_zncc(img_a: np.ndarray, pa: np.ndarray, img_b: np.ndarray, pb: np.ndar
     b -= b.mean(axis=1, keepdims=True)
     den = np.sqrt((a * a).sum(1) * (b * b).sum(1))
     return np.where(den > 1e-6, (a * b).sum(1) / np.maximum(den, 1e-6), 0.0)
+
+
+def normalize_contrast(gray: np.ndarray, sigma: float, floor: float = 12.0, gain: float = 40.0) -> np.ndarray:
+    """Local contrast normalisation, gain · (I − μ) / (σ_I + floor) + 128 as uint8, μ and σ_I the local
+    mean and standard deviation at scale `sigma` px. LK assumes brightness constancy, which
+    auto-exposure, vignetting and the shading of a turning part break; each is a gain and offset that
+    varies slowly over the image, and this cancels them. `floor` (grey levels) keeps flat, noisy regions
+    from being amplified into texture. The local statistics are computed at a quarter of the
+    resolution: they vary slowly, and a full-size Gaussian at σ = 10 px costs ten times more."""
+    H, W = gray.shape[:2]
+    f = np.float32(gray)
+
+    def local_mean(x):
+        y = cv2.resize(x, (max(1, W // 4), max(1, H // 4)), interpolation=cv2.INTER_AREA)
+        y = cv2.GaussianBlur(y, (0, 0), sigma / 4)
+        return cv2.resize(y, (W, H), interpolation=cv2.INTER_LINEAR)
+
+    d = cv2.subtract(f, local_mean(f))
+    sd = cv2.add(cv2.sqrt(local_mean(cv2.multiply(d, d))), floor)
+    return cv2.add(cv2.divide(d, sd, scale=gain), 128.0, dtype=cv2.CV_8U)
 
 
 def _motion_support(p0: np.ndarray, p1: np.ndarray, ok: np.ndarray, tol: float, k: int = 6) -> np.ndarray:
@@ -88,6 +112,7 @@ class LKTracker(TrackStore):
         recover_radius: float = 4.0,
         recover_ncc: float = 0.85,
         iters: int = 30,
+        normalize_sigma: float = 0.0,
         motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = None,
     ):
         self.window, self.step, self.backward = int(window), int(step), bool(backward)
@@ -101,6 +126,7 @@ class LKTracker(TrackStore):
         # Optional (frame_a, frame_b, uv_a (N, 2)) -> predicted uv_b (N, 2), NaN where unknown: the
         # front-end sets it from poses and depth, so fast camera motion starts LK near the answer.
         self.motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = motion_prior
+        self.normalize_sigma = float(normalize_sigma)
         self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(iters), 0.01)
         self.start()
 
@@ -109,6 +135,7 @@ class LKTracker(TrackStore):
         self._frames: list[int] = []
         # The segment's frame buffer. (OpenCV 5's Python binding takes images, not prebuilt pyramids.)
         self._img: list[np.ndarray] = []
+        self._lk: list[np.ndarray] = []  # what LK aligns: the frames contrast-normalised (or themselves)
         self._occ: list[np.ndarray | None] = []
         self._uv = np.full((0, 0, 2), np.nan, dtype=np.float32)
         self._vis = np.zeros((0, 0), dtype=bool)
@@ -167,20 +194,20 @@ class LKTracker(TrackStore):
             return pts.reshape(0, 2), np.zeros(0, dtype=bool)
         p0 = np.ascontiguousarray(pts, dtype=np.float32).reshape(-1, 1, 2)
         if guess is None:
-            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self._img[a], self._img[b], p0, None, winSize=self.win,
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self._lk[a], self._lk[b], p0, None, winSize=self.win,
                                                   maxLevel=self.max_level, criteria=self.criteria)
             init_back = None
         else:
             g = np.ascontiguousarray(guess, dtype=np.float32).reshape(-1, 1, 2)
-            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self._img[a], self._img[b], p0, p0 + g, winSize=self.win,
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self._lk[a], self._lk[b], p0, p0 + g, winSize=self.win,
                                                   maxLevel=self.max_level, criteria=self.criteria,
                                                   flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
             init_back = p1 - g
         if init_back is None:
-            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(self._img[b], self._img[a], p1, None, winSize=self.win,
+            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(self._lk[b], self._lk[a], p1, None, winSize=self.win,
                                                    maxLevel=self.max_level, criteria=self.criteria)
         else:
-            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(self._img[b], self._img[a], p1, init_back.copy(),
+            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(self._lk[b], self._lk[a], p1, init_back.copy(),
                                                    winSize=self.win, maxLevel=self.max_level,
                                                    criteria=self.criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
         p1 = p1.reshape(-1, 2)
@@ -215,6 +242,8 @@ class LKTracker(TrackStore):
                              f"{self._shape}")
         self._frames.append(int(frame_index))
         self._img.append(np.ascontiguousarray(gray, dtype=np.uint8))
+        self._lk.append(normalize_contrast(self._img[-1], self.normalize_sigma) if self.normalize_sigma > 0
+                        else self._img[-1])
         self._occ.append(None if occluder is None else np.asarray(occluder, dtype=bool))
         t = self._T
         self._grow(t + 1, self._N)
