@@ -608,7 +608,8 @@ class SegmentEstimator:
     def _estimate(self, frame: int, T: int) -> JointEstimate:
         if self._full_check or self.last_kind is None:
             fits = self._fits()
-            kind = select(fits, self._n_obs, np.radians(self.cfg.min_revolute_swing_deg))
+            kind = select(fits, self._n_obs, np.radians(self.cfg.min_revolute_swing_deg),
+                          self.cfg.max_revolute_radius, np.zeros(3))
             bic = {k: f.bic(self._n_obs) for k, f in fits.items()}
             self._losing = {k for k in bic if bic[k] - bic[kind] > HOLD_MARGIN}
             self.last_kind = kind
@@ -752,7 +753,7 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
             if warm.rho2 < fresh.rho2:
                 fits[kind] = warm
     n_obs = 3.0 * float((W > 0).sum())
-    kind = select(fits, n_obs, np.radians(cfg.min_revolute_swing_deg))
+    kind = select(fits, n_obs, np.radians(cfg.min_revolute_swing_deg), cfg.max_revolute_radius, np.zeros(3))
     fits[kind].params = fits[kind].graph.params(with_covariance=True, batch=True)
     th = np.interp(np.arange(T), fits[kind].params.frames, fits[kind].params.thetas)
     est = to_estimate(fits[kind], np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)

@@ -83,6 +83,8 @@ class GraphConfig:
     huber_k: float = _f(1.345, min=0.0, help="Huber threshold of the robust point factors")
     min_revolute_swing_deg: float = _f(8.0, min=0.0, help="deg: a revolute fit swinging less is "
                                        "typed prismatic (0: BIC alone)")
+    max_revolute_radius: float = _f(0.0, min=0.0, help="m: a revolute fit whose axis lies farther from the "
+                                    "tracked points is typed prismatic (0: no bound)")
 
 
 @dataclass

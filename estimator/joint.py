@@ -125,7 +125,15 @@ def fit_model(
     return ModelFit(kind, p, rho2, num_params(kind, len(frames)), g)
 
 
-def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0) -> str:
+def revolute_radius(p: JointParams, centre: np.ndarray) -> float:
+    """Distance from `centre` (the tracked points' centroid) to the revolute axis line."""
+    w, q = p.L[:3, 2], p.L[:3, 3]
+    r = np.asarray(centre, dtype=float) - q
+    return float(np.linalg.norm(r - np.dot(r, w) * w))
+
+
+def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0, max_radius: float = 0.0,
+           centre: np.ndarray | None = None) -> str:
     """The joint type with the lower BIC; a revolute joint that swings less than `min_swing` rad over
     the segment yields to the prismatic fit. Over a small swing a wide arc is nearly a line (a door
     of 0.6 m opened 10° leaves its chord by 9 mm), and a few degrees of spurious rotation — odometry
@@ -137,6 +145,9 @@ def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0) -> s
     if kind == REVOLUTE and PRISMATIC in fits and min_swing > 0:
         th = np.asarray(fits[kind].params.thetas, dtype=float)
         if len(th) and np.ptp(th) < min_swing:
+            return PRISMATIC
+    if kind == REVOLUTE and PRISMATIC in fits and max_radius > 0 and centre is not None:
+        if revolute_radius(fits[kind].params, centre) > max_radius:
             return PRISMATIC
     return kind
 
@@ -249,5 +260,5 @@ def fit_poses(T_wp: np.ndarray, cfg: GraphConfig | None = None) -> JointEstimate
     dof = max(n - num_params(REVOLUTE, M), 1) / n
     for f in fits.values():
         f.rho2 *= dof
-    kind = select(fits, n, np.radians(cfg.min_revolute_swing_deg))
+    kind = select(fits, n, np.radians(cfg.min_revolute_swing_deg), cfg.max_revolute_radius, anchor)
     return to_estimate(fits[kind], anchor)

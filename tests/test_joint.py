@@ -180,3 +180,28 @@ def test_a_revolute_fit_that_barely_swings_yields_to_the_prismatic_one():
     one = fits(8.0, 100.0, 130.0)
     del one[PRISMATIC]
     assert select(one, n, np.radians(12.0)) == REVOLUTE  # nothing to yield to
+
+
+def test_a_revolute_axis_far_from_the_tracked_points_yields_to_the_prismatic_fit():
+    """Furniture hinges lie on the part's edge. A revolute axis 1.75 m from the points (how a drawer's
+    8.6° of spurious rotation over a 26 cm pull read on a hard sequence) is typed prismatic under
+    `max_radius` 1.2 m; a door hinged 0.5 m from its points stays revolute."""
+    from estimator.graph import JointParams
+    from estimator.joint import ModelFit, num_params, revolute_radius, select
+
+    M = 30
+    frames = np.arange(M)
+
+    def fits(radius):
+        L = line_frame(np.array([0.0, 0.0, 1.0]), np.array([radius, 0.0, 0.7]))  # vertical axis
+        rev = JointParams(REVOLUTE, L, None, np.eye(4), frames, np.radians(np.linspace(0, 30.0, M)))
+        pri = JointParams(PRISMATIC, None, np.array([1.0, 0, 0]), np.eye(4), frames, np.linspace(0, 0.2, M))
+        return {REVOLUTE: ModelFit(REVOLUTE, rev, 100.0, num_params(REVOLUTE, M)),
+                PRISMATIC: ModelFit(PRISMATIC, pri, 130.0, num_params(PRISMATIC, M))}
+
+    assert revolute_radius(fits(1.75)[REVOLUTE].params, np.zeros(3)) == pytest.approx(1.75)
+    assert revolute_radius(fits(1.75)[REVOLUTE].params, np.array([1.75, 0.0, -3.0])) == pytest.approx(0.0)
+    n, centre = 3000.0, np.zeros(3)
+    assert select(fits(1.75), n, 0.0, 1.2, centre) == PRISMATIC
+    assert select(fits(0.5), n, 0.0, 1.2, centre) == REVOLUTE
+    assert select(fits(1.75), n, 0.0, 0.0, centre) == REVOLUTE  # no bound: BIC alone
