@@ -44,6 +44,17 @@ def apply_h(Hm, p):
     return q[:, :2] / q[:, 2:]
 
 
+def track(imgs, queries, **kw):
+    """Feed `imgs` to a fresh LKTracker(window=16, step=8, **kw), query `queries` on frame 0; its tracks."""
+    trk = LKTracker(window=16, step=8, **kw)
+    trk.start()
+    for t, g in enumerate(imgs):
+        trk.feed(t, g)
+        if t == 0:
+            trk.add_queries(0, queries)
+    return trk.tracks()
+
+
 def test_tracks_follow_homography_in_chunks():
     tex = texture()
     imgs = list(frames(40, tex))
@@ -173,13 +184,7 @@ def test_motion_prior_lets_lk_follow_fast_motion():
     q = gftt_in_mask(imgs[0], mask, 60)
     results = {}
     for prior in (None, lambda a, b, uv: uv + np.array([45.0 * (b - a), 0])):
-        trk = LKTracker(window=16, step=8, motion_prior=prior)
-        trk.start()
-        for t, g in enumerate(imgs):
-            trk.feed(t, g)
-            if t == 0:
-                trk.add_queries(0, q)
-        tw = trk.tracks()
+        tw = track(imgs, q, motion_prior=prior)
         gt = apply_h(shift(3), q)
         v = tw.visible[3]
         err = np.median(np.linalg.norm(tw.uv[3, v] - gt[v], axis=1)) if v.any() else 99.0
@@ -192,7 +197,7 @@ def test_contrast_normalisation_keeps_lk_on_target_under_exposure_changes():
     """Auto-exposure that drifts frame to frame and a shading gradient sliding over the image break LK's
     brightness constancy: raw LK drifts, LK on locally contrast-normalised frames stays on target."""
     tex = texture(3)
-    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    xx = np.mgrid[0:H, 0:W][1].astype(np.float32)
     imgs = []
     for t, g in enumerate(frames(30, tex)):
         gain = 1.0 + 0.25 * np.sin(0.5 * t)  # ±25 % exposure, ±12 % from one frame to the next
@@ -203,13 +208,7 @@ def test_contrast_normalisation_keeps_lk_on_target_under_exposure_changes():
     q = gftt_in_mask(imgs[0], mask, 150)
 
     def median_error(sigma):
-        trk = LKTracker(window=16, step=8, normalize_sigma=sigma)
-        trk.start()
-        for t, g in enumerate(imgs):
-            trk.feed(t, g)
-            if t == 0:
-                trk.add_queries(0, q)
-        tw = trk.tracks()
+        tw = track(imgs, q, normalize_sigma=sigma)
         errs = []
         for t in range(1, len(imgs)):
             gt = apply_h(homography(t), q)
