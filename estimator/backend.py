@@ -30,6 +30,7 @@ MIN_TRACKS = 4  # per frame, for a pose summary (3 is the bare minimum; 4 leaves
 MIN_ANCHOR_TRACKS = 6  # visible tracks for a row to serve as the anchor
 MIN_SPREAD = 0.01  # m: RMS extent of a row's tracks across their main direction (see `spread`)
 MIN_FRAMES = 5  # summarised frames before a first estimate
+TOO_FEW_FRAMES = "too few frames"  # the failure reason when fewer rows are well posed
 MIN_MOTION_M = 0.005  # RMS landmark displacement (m) before the joint is observable at all
 MOTION_NOISE_FACTOR = 3.0  # ... and this many σ of a frame's pose (point σ / √tracks) beyond noise
 OUTLIER_REL = 2.0  # a track is an outlier when its RMS residual exceeds this × the median track's
@@ -633,6 +634,11 @@ class SegmentEstimator:
                                  first_estimate_frame=self.first_estimate_frame)
         try:
             joint, n_tracks, reason = _refine(tracks, self.cfg, self._online_init())
+            if joint is None and reason.startswith(TOO_FEW_FRAMES):
+                # The earliest usable anchor can see only a few of the tracks (6 of 59 on a door seen
+                # through Open3D poses): its landmarks then leave no later frame well posed. Retry with
+                # an anchor that sees at least half of the most, as the online pass chooses it.
+                joint, n_tracks, reason = _refine(tracks, self.cfg, self._online_init(), anchor_share=0.5)
         except (np.linalg.LinAlgError, RuntimeError, ValueError) as e:  # numerical breakdown
             log.warning("segment %d: final refinement failed: %s", self.segment_id, e)
             joint, n_tracks, reason = None, 0, f"numerical failure ({type(e).__name__})"
@@ -657,8 +663,10 @@ class SegmentEstimator:
         return ids[out] if len(ids) else np.zeros(0, int)
 
 
-def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
-    """Batch refinement of a whole segment. Returns (JointEstimate | None, num_tracks, failure reason)."""
+def _refine(tracks: WorldTracks, cfg: GraphConfig, online, anchor_share: float = 0.0):
+    """Batch refinement of a whole segment. Returns (JointEstimate | None, num_tracks, failure reason).
+    The anchor is the first row with enough well-spread tracks and at least `anchor_share` × the most
+    any row has."""
     T, N = tracks.visible.shape if np.ndim(tracks.visible) == 2 else (0, 0)
     dyn = np.asarray(tracks.dynamic, dtype=bool) if N else np.zeros(0, bool)
     if T == 0 or N == 0 or dyn.sum() < MIN_TRACKS:
@@ -678,7 +686,7 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
     usable = masks & ~rig.outlier[None]
     if usable.sum(1).max() < MIN_TRACKS:
         return None, int(dyn.sum()), "too few tracks besides the online pass's outliers"
-    a = _anchor_row(tracks.p_w, usable, min(MIN_ANCHOR_TRACKS, int(usable.sum(1).max())))
+    a = _anchor_row(tracks.p_w, usable, min(MIN_ANCHOR_TRACKS, int(usable.sum(1).max())), share=anchor_share)
     rig.set_anchor(a, tracks.p_w[a], masks[a] & ~rig.outlier)
     rig.summarise(rows[a:], tracks.p_w[a:], masks[a:])
     # First outlier pass against the anchor landmarks, before averaging lets a wrong track's landmark
@@ -724,7 +732,7 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online):
             rig.flag_outliers()
     sel = rig.rows
     if len(sel) < MIN_FRAMES:
-        return None, int(dyn.sum()), f"too few frames with ≥ {MIN_TRACKS} well-spread tracks ({len(sel)})"
+        return None, int(dyn.sum()), f"{TOO_FEW_FRAMES} with ≥ {MIN_TRACKS} well-spread tracks ({len(sel)})"
     Z = np.array([rig.Z[r] for r in sel])
     W = rig.weights(sel)
     W[:, rig.outlier] = 0.0
