@@ -9,16 +9,18 @@ from __future__ import annotations
 
 import time
 
-import cv2
 import numpy as np
 
 from estimator.backend import ObjectFusion, SegmentEstimator
 from estimator.config import EstimatorConfig
+from estimator.exclusion import exclusion_mask, part_region
 from estimator.frame import Frame
 from estimator.frontend import FrontEnd
 from estimator.hands import make_hand_detector
 from estimator.tracking import make_tracker
 from estimator.types import ArticulationResult, StepOutput
+
+REGION_MEMORY = 3  # frames
 
 
 class ArtiStream:
@@ -29,6 +31,8 @@ class ArtiStream:
         self.results: list[ArticulationResult] = []
         self._live: dict[int, SegmentEstimator] = {}
         self._last: StepOutput | None = None
+        self._last_frame: Frame | None = None
+        self._region: tuple[int | None, int, np.ndarray] | None = None  # (segment, frame, part region)
 
     @classmethod
     def from_config(cls, cfg: EstimatorConfig, has_hand_masks: bool = False) -> ArtiStream:
@@ -38,7 +42,7 @@ class ArtiStream:
     def step(self, frame: Frame) -> StepOutput:
         out = self.frontend.step(frame)
         self._update_backend(out)
-        self._last = out
+        self._last, self._last_frame = out, frame
         return out
 
     def finish(self) -> list[StepOutput]:
@@ -48,26 +52,30 @@ class ArtiStream:
             self._update_backend(out)
         return outs
 
-    def exclusion_mask(self) -> np.ndarray | None:
+    def exclusion_mask(self, grow: bool = True) -> np.ndarray | None:
         """Pixels odometry must not trust in the next frame: the hand and the moving part, as seen in
-        the last frame (dilated, since both move between frames). Computed on demand: only odometry
-        asks for it.
+        the last frame (`estimator.exclusion`; `grow`: the part's plane region, not only the hull of its
+        tracked points). Computed on demand: only odometry asks for it.
 
-        The moving part is the hull of all the open segment's tracked points (the queries on the objects
-        the hand touches), not only those the filter has found dynamic: the filter needs the part to have
-        moved for a while, and the part drags the odometry from its first moving frame (kitchen easy,
-        Open3D: 0.54 % ATE and 1.0° rotation error with the dynamic hull, 0.15 % and 0.17° with this)."""
-        out = self._last
+        The hull is of all the open segment's tracked points (the queries on the objects the hand
+        touches), not only those the filter has found dynamic: the filter needs the part to have moved
+        for a while, and the part drags the odometry from its first moving frame (kitchen easy, Open3D:
+        0.54 % ATE and 1.0° rotation error with the dynamic hull, 0.15 % and 0.17° with all points).
+        A frame whose few tracks give no plane (tracks lost on a turning door, new queries not yet
+        placed) keeps the last region found in the same segment for up to REGION_MEMORY frames."""
+        out, frame = self._last, self._last_frame
         if out is None or out.hand_mask is None:
             return None
-        mask = out.hand_mask.copy()
-        if out.tracks_uv is not None:
-            uv = out.tracks_uv[np.isfinite(out.tracks_uv).all(1)]
-            if len(uv) >= 3:  # the moving part: the hull of its tracked points
-                hull = cv2.convexHull(uv.astype(np.float32)).astype(np.int32)
-                cv2.fillConvexPoly(mask.view(np.uint8), hull, 1)
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (31, 31))
-        return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
+        region = None
+        if grow and frame is not None and out.tracks_uv is not None:
+            d = self.cfg.depth
+            region = part_region(out.tracks_uv, out.tracks_dynamic, frame.depth, frame.K, d.min, d.max)
+            last = self._region
+            if region is not None:
+                self._region = (out.segment_id, out.frame, region)
+            elif last is not None and last[0] == out.segment_id and out.frame - last[1] <= REGION_MEMORY:
+                region = last[2]
+        return exclusion_mask(out.hand_mask, out.tracks_uv, region)
 
     def _update_backend(self, out: StepOutput) -> None:
         t0 = time.perf_counter()

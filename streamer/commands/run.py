@@ -120,7 +120,9 @@ def run_sequence(args, cfg=None, sink=None) -> RunOutput:
                 sink.warn(f"frame {item.index} skipped: {item.error}", item.index)
                 continue
             t0 = time.perf_counter()
-            exclude = estimator.exclusion_mask() if poses.uses_exclude or recording is not None else None
+            exclude = None
+            if poses.uses_exclude or recording is not None:
+                exclude = estimator.exclusion_mask(cfg.odometry.exclude_part_plane)
             if recording is not None and exclude is not None:
                 recording.add(item.index, exclude)
             pose = poses(item, exclude=exclude if poses.uses_exclude else None)
