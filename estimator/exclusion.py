@@ -8,8 +8,11 @@ So the hull is grown to the surface its points lie on: doors, drawer fronts, lid
 planar, and the part is the region of the image, connected to the tracked points, whose depth lies on
 one of their two dominant planes (RANSAC; `part_region` says why two). A static surface coplanar with
 the part (the neighbouring doors of a closed cabinet) joins it while the part is still nearly closed,
-which costs odometry some static scene but trusts no moving pixel; a region that would take nearly all
-the valid depth (a wall behind a sliding panel) is left out."""
+which costs odometry some static scene. A region of more than MAX_REGION_SHARE of the valid depth is
+left out: it is a part barely opened together with what is coplanar with it, which has hardly moved
+yet, and excluding it left Open3D too little to align on (kitchen hard seed 5: 79–88 % of the view
+excluded, track lost at frame 31, where the hull alone never lost it); at 60 % the door above no
+longer drags it (ATE 3.5 % → 2.0 %; 2.2 % with the region allowed up to 95 %)."""
 
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ MIN_PLANE_SHARE = 0.3  # of the points with depth: a smaller consensus is no dom
 MAX_PLANES = 2
 PLANE_TOL = 0.01  # m, plus a depth-noise term growing with z² (below)
 REGION_SCALE = 4  # the region is found at 1/4 resolution: it is dilated afterwards anyway
-MAX_REGION_SHARE = 0.95  # of the valid-depth pixels: a larger region would leave odometry nothing
+MAX_REGION_SHARE = 0.6  # of the valid-depth pixels (module docstring)
 DILATE = 31  # px: the hand and the part move between the frame the mask is made on and the next
 
 

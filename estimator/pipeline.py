@@ -53,6 +53,11 @@ class ArtiStream:
         return outs
 
     def exclusion_mask(self, grow: bool = True) -> np.ndarray | None:
+        """The first of `exclusion_masks`: all the pixels odometry should ignore."""
+        masks = self.exclusion_masks(grow)
+        return None if masks is None else masks[0]
+
+    def exclusion_masks(self, grow: bool = True) -> tuple[np.ndarray, np.ndarray] | None:
         """Pixels odometry must not trust in the next frame: the hand and the moving part, as seen in
         the last frame (`estimator.exclusion`; `grow`: the part's plane region, not only the hull of its
         tracked points). Computed on demand: only odometry asks for it.
@@ -62,7 +67,9 @@ class ArtiStream:
         for a while, and the part drags the odometry from its first moving frame (kitchen easy, Open3D:
         0.54 % ATE and 1.0° rotation error with the dynamic hull, 0.15 % and 0.17° with all points).
         A frame whose few tracks give no plane (tracks lost on a turning door, new queries not yet
-        placed) keeps the last region found in the same segment for up to REGION_MEMORY frames."""
+        placed) keeps the last region found in the same segment for up to REGION_MEMORY frames.
+        Returns (mask, core): the core is the hand and the hull alone, which odometry ignores even
+        when the region leaves it too little to align on (`PoseProvider`'s `exclude_core`)."""
         out, frame = self._last, self._last_frame
         if out is None or out.hand_mask is None:
             return None
@@ -75,7 +82,8 @@ class ArtiStream:
                 self._region = (out.segment_id, out.frame, region)
             elif last is not None and last[0] == out.segment_id and out.frame - last[1] <= REGION_MEMORY:
                 region = last[2]
-        return exclusion_mask(out.hand_mask, out.tracks_uv, region)
+        core = exclusion_mask(out.hand_mask, out.tracks_uv)
+        return (core, core) if region is None else (exclusion_mask(out.hand_mask, out.tracks_uv, region), core)
 
     def _update_backend(self, out: StepOutput) -> None:
         t0 = time.perf_counter()

@@ -351,15 +351,17 @@ def read_calibration(path: str | Path) -> Calibration:
 
 class MaskRecording:
     """Per-frame boolean masks of one size (the exclusion masks `run --record-exclusion` gave the
-    odometry), kept packed (1 bit a pixel: 38 KB a 640×480 frame) and saved as a compressed `.npz`:
-    `frames` (N,), `shape` (H, W), `packed` (N, ⌈H·W/8⌉)."""
+    odometry, and their cores: `PoseProvider`'s `exclude_core`), kept packed (1 bit a pixel: 38 KB a
+    640×480 frame) and saved as a compressed `.npz`: `frames` (N,), `shape` (H, W), `packed`
+    (N, ⌈H·W/8⌉) and, when cores were given, `packed_core` alike."""
 
     def __init__(self):
         self.frames: list[int] = []
         self.packed: list[np.ndarray] = []
+        self.packed_core: list[np.ndarray] = []
         self.shape: tuple[int, int] | None = None
 
-    def add(self, index: int, mask: np.ndarray) -> None:
+    def add(self, index: int, mask: np.ndarray, core: np.ndarray | None = None) -> None:
         mask = np.asarray(mask, bool)
         if self.shape is None:
             self.shape = mask.shape
@@ -367,19 +369,25 @@ class MaskRecording:
             raise ValueError(f"mask of frame {index} is {mask.shape}, the recording's {self.shape}")
         self.frames.append(int(index))
         self.packed.append(np.packbits(mask.ravel()))
+        # A frame without a core has its whole mask as the core.
+        self.packed_core.append(self.packed[-1] if core is None else np.packbits(np.asarray(core, bool).ravel()))
 
     def save(self, path: str | Path) -> None:
         packed = np.stack(self.packed) if self.packed else np.zeros((0, 0), np.uint8)
+        core = np.stack(self.packed_core) if self.packed_core else packed
         np.savez_compressed(path, frames=np.asarray(self.frames, int), shape=np.asarray(self.shape or (0, 0), int),
-                            packed=packed)
+                            packed=packed, packed_core=core)
 
 
-def read_masks(path: str | Path) -> dict[int, np.ndarray]:
-    """The masks of a `MaskRecording`, by frame index."""
+def read_masks(path: str | Path, core: bool = False) -> dict[int, np.ndarray]:
+    """The masks of a `MaskRecording`, by frame index; with `core`, their cores (the masks themselves in
+    a recording made before cores were recorded)."""
     path = Path(path)
     try:
         with np.load(path) as z:
             frames, shape, packed = z["frames"], tuple(int(x) for x in z["shape"]), z["packed"]
+            if core and "packed_core" in z:
+                packed = z["packed_core"]
     except (OSError, ValueError, KeyError) as e:
         raise InputError(f"{path}: not a mask recording of run --record-exclusion ({e})") from None
     n = shape[0] * shape[1]

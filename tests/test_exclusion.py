@@ -25,14 +25,18 @@ def plane_depth(n, d) -> np.ndarray:
 
 
 def door_scene():
-    """A door turned 17° about a vertical axis on the left of the view (u < 100), a wall at 2.5 m."""
+    """A door turned 17° about a vertical axis on the left of the view (u < 60), a static panel on
+    another plane beside it (60 ≤ u < 90), a wall at 2.5 m beyond."""
     n = np.array([0.3, 0.0, -1.0]) / np.linalg.norm([0.3, 0.0, -1.0])
-    d = -n @ np.array([0.0, 0.0, 1.2])
+    n_panel = np.array([-0.4, 0.0, -1.0]) / np.linalg.norm([-0.4, 0.0, -1.0])
     depth = np.full((H, W), 2.5)
     door = np.zeros((H, W), bool)
-    door[:, :100] = True
-    depth[door] = plane_depth(n, d)[door]
-    return depth.astype(np.float32), door, n
+    door[:, :60] = True
+    panel = np.zeros((H, W), bool)
+    panel[:, 60:90] = True
+    depth[door] = plane_depth(n, -n @ np.array([0.0, 0.0, 1.2]))[door]
+    depth[panel] = plane_depth(n_panel, -n_panel @ np.array([0.0, 0.0, 1.6]))[panel]
+    return depth.astype(np.float32), door, panel, n
 
 
 def test_dominant_plane_ignores_points_off_the_plane():
@@ -70,52 +74,56 @@ def test_dominant_plane_recovers_any_plane(ax, ay, dist, seed):
 
 
 def test_the_region_is_the_connected_plane_of_the_seeds():
-    depth, door, n = door_scene()
-    seeds = np.array([[60.0, 50.0], [70.0, 60.0], [65.0, 70.0]])
+    depth, door, _, n = door_scene()
+    seeds = np.array([[30.0, 50.0], [40.0, 60.0], [35.0, 70.0]])
     region = plane_region(depth, K, n, -n @ np.array([0.0, 0.0, 1.2]), seeds, 0.25, 3.0)
     assert region[door].mean() > 0.97  # all of the door, far from the seeds too
-    assert region[~door].mean() < 0.03  # not the wall behind
+    assert region[~door].mean() < 0.03  # not the panel beside it, nor the wall behind
 
 
-def test_a_plane_that_takes_the_view_is_left_out():
+def test_a_region_that_takes_most_of_the_view_is_left_out():
+    # A nearly closed part and the static surfaces coplanar with it: odometry would be left too little.
     n = np.array([0.0, 0.0, -1.0])
     depth = plane_depth(n, 1.5).astype(np.float32)
-    assert not plane_region(depth, K, n, 1.5, np.array([[80.0, 60.0]]), 0.25, 3.0).any()
+    depth[:, 100:] = 2.5  # 62.5 % of the view on the plane
+    assert not plane_region(depth, K, n, 1.5, np.array([[50.0, 60.0]]), 0.25, 3.0).any()
+    depth[:, 90:] = 2.5  # 56 %
+    assert plane_region(depth, K, n, 1.5, np.array([[50.0, 60.0]]), 0.25, 3.0)[:, :88].all()  # 4-px blocks
 
 
 def test_the_mask_grows_from_the_hull_to_the_whole_door():
-    depth, door, _ = door_scene()
+    depth, door, panel, _ = door_scene()
     hand = np.zeros((H, W), bool)
-    hand[55:65, 75:85] = True
+    hand[55:65, 35:45] = True
     rng = np.random.default_rng(1)
-    uv = np.column_stack([rng.uniform(55, 85, 30), rng.uniform(45, 75, 30)])  # queries around the hand
+    uv = np.column_stack([rng.uniform(30, 50, 30), rng.uniform(45, 75, 30)])  # queries around the hand
     hull_only = exclusion_mask(hand, uv)
     grown = exclusion_mask(hand, uv, part_region(uv, None, depth, K, 0.25, 3.0))
     assert hull_only[door].mean() < 0.6
     assert grown[door].all()
-    assert not grown[:, 130:].any()  # the wall beyond the dilation stays in
+    assert not grown[:, 100:].any()  # the panel beyond the dilation and the wall stay in
 
 
 def test_a_static_plane_with_more_tracked_points_does_not_hide_the_part():
-    # Before the filters find dynamic tracks, 30 points on the door and 45 on the wall: both planes
-    # are excluded. Once 30 are dynamic (on the door), only the door's.
-    depth, door, _ = door_scene()
+    # Before the filters find dynamic tracks, 30 points on the door and 45 on the static panel: both
+    # planes are excluded. Once 30 are dynamic (on the door), only the door's.
+    depth, door, panel, _ = door_scene()
     rng = np.random.default_rng(2)
-    on_door = np.column_stack([rng.uniform(55, 85, 30), rng.uniform(45, 75, 30)])
-    on_wall = np.column_stack([rng.uniform(110, 150, 45), rng.uniform(10, 110, 45)])
-    uv = np.vstack([on_door, on_wall])
+    on_door = np.column_stack([rng.uniform(30, 50, 30), rng.uniform(45, 75, 30)])
+    on_panel = np.column_stack([rng.uniform(65, 85, 45), rng.uniform(10, 110, 45)])
+    uv = np.vstack([on_door, on_panel])
     both = part_region(uv, None, depth, K, 0.25, 3.0)
-    assert both[door].mean() > 0.97 and both[:, 110:].mean() > 0.97
+    assert both[door].mean() > 0.97 and both[panel].mean() > 0.9 and not both[:, 95:].any()  # 4-px blocks
     door_only = part_region(uv, np.r_[np.ones(30, bool), np.zeros(45, bool)], depth, K, 0.25, 3.0)
-    assert door_only[door].mean() > 0.97 and door_only[:, 110:].mean() < 0.03
+    assert door_only[door].mean() > 0.97 and door_only[panel].mean() < 0.03
     assert part_region(uv[:5], None, depth, K, 0.25, 3.0) is None  # too few points for a plane
 
 
 def test_the_pipeline_grows_the_mask_and_keeps_the_region_a_few_frames():
-    depth, door, _ = door_scene()
+    depth, door, panel, _ = door_scene()
     hand = np.zeros((H, W), bool)
-    hand[55:65, 75:85] = True
-    uv = np.array([[60.0 + 3 * (i % 6), 50.0 + 4 * (i // 6)] for i in range(30)], np.float32)
+    hand[55:65, 35:45] = True
+    uv = np.array([[30.0 + 3 * (i % 6), 50.0 + 4 * (i // 6)] for i in range(30)], np.float32)
     s = ArtiStream(EstimatorConfig(), frontend=None)  # exclusion_mask reads only the last output and frame
 
     def after(frame, uv, segment=0):

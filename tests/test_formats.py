@@ -117,15 +117,24 @@ def test_mask_recording_roundtrip_property(tmp_path_factory, h, w, frames, seed)
     """Bit-packed masks come back exactly, by frame, whatever H·W is modulo 8."""
     rng = np.random.default_rng(seed)
     masks = {i: rng.random((h, w)) < 0.3 for i in frames}
+    cores = {i: m & (rng.random((h, w)) < 0.5) for i, m in masks.items()}
     rec = MaskRecording()
     for i, m in masks.items():
-        rec.add(i, m)
+        rec.add(i, m, cores[i] if i % 2 else None)  # a frame without a core has its mask as core
     p = tmp_path_factory.mktemp("masks") / "m.npz"
     rec.save(p)
-    back = read_masks(p)
-    assert set(back) == set(masks)
+    back, back_core = read_masks(p), read_masks(p, core=True)
+    assert set(back) == set(back_core) == set(masks)
     for i, m in masks.items():
         np.testing.assert_array_equal(back[i], m)
+        np.testing.assert_array_equal(back_core[i], cores[i] if i % 2 else m)
+
+
+def test_a_recording_without_cores_reads_its_masks_as_cores(tmp_path):
+    m = np.eye(4, 6, dtype=bool)
+    np.savez_compressed(tmp_path / "old.npz", frames=np.array([3]), shape=np.array([4, 6]),
+                        packed=np.packbits(m.ravel())[None])
+    np.testing.assert_array_equal(read_masks(tmp_path / "old.npz", core=True)[3], m)
 
 
 def test_mask_recording_rejects_mixed_sizes_and_bad_files(tmp_path):

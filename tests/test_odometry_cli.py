@@ -73,7 +73,7 @@ def test_odometry_reports_each_map_on_its_own(seq, tmp_path, capsys, monkeypatch
     class Restarted:
         name, uses_exclude = "restarted", False
 
-        def __call__(self, frame, exclude=None):
+        def __call__(self, frame, exclude=None, exclude_core=None):
             T = source.gt.T_wc[frame.index]
             return PoseEstimate(T, map=0) if frame.index < 10 else PoseEstimate(W @ T, map=1)
 

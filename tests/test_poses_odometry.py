@@ -98,6 +98,25 @@ def test_masking_everything_but_a_sliver_degrades_gracefully(seq):
         assert est.T_wc is None or np.isfinite(est.T_wc).all()
 
 
+def test_open3d_falls_back_to_the_core_of_an_exclusion_that_leaves_too_little(seq):
+    """An exclusion that leaves a 4-pixel column cannot be aligned on; its core (here nothing beyond the
+    hand) is excluded alone then, and tracking goes on. Without a core the same frames have no pose."""
+    tight = np.ones(seq[0].depth.shape, bool)
+    tight[:, :4] = False
+    for with_core in (True, False):
+        p = Open3dPoses(OdometryConfig())
+        p(seq[0])
+        for i in range(1, 6):
+            f = seq[i]
+            est = p(f, tight, np.zeros_like(tight) if with_core else None)
+            if with_core:
+                assert est.T_wc is not None, i
+                assert np.linalg.norm(est.T_wc[:3, 3] - f.T_wc[:3, 3]) < 0.02, i
+            else:
+                assert est.T_wc is None, i
+        assert p.core_only == (5 if with_core else 0)
+
+
 @pytest.mark.slow
 def test_acceptance_scale_sequence(tmp_path):
     """A full-size generated sequence with a real interaction: Open3D within the acceptance bound

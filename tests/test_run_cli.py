@@ -127,12 +127,13 @@ def test_recorded_exclusion_replays_the_odometry_inputs_of_a_run(small_seq, tmp_
         name, uses_exclude = "spy", True
 
         def __init__(self):
-            self.seen = {}
+            self.seen, self.cores = {}, {}
             spies.append(self)
 
-        def __call__(self, frame, exclude=None):
+        def __call__(self, frame, exclude=None, exclude_core=None):
             used = untrusted(frame, exclude)  # what a provider works with
             self.seen[frame.index] = None if used is None else used.copy()
+            self.cores[frame.index] = exclude_core
             return PoseEstimate(source.gt.T_wc[frame.index])
 
     monkeypatch.setattr(streamer.poses, "make_pose_provider", lambda *a, **k: Spy())
@@ -148,5 +149,8 @@ def test_recorded_exclusion_replays_the_odometry_inputs_of_a_run(small_seq, tmp_
     for i, m in run.seen.items():
         r = replay.seen[i]
         assert (m is None and (r is None or not r.any())) or np.array_equal(m, r), i
+        c, rc = run.cores[i], replay.cores[i]  # the cores replay too (None where empty)
+        assert (c is None or not c.any()) and rc is None or np.array_equal(c, rc), i
+        assert c is None or not (c & ~m).any(), i  # the core lies inside the mask
     assert main(["odometry", str(small_seq), "--exclude", str(tmp_path / "nope.npz"), "--out", str(out)]) == 2
     assert "no such file" in capsys.readouterr().err

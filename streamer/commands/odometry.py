@@ -49,8 +49,8 @@ def add_arguments(p) -> None:
 
 
 class RecordedExclusion:
-    """The masks a `run --record-exclusion PATH.npz` gave its odometry (the hand and the hull of the
-    open segment's tracks, as the estimator saw them), replayed: the odometry alone, on the inputs it
+    """The masks a `run --record-exclusion PATH.npz` gave its odometry (the hand and the moving part, as
+    the estimator saw them, and their cores), replayed: the odometry alone, on the inputs it
     had inside `run`, in a fraction of the time (no tracking, no back-end). A frame the recording does
     not have gets the frame's own hand mask, as in `run`. The provider gets exactly the masks it had;
     whether it then gives exactly the trajectory it gave depends on the provider: Open3D usually does
@@ -65,6 +65,7 @@ class RecordedExclusion:
             raise InputError(f"--exclude {path}: no such file (expected hand, oracle, none or a mask "
                              "recording of run --record-exclusion)")
         self.masks = read_masks(path)
+        self.cores = read_masks(path, core=True)
 
     def __call__(self, frame) -> np.ndarray | None:
         mask = self.masks.get(frame.index)
@@ -74,6 +75,11 @@ class RecordedExclusion:
             raise InputError(f"--exclude: the recording's masks are {mask.shape}, the frames {frame.depth.shape}")
         # As in `run`, the provider adds the frame's own hand mask; an empty recorded mask must not drop it.
         return frame.hand_mask if mask is None or not mask.any() else mask
+
+    def core(self, frame) -> np.ndarray | None:
+        """The recorded mask's core (`PoseProvider`'s `exclude_core`), None where the frame has none."""
+        core = self.cores.get(frame.index)
+        return None if core is None or not core.any() else core
 
 
 class OracleExclusion:
@@ -136,7 +142,8 @@ def estimate_trajectory(source, provider, start: int = 0, stop: int | None = Non
         if mask is not None and not mask.any():
             frame = dataclasses.replace(frame, hand_mask=None)  # providers add the frame's own hand mask
         t0, c0 = time.perf_counter(), time.process_time()
-        est = provider(frame, exclude=mask)
+        core = exclude.core(frame) if hasattr(exclude, "core") else None
+        est = provider(frame, exclude=mask, exclude_core=core)
         ms.append(((time.perf_counter() - t0) * 1e3, (time.process_time() - c0) * 1e3))
         indices.append(i)
         if est.T_wc is None:

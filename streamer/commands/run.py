@@ -120,12 +120,15 @@ def run_sequence(args, cfg=None, sink=None) -> RunOutput:
                 sink.warn(f"frame {item.index} skipped: {item.error}", item.index)
                 continue
             t0 = time.perf_counter()
-            exclude = None
+            exclude = core = None
             if poses.uses_exclude or recording is not None:
-                exclude = estimator.exclusion_mask(cfg.odometry.exclude_part_plane)
+                exclude, core = estimator.exclusion_masks(cfg.odometry.exclude_part_plane) or (None, None)
             if recording is not None and exclude is not None:
-                recording.add(item.index, exclude)
-            pose = poses(item, exclude=exclude if poses.uses_exclude else None)
+                recording.add(item.index, exclude, core)
+            if poses.uses_exclude:
+                pose = poses(item, exclude=exclude, exclude_core=core)
+            else:
+                pose = poses(item)
             stages.setdefault("pose", []).append((time.perf_counter() - t0) * 1e3)
             used_frames.append(item.index)
             used_T_wc.append(pose.T_wc if pose.T_wc is not None else np.full((4, 4), np.nan))

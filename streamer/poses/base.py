@@ -21,9 +21,12 @@ class PoseProvider(Protocol):
     name: str
     uses_exclude: bool  # False: the caller need not compute `exclude` (it costs ~2 ms a frame)
 
-    def __call__(self, frame: Frame, exclude: np.ndarray | None = None) -> PoseEstimate:
+    def __call__(self, frame: Frame, exclude: np.ndarray | None = None,
+                 exclude_core: np.ndarray | None = None) -> PoseEstimate:
         """The pose of `frame`. `exclude` (H, W) bool marks pixels not to trust (the hand and the
-        currently moving part), which odometry must ignore."""
+        currently moving part), which odometry must ignore. `exclude_core` ⊆ `exclude`, when given, is
+        what must be ignored even where the rest of `exclude` leaves too little to register the frame
+        (Open3D uses it; KISS-ICP, whose point clouds keep enough, always ignores all of `exclude`)."""
         ...
 
 

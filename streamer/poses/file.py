@@ -96,7 +96,8 @@ class TrajectoryFilePoses:
         """(N, 4, 4) the associated poses, NaN where unknown."""
         return self._T_wc
 
-    def __call__(self, frame: Frame, exclude: np.ndarray | None = None) -> PoseEstimate:
+    def __call__(self, frame: Frame, exclude: np.ndarray | None = None,
+                 exclude_core: np.ndarray | None = None) -> PoseEstimate:
         i = frame.index
         if not 0 <= i < len(self._T_wc):
             return PoseEstimate(None, f"frame {i} is outside the {len(self._T_wc)} frames associated")

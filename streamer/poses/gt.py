@@ -22,7 +22,8 @@ class GroundTruthPoses:
         T = getattr(gt, "T_wc", None)
         self._T_wc = None if T is None else np.asarray(T, dtype=float)
 
-    def __call__(self, frame: Frame, exclude: np.ndarray | None = None) -> PoseEstimate:
+    def __call__(self, frame: Frame, exclude: np.ndarray | None = None,
+                 exclude_core: np.ndarray | None = None) -> PoseEstimate:
         if self._T_wc is not None:
             if not 0 <= frame.index < len(self._T_wc):
                 return PoseEstimate(None, f"no ground-truth pose for frame {frame.index}")

@@ -101,7 +101,8 @@ class KissIcpPoses:
         self.min_points = min_points
         self.frames = 0
 
-    def __call__(self, frame: Frame, exclude: np.ndarray | None = None) -> PoseEstimate:
+    def __call__(self, frame: Frame, exclude: np.ndarray | None = None,
+                 exclude_core: np.ndarray | None = None) -> PoseEstimate:
         exclude = untrusted(frame, exclude)
         p_c = depth_to_points(frame.depth, frame.K, self.cfg.pixel_stride, exclude,
                               self.cfg.min_range, self.cfg.max_range)

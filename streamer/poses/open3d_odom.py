@@ -229,6 +229,7 @@ class Open3dPoses:
         self.moving_threshold = moving_threshold
         self.moving_min_fraction = moving_min_fraction
         self.clean_max_excluded = clean_max_excluded
+        self.core_only = 0  # frames aligned with only the core of the exclusion (`__call__`)
         self.moving_pixels = 0  # pixels the static-scene check removed from the last frame it changed
         self._Ks = None
         self._intrinsic = None
@@ -396,23 +397,11 @@ class Open3dPoses:
         t, r = _motion(se3_inv(self._velocity) @ step)
         return t <= self.jump_translation and r <= self.jump_rotation
 
-    def __call__(self, frame: Frame, exclude: np.ndarray | None = None) -> PoseEstimate:
-        exclude = untrusted(frame, exclude)
-        cur = self._rgbd(frame, exclude)
-        n_valid = cur.n
-        if n_valid < 500:
-            return self._lose(f"open3d: only {n_valid} valid depth pixels")
-        if self._kf is None:
-            return self._start_map(frame, cur)
-        kf_view, T_w_k = self._kf
-        # Re-acquiring after frames without a pose, the camera may have turned far (kitchen hard: 100°
-        # in 9 frames while the view was covered): only a keyframe-grade overlap is evidence enough,
-        # a weak one is a wrong basin that would put every later pose off by the turn.
-        min_fit = self.min_fitness if self._lost == 0 else self.kf_min_fitness
-        # Two starts, the constant-velocity prediction and "no motion since the previous frame": the
-        # hybrid cost has shallow local minima near the truth on planar, repetitively textured views,
-        # and handheld motion is too jerky for either start to be always the nearer. The photometric
-        # disagreement of each result (`_score`) picks the basin.
+    def _two_starts(self, cur: _View, kf_view: _View, min_fit: float) -> tuple[np.ndarray, float]:
+        """Two starts, the constant-velocity prediction and "no motion since the previous frame": the
+        hybrid cost has shallow local minima near the truth on planar, repetitively textured views, and
+        handheld motion is too jerky for either start to be always the nearer. The photometric
+        disagreement of each result (`_score`) picks the basin."""
         T_k_c, fitness = self._align(cur, kf_view, self._T_k_prev @ self._velocity)
         if self.two_starts:
             T_k_c2, fitness2 = self._align(cur, kf_view, self._T_k_prev)
@@ -420,6 +409,35 @@ class Open3dPoses:
                     fitness < min_fit
                     or self._score(cur, kf_view, T_k_c2) < self._score(cur, kf_view, T_k_c)):
                 T_k_c, fitness = T_k_c2, fitness2
+        return T_k_c, fitness
+
+    def __call__(self, frame: Frame, exclude: np.ndarray | None = None,
+                 exclude_core: np.ndarray | None = None) -> PoseEstimate:
+        exclude = untrusted(frame, exclude)
+        cur = self._rgbd(frame, exclude)
+        if self._kf is None:
+            return self._start_map(frame, cur) if cur.n >= 500 else self._lose(
+                f"open3d: only {cur.n} valid depth pixels")
+        kf_view, T_w_k = self._kf
+        # Re-acquiring after frames without a pose, the camera may have turned far (kitchen hard: 100°
+        # in 9 frames while the view was covered): only a keyframe-grade overlap is evidence enough,
+        # a weak one is a wrong basin that would put every later pose off by the turn.
+        min_fit = self.min_fitness if self._lost == 0 else self.kf_min_fitness
+        T_k_c, fitness = self._two_starts(cur, kf_view, min_fit) if cur.n >= 500 else (self._T_k_prev, 0.0)
+        if fitness < min_fit and exclude_core is not None and self._lost == 0:
+            # What `exclude` adds to its core (the plane region of a part, with the static surfaces
+            # coplanar with it) may leave too little to align on (kitchen hard seed 5: 87 % of the view
+            # excluded, fitness 0.07): the core alone is excluded then; the part's drag is the lesser
+            # harm than losing track.
+            core = untrusted(frame, exclude_core)
+            cur2 = self._rgbd(frame, core)
+            if cur2.n >= 500:
+                T2, fit2 = self._two_starts(cur2, kf_view, min_fit)
+                if fit2 > fitness:
+                    cur, exclude, T_k_c, fitness = cur2, core, T2, fit2
+                    self.core_only += 1
+        if cur.n < 500:
+            return self._lose(f"open3d: only {cur.n} valid depth pixels")
         if fitness < min_fit or not self._plausible(se3_inv(self._T_k_prev) @ T_k_c):
             # Wrong basin or lost overlap with the keyframe: re-solve against the previous frame, from
             # the prediction and from rest, and from sparse matches, which need no start (a turn faster
