@@ -12,7 +12,9 @@ which costs odometry some static scene. A region of more than MAX_REGION_SHARE o
 left out: it is a part barely opened together with what is coplanar with it, which has hardly moved
 yet, and excluding it left Open3D too little to align on (kitchen hard seed 5: 79–88 % of the view
 excluded, track lost at frame 31, where the hull alone never lost it); at 60 % the door above no
-longer drags it (ATE 3.5 % → 2.0 %; 2.2 % with the region allowed up to 95 %)."""
+longer drags it (ATE 3.5 % → 2.0 %; 2.2 % with the region allowed up to 95 %). The region is opt-in
+(`odometry.exclude_part_plane`): it can still leave too little static scene (README, Poses and
+odometry)."""
 
 from __future__ import annotations
 
@@ -127,6 +129,5 @@ def exclusion_mask(hand: np.ndarray, uv: np.ndarray | None, region: np.ndarray |
             cv2.fillConvexPoly(mask.view(np.uint8), hull, 1)
     if region is not None:
         mask |= region
-    # A square margin: separable, so dilating costs 0.2 ms at 640×480 where a disc costs 2.3 ms.
-    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (DILATE, DILATE))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (DILATE, DILATE))
     return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)

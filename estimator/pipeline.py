@@ -52,12 +52,12 @@ class ArtiStream:
             self._update_backend(out)
         return outs
 
-    def exclusion_mask(self, grow: bool = True) -> np.ndarray | None:
+    def exclusion_mask(self, grow: bool = False) -> np.ndarray | None:
         """The first of `exclusion_masks`: all the pixels odometry should ignore."""
         masks = self.exclusion_masks(grow)
         return None if masks is None else masks[0]
 
-    def exclusion_masks(self, grow: bool = True) -> tuple[np.ndarray, np.ndarray] | None:
+    def exclusion_masks(self, grow: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
         """Pixels odometry must not trust in the next frame: the hand and the moving part, as seen in
         the last frame (`estimator.exclusion`; `grow`: the part's plane region, not only the hull of its
         tracked points). Computed on demand: only odometry asks for it.

@@ -132,10 +132,12 @@ def test_the_pipeline_grows_the_mask_and_keeps_the_region_a_few_frames():
         s._last_frame = Frame(frame, 0.0, np.zeros((H, W, 3), np.uint8), depth, K, None, hand)
         return s
 
-    assert after(0, uv).exclusion_mask()[door].all()
-    assert after(0, uv).exclusion_mask(grow=False)[door].mean() < 0.6
+    assert after(0, uv).exclusion_mask(grow=True)[door].all()
+    assert after(0, uv).exclusion_mask()[door].mean() < 0.6  # the hull alone: the default
     # Tracks lost for a frame or two (too few for a plane): the last region stays, within the segment.
-    assert after(2, uv[:2]).exclusion_mask()[door].all()
-    assert after(3, uv[:2], segment=1).exclusion_mask()[door].mean() < 0.6
-    after(10, uv)
-    assert after(14, uv[:2]).exclusion_mask()[door].mean() < 0.6  # older than REGION_MEMORY frames
+    assert after(2, uv[:2]).exclusion_mask(grow=True)[door].all()
+    assert after(3, uv[:2], segment=1).exclusion_mask(grow=True)[door].mean() < 0.6
+    after(10, uv).exclusion_mask(grow=True)
+    assert after(14, uv[:2]).exclusion_mask(grow=True)[door].mean() < 0.6  # older than REGION_MEMORY frames
+    full, core = after(15, uv).exclusion_masks(grow=True)
+    assert full[door].all() and core[door].mean() < 0.6 and not (core & ~full).any()
