@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -69,9 +70,19 @@ def test_ctrl_c_writes_finished_segments_and_closes_the_recording(small_seq, tmp
     proc = subprocess.Popen([sys.executable, "-m", "streamer.cli", "run", str(small_seq), "--playback", "realtime",
                              "--results", str(out), "--rerun", f"save:{rrd}"], env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(8)  # ~100 frames at 15 Hz: past the first interaction
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    # Interrupt once the progress bar reports frame 100 (past the first interaction), not after a fixed
+    # sleep: on a loaded machine a fixed 8 s let the run reach its end first (it then rightly exits 0).
+    err, deadline = "", time.monotonic() + 60
+    while time.monotonic() < deadline:
+        chunk = proc.stderr.read(64)
+        if not chunk:
+            break
+        err += chunk
+        if max((int(n) for n in re.findall(r"(\d+)/150", err)), default=0) >= 100:
+            proc.send_signal(signal.SIGINT)
+            break
+    _, rest = proc.communicate(timeout=60)
+    err += rest
     assert proc.returncode == 130, err
     r = json.loads(out.read_text())
     assert r["interrupted"] is True and 0 < r["frames"] < 150
