@@ -67,11 +67,14 @@ def test_bad_inputs_exit_2(tmp_path, small_seq, capsys):
 @pytest.mark.slow
 def test_ctrl_c_writes_finished_segments_and_closes_the_recording(small_seq, tmp_path):
     out, rrd = tmp_path / "r.json", tmp_path / "rec.rrd"
+    # A shell without job control starts background jobs with SIGINT ignored, and the child would inherit
+    # that (a CI run started with `.ci/run &` failed so): the child gets the default disposition back.
     proc = subprocess.Popen([sys.executable, "-m", "streamer.cli", "run", str(small_seq), "--playback", "realtime",
                              "--results", str(out), "--rerun", f"save:{rrd}"], env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    # Interrupt once the progress bar reports frame 100 (past the first interaction), not after a fixed
-    # sleep: on a loaded machine a fixed 8 s let the run reach its end first (it then rightly exits 0).
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # Interrupt once the progress bar reports frame 100 (past the first interaction): independent of how
+    # long the start takes.
     err, deadline = "", time.monotonic() + 60
     while time.monotonic() < deadline:
         chunk = proc.stderr.read(64)
