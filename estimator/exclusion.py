@@ -129,5 +129,10 @@ def exclusion_mask(hand: np.ndarray, uv: np.ndarray | None, region: np.ndarray |
             cv2.fillConvexPoly(mask.view(np.uint8), hull, 1)
     if region is not None:
         mask |= region
+    return dilate(mask)
+
+
+def dilate(mask: np.ndarray) -> np.ndarray:
+    """`mask` grown by DILATE/2 px. Dilation distributes over union: dilate(a | b) = dilate(a) | dilate(b)."""
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (DILATE, DILATE))
     return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)

@@ -13,7 +13,7 @@ import numpy as np
 
 from estimator.backend import ObjectFusion, SegmentEstimator
 from estimator.config import EstimatorConfig
-from estimator.exclusion import exclusion_mask, part_region
+from estimator.exclusion import dilate, exclusion_mask, part_region
 from estimator.frame import Frame
 from estimator.frontend import FrontEnd
 from estimator.hands import make_hand_detector
@@ -83,7 +83,7 @@ class ArtiStream:
             elif last is not None and last[0] == out.segment_id and out.frame - last[1] <= REGION_MEMORY:
                 region = last[2]
         core = exclusion_mask(out.hand_mask, out.tracks_uv)
-        return (core, core) if region is None else (exclusion_mask(out.hand_mask, out.tracks_uv, region), core)
+        return (core if region is None else core | dilate(region)), core
 
     def _update_backend(self, out: StepOutput) -> None:
         t0 = time.perf_counter()

@@ -424,14 +424,14 @@ class Open3dPoses:
         # a weak one is a wrong basin that would put every later pose off by the turn.
         min_fit = self.min_fitness if self._lost == 0 else self.kf_min_fitness
         T_k_c, fitness = self._two_starts(cur, kf_view, min_fit) if cur.n >= 500 else (self._T_k_prev, 0.0)
-        core = None if exclude_core is None else untrusted(frame, exclude_core)
-        if fitness < min_fit and core is not None and self._lost == 0 and not np.array_equal(core, exclude):
+        if fitness < min_fit and exclude_core is not None and self._lost == 0:
             # What `exclude` adds to its core (the plane region of a part, with the static surfaces
             # coplanar with it) may leave too little to align on (kitchen hard seed 5: 87 % of the view
             # excluded, fitness 0.07): the core alone is excluded then; the part's drag is the lesser
             # harm than losing track.
-            cur2 = self._rgbd(frame, core)
-            if cur2.n >= 500:
+            core = untrusted(frame, exclude_core)
+            cur2 = self._rgbd(frame, core) if not np.array_equal(core, exclude) else None
+            if cur2 is not None and cur2.n >= 500:
                 T2, fit2 = self._two_starts(cur2, kf_view, min_fit)
                 if fit2 > fitness:
                     cur, exclude, T_k_c, fitness = cur2, core, T2, fit2
