@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from streamer.sources.arti4d import Arti4DSequence
-from streamer.synth import generate
+from streamer.synth import HARD_RULE, generate
 from streamer.synth.sensor import depth_sigma
 from streamer.synth.truth import frame_stems, load_axes, load_truth, move_pixels, read_cues
 
@@ -317,3 +317,19 @@ def test_hard_preset_missing_depth_repeats_and_hand_left_in_view(tmp_path):
     gap = range(e0 + 1, s1)
     assert not meta["interactions"][0]["retracted"] and len(gap) > 0
     assert all(np.any(truth.labels(i) == 255) for i in gap)
+
+
+@pytest.mark.slow
+def test_a_part_hidden_behind_another_open_part_is_hard(tmp_path):
+    """lab/easy/seed 4: drawer_2 is left open, and drawer_1 below it is operated while drawer_2's front
+    hides it, until it is pulled out about half-way through its interaction. Every query placed
+    around the hand then lands on drawer_2, so such an interaction is HARD however easy the rest."""
+    out = generate(tmp_path / "lab_e4", scene="lab", preset="easy", seed=4, frames=450,
+                   size=(160, 120), progress=False)
+    meta = yaml.safe_load((out / "metadata.yaml").read_text())
+    by_object = {d["object"]: d for d in meta["interactions"]}
+    hidden = by_object["drawer_1"]
+    assert 0.3 < hidden["part_visible"] < HARD_RULE["min_part_visible"]
+    assert hidden["depth_coverage"] >= 0.6 and hidden["hand_visible"] >= 0.7 and hidden["retracted"]
+    assert hidden["difficulty"] == "HARD" and meta["objects"]["drawer_1"]["difficulty"] == "HARD"
+    assert all(d["part_visible"] == 1.0 for d in meta["interactions"] if d is not hidden)

@@ -32,6 +32,7 @@ HARD_RULE = {
     "min_depth_coverage": 0.6,  # valid-depth fraction of the part's visible pixels while it moves
     "max_hand_occlusion": 0.3,  # median fraction of the part hidden behind the hand while it moves
     "min_hand_visible": 0.7,  # fraction of the interaction's frames in which the hand is visible
+    "min_part_visible": 0.7,  # fraction of its frames in which the part is (not hidden behind another)
     "retracted": True,  # the hand leaves the view before the next interaction and after the previous
 }
 

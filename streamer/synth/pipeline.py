@@ -112,7 +112,7 @@ def run(out: Path, style: str, preset: str, seed: int, frames: int, size, fps: f
 
 
 def _metadata(name, style, preset, seed, frames, size, fps, scene, script, obj_parts, stats, hand_px) -> dict:
-    min_hand = max(20, int(2e-4 * size[0] * size[1]))
+    min_px = max(20, int(2e-4 * size[0] * size[1]))  # smallest visible hand or part
     acts = script.interactions
     inter = []
     for n, a in enumerate(acts):
@@ -121,13 +121,15 @@ def _metadata(name, style, preset, seed, frames, size, fps, scene, script, obj_p
         vis, val, hid = stats[mv, k, 0], stats[mv, k, 1], stats[mv, k, 2]
         coverage = float(val.sum() / max(vis.sum(), 1))
         occl = float(np.median(hid / np.maximum(vis + hid, 1)))
-        hand_vis = float(np.mean(hand_px[a.start : a.end + 1] >= min_hand))
+        hand_vis = float(np.mean(hand_px[a.start : a.end + 1] >= min_px))
+        part_vis = float(np.mean(stats[a.start : a.end + 1, k, 0] >= min_px))
         prev_ok = n == 0 or acts[n - 1].retract
         retracted = bool(a.retract and prev_ok)
         hard = (
             coverage < HARD_RULE["min_depth_coverage"]
             or occl > HARD_RULE["max_hand_occlusion"]
             or hand_vis < HARD_RULE["min_hand_visible"]
+            or part_vis < HARD_RULE["min_part_visible"]
             or not retracted
         )
         inter.append(
@@ -140,6 +142,7 @@ def _metadata(name, style, preset, seed, frames, size, fps, scene, script, obj_p
                 "depth_coverage": round(coverage, 3),
                 "hand_occlusion": round(occl, 3),
                 "hand_visible": round(hand_vis, 3),
+                "part_visible": round(part_vis, 3),
                 "retracted": retracted,
                 "difficulty": "HARD" if hard else "EASY",
             }
