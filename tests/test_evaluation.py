@@ -6,6 +6,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from estimator.geometry import se3_exp
+from streamer.commands.evaluate import find_sequences
 from streamer.evaluation import align_maps, align_world, iou_1d, match_segments, score_sequence, summarize
 from streamer.sources.base import GroundTruth, GtAxis, GtSegment
 
@@ -115,3 +116,16 @@ def test_each_map_is_registered_on_its_own_frames_and_carries_its_results():
     assert [m.theta_err_deg for m in matches[:2]] == pytest.approx([0.0, 0.0], abs=1e-6)
     assert [m.d_m for m in matches[:2]] == pytest.approx([0.0, 0.0], abs=1e-6)
     assert matches[2].pred_type is None and np.isnan(matches[2].theta_err_deg)  # map 2: no alignment
+
+
+def test_find_sequences_follows_links_once_each(tmp_path):
+    store, root = tmp_path / "store", tmp_path / "eval"
+    for sub in ("a/rgb", "a/depth", "a/rgb/nested/rgb", "a/rgb/nested/depth", "b", "c/rgb"):
+        (store / sub).mkdir(parents=True)
+    (store / "b" / "rgb.txt").write_text("# timestamp filename\n")
+    root.mkdir()
+    for name, target in (("a", store / "a"), ("a_again", store / "a"), ("b", store / "b"),
+                         ("c", store / "c"), ("loop", root)):
+        (root / name).symlink_to(target, target_is_directory=True)
+    # c has rgb/ but no depth/; a's nested folder is inside a sequence; loop leads back to eval/
+    assert find_sequences(root) == [root / "a", root / "b"]

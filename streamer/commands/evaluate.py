@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -26,9 +27,20 @@ def add_arguments(p) -> None:
 
 
 def find_sequences(root: Path) -> list[Path]:
-    """Folders in the Arti4D raw layout (rgb/ and depth/) or the TUM layout (rgb.txt), sorted."""
-    found = {p.parent for p in root.rglob("rgb") if p.is_dir() and (p.parent / "depth").is_dir()}
-    found |= {p.parent for p in root.rglob("rgb.txt")}
+    """Folders in the Arti4D raw layout (rgb/ and depth/) or the TUM layout (rgb.txt), sorted. Symbolic
+    links are followed (an evaluation folder is often links to sequences stored elsewhere), each real
+    folder once; a sequence's own subfolders are not searched."""
+    found, seen = [], set()
+    for top, dirs, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(top)
+        if real in seen:  # a link back up the tree, or a second link to the same folder
+            dirs[:] = []
+            continue
+        seen.add(real)
+        if ("rgb" in dirs and "depth" in dirs) or "rgb.txt" in files:
+            found.append(Path(top))
+            dirs[:] = []
+        dirs.sort()
     return sorted(found)
 
 
