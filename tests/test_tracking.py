@@ -221,3 +221,30 @@ def test_contrast_normalisation_keeps_lk_on_target_under_exposure_changes():
     norm, norm_vis = median_error(10.0)
     assert norm < 0.5 and norm < 0.5 * raw
     assert norm_vis >= raw_vis
+
+
+def test_points_on_a_part_moving_against_the_camera_prior_keep_their_own_velocity():
+    """The motion prior predicts a static scene (here: a still camera), while a textured part slides
+    over the static background faster and faster (6, 18, 30, 42, 54 px a frame). Started at the
+    prior's prediction, LK would have to search 54 px by the last frame; started at the prior plus
+    each point's own last step beyond it, only the 12 px of acceleration."""
+    bg, part_tex = texture(5), texture(6, size=(120, 140))
+    x = np.cumsum([0, 6, 18, 30, 42, 54]).astype(float)  # part offset per frame
+
+    def frame(t):
+        img = bg[120:120 + H, 160:160 + W].copy()
+        x0 = 20 + int(x[t])
+        img[60:180, x0:x0 + 140] = part_tex[:, : min(140, W - x0)]
+        return img
+
+    imgs = [frame(t) for t in range(len(x))]
+    mask = np.zeros((H, W), bool)
+    mask[70:170, 30:150] = True
+    q = gftt_in_mask(imgs[0], mask, 60)
+    q = q[(q[:, 0] > 30) & (q[:, 0] < 150)]
+    tw = track(imgs, q, motion_prior=lambda a, b, uv: uv.astype(float))
+    for t in range(1, len(x)):
+        v = tw.visible[t]
+        assert v.mean() > 0.8, f"frame {t}: {v.mean():.2f} of the points visible"
+        err = np.linalg.norm(tw.uv[t, v] - (q[v] + [x[t], 0]), axis=1)
+        assert np.median(err) < 0.3, f"frame {t}: median error {np.median(err):.2f} px"

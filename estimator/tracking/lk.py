@@ -31,6 +31,8 @@ from scipy.spatial import cKDTree
 
 from estimator.tracking.base import TrackStore, TrackWindow
 
+OWN_MOTION_MIN = 1.0  # px: a point's step beyond the camera's motion below this is the prior's own error
+
 
 def patch_zncc(img_a: np.ndarray, pa: np.ndarray, img_b: np.ndarray, pb: np.ndarray,
                radius: int = 5) -> np.ndarray:
@@ -161,8 +163,12 @@ class LKTracker(TrackStore):
 
     # -- LK ---------------------------------------------------------------------------------------
     def _guess(self, a: int, b: int, ids: np.ndarray, c: int) -> np.ndarray | None:
-        """Predicted displacement a → b of points `ids`: the `motion_prior` (the camera's motion, from
-        poses and depth) when set, else constant velocity from frame c (c → a repeated)."""
+        """Predicted displacement a → b of points `ids`. With a `motion_prior` (the camera's motion, from
+        poses and depth): that, plus each point's own motion relative to the static scene over its last
+        step c → a, which carries on. A point on the moving part is not where the camera's motion puts
+        it: a drawer pulled at 15–20 px a frame left LK's basin around that prediction, and recovery then
+        locked its points onto the static texture behind, 120 px off (lab hard seed 4). Without a prior:
+        constant velocity c → a."""
         if self.motion_prior is not None:
             uv = self._uv[a, ids]
             pred = np.asarray(self.motion_prior(self._frames[a], self._frames[b], uv), dtype=float)
@@ -170,8 +176,23 @@ class LKTracker(TrackStore):
             good = np.all(np.isfinite(d), axis=1)
             if np.any(good):
                 d[~good] = np.median(d[good], axis=0)
-                return d
+                return d + self._own_motion(a, c, ids)
         return self._velocity(a, c, ids)
+
+    def _own_motion(self, a: int, c: int, ids: np.ndarray) -> np.ndarray:
+        """(Q, 2) step c → a of points `ids` seen in both, less the camera's motion; zero where it is
+        within OWN_MOTION_MIN px (the prior's own error on static points) or unknown."""
+        own = np.zeros((len(ids), 2))
+        if not 0 <= c < self._T:
+            return own
+        seen = np.flatnonzero(self._vis[a, ids] & self._vis[c, ids])
+        if len(seen) == 0:
+            return own
+        uv_c = self._uv[c, ids[seen]]
+        r = self._uv[a, ids[seen]] - np.asarray(self.motion_prior(self._frames[c], self._frames[a], uv_c), float)
+        moving = np.all(np.isfinite(r), axis=1) & (np.linalg.norm(r, axis=1) > OWN_MOTION_MIN)
+        own[seen[moving]] = r[moving]
+        return own
 
     def _velocity(self, a: int, c: int, ids: np.ndarray) -> np.ndarray | None:
         """Displacement c → a of points `ids` (both frames known), NaN-free: each point's own, else the
