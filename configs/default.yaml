@@ -22,7 +22,7 @@ tracking:
   window: 16
   step: 8
   backward: true
-  lk_normalize_sigma: 0.0       # px: LK on locally contrast-normalised frames at this scale (0: raw frames)
+  lk_normalize_sigma: 10.0      # px: LK on locally contrast-normalised frames at this scale (0: raw frames)
   checkpoint: ""
 filter:
   sigma_reliable: 0.5

@@ -48,7 +48,7 @@ class TrackingConfig:
     window: int = _f(16, min=2, help="frames per online chunk window")
     step: int = _f(8, min=1, help="frames between chunk updates")
     backward: bool = _f(True, help="track late queries backwards to the segment start")
-    lk_normalize_sigma: float = _f(0.0, min=0.0, help="px: LK aligns frames contrast-normalised at this "
+    lk_normalize_sigma: float = _f(10.0, min=0.0, help="px: LK aligns frames contrast-normalised at this "
                                    "scale (0: raw frames)")
     checkpoint: str = _f("", help="CoTracker3 online checkpoint (.pth); empty: backend unavailable")
 
