@@ -248,3 +248,24 @@ def test_points_on_a_part_moving_against_the_camera_prior_keep_their_own_velocit
         assert v.mean() > 0.8, f"frame {t}: {v.mean():.2f} of the points visible"
         err = np.linalg.norm(tw.uv[t, v] - (q[v] + [x[t], 0]), axis=1)
         assert np.median(err) < 0.3, f"frame {t}: median error {np.median(err):.2f} px"
+
+
+@pytest.mark.parametrize("size", [(480, 640), (121, 163), (30, 41)])
+def test_contrast_normalisation_matches_its_definition(size):
+    """The in-place implementation gives the bytes of the direct one: μ and σ_I blurred at quarter
+    resolution, gain · (I − μ) / (σ_I + floor) + 128."""
+    from estimator.tracking.lk import normalize_contrast
+
+    gray = texture(7, size=size)
+    H, W = size
+
+    def local_mean(x):
+        y = cv2.resize(x, (max(1, W // 4), max(1, H // 4)), interpolation=cv2.INTER_AREA)
+        return cv2.resize(cv2.GaussianBlur(y, (0, 0), 10 / 4), (W, H), interpolation=cv2.INTER_LINEAR)
+
+    f = np.float32(gray)
+    d = cv2.subtract(f, local_mean(f))
+    sd = cv2.add(cv2.sqrt(local_mean(cv2.multiply(d, d))), 12.0)
+    expected = cv2.add(cv2.divide(d, sd, scale=40.0), 128.0, dtype=cv2.CV_8U)
+    assert np.array_equal(normalize_contrast(gray, 10), expected)
+    assert np.array_equal(gray, texture(7, size=size))  # the input is left alone

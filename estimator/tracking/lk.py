@@ -62,16 +62,22 @@ def normalize_contrast(gray: np.ndarray, sigma: float, floor: float = 12.0, gain
     from being amplified into texture. The local statistics are computed at a quarter of the
     resolution: they vary slowly, and a full-size Gaussian at σ = 10 px costs ten times more."""
     H, W = gray.shape[:2]
-    f = np.float32(gray)
+    small = (max(1, W // 4), max(1, H // 4))
+    # In place where it can: the function is bound by memory traffic over full-size float images
+    # (640×480, a different frame each call: 4.1 ms allocating each result, 2.5 ms like this, the
+    # same bytes out).
+    f = gray.astype(np.float32)
+    buf = np.empty_like(f)
 
-    def local_mean(x):
-        y = cv2.resize(x, (max(1, W // 4), max(1, H // 4)), interpolation=cv2.INTER_AREA)
-        y = cv2.GaussianBlur(y, (0, 0), sigma / 4)
-        return cv2.resize(y, (W, H), interpolation=cv2.INTER_LINEAR)
+    def local_mean(x, dst):
+        y = cv2.resize(x, small, interpolation=cv2.INTER_AREA)
+        cv2.GaussianBlur(y, (0, 0), sigma / 4, dst=y)
+        return cv2.resize(y, (W, H), dst=dst, interpolation=cv2.INTER_LINEAR)
 
-    d = cv2.subtract(f, local_mean(f))
-    sd = cv2.add(cv2.sqrt(local_mean(cv2.multiply(d, d))), floor)
-    return cv2.add(cv2.divide(d, sd, scale=gain), 128.0, dtype=cv2.CV_8U)
+    d = cv2.subtract(f, local_mean(f, buf), dst=f)
+    sd = local_mean(cv2.multiply(d, d, dst=buf), buf)
+    cv2.add(cv2.sqrt(sd, dst=sd), floor, dst=sd)
+    return cv2.add(cv2.divide(d, sd, dst=d, scale=gain), 128.0, dtype=cv2.CV_8U)
 
 
 def _motion_support(p0: np.ndarray, p1: np.ndarray, ok: np.ndarray, tol: float, k: int = 6) -> np.ndarray:
