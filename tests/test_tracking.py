@@ -7,6 +7,7 @@ import pytest
 from estimator.config import TrackingConfig
 from estimator.queries import gftt_in_mask
 from estimator.tracking import LKTracker, make_tracker
+from estimator.tracking.lk import normalize_contrast
 
 W, H = 320, 240
 
@@ -254,8 +255,6 @@ def test_points_on_a_part_moving_against_the_camera_prior_keep_their_own_velocit
 def test_contrast_normalisation_matches_its_definition(size):
     """The in-place implementation gives the bytes of the direct one: μ and σ_I blurred at quarter
     resolution, gain · (I − μ) / (σ_I + floor) + 128."""
-    from estimator.tracking.lk import normalize_contrast
-
     gray = texture(7, size=size)
     H, W = size
 
