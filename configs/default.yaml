@@ -23,6 +23,9 @@ tracking:
   step: 8
   backward: true
   lk_normalize_sigma: 10.0      # px: LK on locally contrast-normalised frames at this scale (0: raw frames)
+  lk_win_size: 21               # px: LK window at every pyramid level
+  lk_max_level: 3               # pyramid levels above the full image
+  lk_iters: 30                  # iterations per level (or until a 0.01 px step)
   checkpoint: ""
 filter:
   sigma_reliable: 0.5

@@ -50,6 +50,9 @@ class TrackingConfig:
     backward: bool = _f(True, help="track late queries backwards to the segment start")
     lk_normalize_sigma: float = _f(10.0, min=0.0, help="px: LK aligns frames contrast-normalised at this "
                                    "scale (0: raw frames)")
+    lk_win_size: int = _f(21, min=3, help="px: LK's square window at every pyramid level")
+    lk_max_level: int = _f(3, min=0, help="LK pyramid levels above the full image")
+    lk_iters: int = _f(30, min=1, help="LK iterations per pyramid level (or until a step of 0.01 px)")
     checkpoint: str = _f("", help="CoTracker3 online checkpoint (.pth); empty: backend unavailable")
 
 

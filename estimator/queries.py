@@ -231,14 +231,16 @@ class QuerySelector:
     def select(self, frame: Frame, gray: np.ndarray, hand_mask: np.ndarray, budget: int,
                existing_uv: np.ndarray | None = None) -> Queries:
         """New queries for a keyframe: at most `budget` (what is left of `max_queries`)."""
+        empty = np.zeros((0, 2), dtype=np.float32)
+        if budget <= 0:  # nothing wanted: not even the hand's tip (4 ms a keyframe at 640×480)
+            return Queries(empty, empty)
         # Prompts and masks come from the hand's tip (not the forearm); all of the hand is excluded.
         tip, _ = hand_tip(hand_mask, frame.depth, self.d_min, self.d_max)
         prompts = prompt_grid(tip, self.cfg.prompt_points)
         if len(prompts):
             on_hand = hand_mask[np.rint(prompts[:, 1]).astype(int), np.rint(prompts[:, 0]).astype(int)]
             prompts = prompts[~on_hand]
-        empty = np.zeros((0, 2), dtype=np.float32)
-        if budget <= 0 or len(prompts) == 0:
+        if len(prompts) == 0:
             return Queries(empty, prompts)
         masks = self.mask_source(frame, tip, prompts)
         hand_d = cv2.dilate(hand_mask.astype(np.uint8), self._dilate).astype(bool)

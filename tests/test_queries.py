@@ -70,6 +70,7 @@ def test_selector_corners_caps_dedup_and_budget():
     assert not hand_d[iv, iu].any()
     # Budget and dedup against points already tracked.
     assert len(sel.select(f, gray, f.hand_mask, budget=3).points) == 3
+    assert len(sel.select(f, gray, f.hand_mask, budget=0).points) == 0
     q2 = sel.select(f, gray, f.hand_mask, budget=1500, existing_uv=q.points)
     assert len(q2.points) == 0
     assert len(sel.select(f, gray, np.zeros_like(f.hand_mask), budget=1500).points) == 0

@@ -171,6 +171,34 @@ def test_unknown_backend():
         make_tracker(TrackingConfig(backend="cotracker3"))
 
 
+def test_lk_window_and_pyramid_come_from_the_config():
+    """`tracking.lk_*` reach the tracker, and the pyramid is what follows a fast shift: 30 px a frame is
+    beyond a 15-px window on the full image alone, well inside four levels."""
+    rng = np.random.default_rng(6)  # texture at several scales, so that the coarse levels see some
+    tex = sum(cv2.GaussianBlur(rng.random((480, 640)).astype(np.float32), (0, 0), s) * s for s in (1.5, 4, 12))
+    tex = (40 + 180 * (tex - tex.min()) / (tex.max() - tex.min())).astype(np.uint8)
+    step = 30
+    imgs = [np.ascontiguousarray(tex[100 : 100 + H, 100 + step * t : 100 + step * t + W]) for t in range(3)]
+    q = gftt_in_mask(imgs[0], np.pad(np.ones((H - 80, W - 140), bool), ((40, 40), (100, 40))), 40)
+
+    def tracked(**over):
+        trk = make_tracker(TrackingConfig(backend="lk", lk_normalize_sigma=0.0, **over))
+        trk.start()
+        for t, g in enumerate(imgs):
+            trk.feed(t, g)
+            if t == 0:
+                trk.add_queries(0, q)
+        tw = trk.tracks()
+        err = np.linalg.norm(tw.uv[-1] - (q - [step * (len(imgs) - 1), 0]), axis=1)
+        return np.mean(tw.visible[-1] & (err < 0.3)), trk
+
+    share, trk = tracked(lk_win_size=15, lk_max_level=3, lk_iters=20)
+    assert isinstance(trk, LKTracker)
+    assert trk.win == (15, 15) and trk.max_level == 3 and trk.criteria[1] == 20
+    assert share > 0.9
+    assert tracked(lk_win_size=15, lk_max_level=0)[0] < 0.2
+
+
 def test_motion_prior_lets_lk_follow_fast_motion():
     tex = texture(4)
     off = np.array([[1, 0, 160], [0, 1, 120], [0, 0, 1.0]])

@@ -13,6 +13,7 @@ def make_tracker(cfg: TrackingConfig, device: str = "cpu") -> PointTracker:
     """`tracking.backend`: lk | cotracker3 (needs the extra `artistream[cotracker]` and a checkpoint)."""
     if cfg.backend == "lk":
         return LKTracker(window=cfg.window, step=cfg.step, backward=cfg.backward,
+                         win_size=cfg.lk_win_size, max_level=cfg.lk_max_level, iters=cfg.lk_iters,
                          normalize_sigma=cfg.lk_normalize_sigma)
     if cfg.backend == "cotracker3":
         # Imported here: the adapter pulls in torch and the optional `cotracker` package.
