@@ -610,7 +610,7 @@ class SegmentEstimator:
         if self._full_check or self.last_kind is None:
             fits = self._fits()
             kind = select(fits, self._n_obs, np.radians(self.cfg.min_revolute_swing_deg),
-                          self.cfg.max_revolute_radius, np.zeros(3))
+                          self.cfg.max_revolute_radius, np.zeros(3), self.cfg.swing_prior_radius)
             bic = {k: f.bic(self._n_obs) for k, f in fits.items()}
             self._losing = {k for k in bic if bic[k] - bic[kind] > HOLD_MARGIN}
             self.last_kind = kind
@@ -761,7 +761,8 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online, anchor_share: float =
             if warm.rho2 < fresh.rho2:
                 fits[kind] = warm
     n_obs = 3.0 * float((W > 0).sum())
-    kind = select(fits, n_obs, np.radians(cfg.min_revolute_swing_deg), cfg.max_revolute_radius, np.zeros(3))
+    kind = select(fits, n_obs, np.radians(cfg.min_revolute_swing_deg), cfg.max_revolute_radius, np.zeros(3),
+                  cfg.swing_prior_radius)
     fits[kind].params = fits[kind].graph.params(with_covariance=True, batch=True)
     th = np.interp(np.arange(T), fits[kind].params.frames, fits[kind].params.thetas)
     est = to_estimate(fits[kind], np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)

@@ -133,18 +133,24 @@ def revolute_radius(p: JointParams, centre: np.ndarray) -> float:
 
 
 def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0, max_radius: float = 0.0,
-           centre: np.ndarray | None = None) -> str:
+           centre: np.ndarray | None = None, swing_radius: float = 0.0) -> str:
     """The joint type with the lower BIC; a revolute joint that swings less than `min_swing` rad over
-    the segment yields to the prismatic fit. Over a small swing a wide arc is nearly a line (a door
-    of 0.6 m opened 10° leaves its chord by 9 mm), and a few degrees of spurious rotation — odometry
-    error, tracks drifting on the part — then make a drawer "revolute" about an axis a metre away.
+    the segment yields to the prismatic fit, unless its axis lies within `swing_radius` of `centre`
+    (the tracked points' centroid). Over a small swing a wide arc is nearly a line (a door of 0.6 m
+    opened 10° leaves its chord by 9 mm), and a few degrees of spurious rotation — odometry error,
+    tracks drifting on the part — then make a drawer "revolute" about an axis metres away (a pull of
+    travel d read as a swing Δθ puts it d/Δθ away: 26 cm at 8.6° is 1.75 m). A hinge lies on the part's
+    edge, so a small swing about a near axis is a real one: the demo's flap, whose tracks die as it
+    turns edge-on, swings 8.4–11.6° about an axis 0.6 m from its points.
     Measured on generated sequences (replays with ground-truth, jittered and Open3D poses): true
-    revolute swings 17–57°, and 8.4–11.6° for a flap whose tracks die as it turns edge-on; the drawers'
-    false revolute fits 1–10° (one at 19°)."""
+    revolute swings 17–57° about axes 0.15–0.61 m from the points, and the flap; the drawers' false
+    revolute fits 1–10° (one at 19°), their axes 1.75 m and more away where BIC preferred them."""
     kind = min(fits, key=lambda k: fits[k].bic(n_obs))
     if kind == REVOLUTE and PRISMATIC in fits and min_swing > 0:
         th = np.asarray(fits[kind].params.thetas, dtype=float)
-        if len(th) and np.ptp(th) < min_swing:
+        near = (swing_radius > 0 and centre is not None
+                and revolute_radius(fits[kind].params, centre) <= swing_radius)
+        if len(th) and np.ptp(th) < min_swing and not near:
             return PRISMATIC
     if kind == REVOLUTE and PRISMATIC in fits and max_radius > 0 and centre is not None:
         if revolute_radius(fits[kind].params, centre) > max_radius:
@@ -260,5 +266,6 @@ def fit_poses(T_wp: np.ndarray, cfg: GraphConfig | None = None) -> JointEstimate
     dof = max(n - num_params(REVOLUTE, M), 1) / n
     for f in fits.values():
         f.rho2 *= dof
-    kind = select(fits, n, np.radians(cfg.min_revolute_swing_deg), cfg.max_revolute_radius, anchor)
+    kind = select(fits, n, np.radians(cfg.min_revolute_swing_deg), cfg.max_revolute_radius, anchor,
+                  cfg.swing_prior_radius)
     return to_estimate(fits[kind], anchor)

@@ -182,6 +182,32 @@ def test_a_revolute_fit_that_barely_swings_yields_to_the_prismatic_one():
     assert select(one, n, np.radians(12.0)) == REVOLUTE  # nothing to yield to
 
 
+def test_a_small_swing_about_a_near_axis_stays_revolute():
+    """The swing prior is for wide arcs: a drawer's spurious rotation reads as an axis metres away (a
+    26 cm pull at 6° puts it 2.5 m off), a flap's hinge lies on the flap (0.6 m from its tracked
+    points). Under `swing_radius` 1 m the flap's 6° stays revolute, the drawer's becomes prismatic;
+    without the exemption both yield."""
+    from estimator.graph import JointParams
+    from estimator.joint import ModelFit, num_params, select
+
+    M = 30
+    frames = np.arange(M)
+
+    def fits(radius, swing_deg=6.0):
+        L = line_frame(np.array([0.0, 0.0, 1.0]), np.array([radius, 0.0, 0.0]))
+        rev = JointParams(REVOLUTE, L, None, np.eye(4), frames, np.radians(np.linspace(0, swing_deg, M)))
+        pri = JointParams(PRISMATIC, None, np.array([1.0, 0, 0]), np.eye(4), frames, np.linspace(0, 0.2, M))
+        return {REVOLUTE: ModelFit(REVOLUTE, rev, 100.0, num_params(REVOLUTE, M)),
+                PRISMATIC: ModelFit(PRISMATIC, pri, 130.0, num_params(PRISMATIC, M))}
+
+    n, centre, min_swing = 3000.0, np.zeros(3), np.radians(8.0)
+    assert select(fits(0.6), n, min_swing, 0.0, centre, 1.0) == REVOLUTE  # the flap
+    assert select(fits(2.5), n, min_swing, 0.0, centre, 1.0) == PRISMATIC  # the drawer
+    assert select(fits(0.6), n, min_swing, 0.0, centre, 0.0) == PRISMATIC  # no exemption
+    assert select(fits(0.6), n, min_swing, 0.0, None, 1.0) == PRISMATIC  # no centre to measure from
+    assert select(fits(2.5, swing_deg=30.0), n, min_swing, 0.0, centre, 1.0) == REVOLUTE  # a real swing
+
+
 def test_a_revolute_axis_far_from_the_tracked_points_yields_to_the_prismatic_fit():
     """Furniture hinges lie on the part's edge. A revolute axis 1.75 m from the points (how a drawer's
     8.6° of spurious rotation over a 26 cm pull read on a hard sequence) is typed prismatic under
