@@ -28,10 +28,11 @@ from estimator.frame import Frame
 
 def hand_bbox(hand_mask: np.ndarray) -> tuple[int, int, int, int] | None:
     """(x0, y0, x1, y1) inclusive, or None for an empty mask."""
-    ys, xs = np.nonzero(hand_mask)
-    if len(xs) == 0:
+    m = np.ascontiguousarray(hand_mask)
+    x, y, w, h = cv2.boundingRect(m.view(np.uint8) if m.dtype == bool else m.astype(np.uint8))
+    if w == 0:
         return None
-    return int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())
+    return x, y, x + w - 1, y + h - 1
 
 
 def grow_box(box, margin: float, min_margin: int, W: int, H: int) -> tuple[int, int, int, int]:
@@ -66,6 +67,21 @@ def hand_tip(hand_mask: np.ndarray, depth: np.ndarray, d_min: float = 0.25, d_ma
     percentile of its valid depths, the fingers being a small part of hand + arm). Without enough
     valid depth the whole mask is returned, depth None.
     """
+    box = hand_bbox(hand_mask)
+    if box is None:
+        return hand_mask, None
+    # On the mask's bounding box, grown by the 5×5 kernels' reach: the same pixels, a fraction of the
+    # image's work (the keyframe's share of the query stage).
+    H, W = hand_mask.shape
+    x0, y0, x1, y1 = max(0, box[0] - 3), max(0, box[1] - 3), min(W, box[2] + 4), min(H, box[3] + 4)
+    tip, z = _tip(hand_mask[y0:y1, x0:x1], depth[y0:y1, x0:x1], d_min, d_max, reach, min_px)
+    out = np.zeros((H, W), dtype=bool)
+    out[y0:y1, x0:x1] = tip
+    return out, z
+
+
+def _tip(hand_mask: np.ndarray, depth: np.ndarray, d_min: float, d_max: float, reach: float,
+         min_px: int) -> tuple[np.ndarray, float | None]:
     # One hand at a time: the largest connected region (a second hand, or a false detection far away,
     # would otherwise pull the "far end" onto itself).
     n, lab, stats, _ = cv2.connectedComponentsWithStats(hand_mask.astype(np.uint8), connectivity=8)
