@@ -93,6 +93,27 @@ def variance_2d(uv: np.ndarray, visible: np.ndarray) -> np.ndarray:
     return var.sum(axis=1)
 
 
+def nanpercentile_columns(X: np.ndarray, q: float) -> np.ndarray:
+    """np.nanpercentile(X, q, axis=0) (linear interpolation; the same values, bit for bit) for a 2-D X:
+    numpy's runs one Python-level quantile per column when NaNs are present, 24 ms for a segment's
+    1500 tracks at every chunk update; one sort is 1.6 ms."""
+    if X.shape[0] == 0:
+        return np.full(X.shape[1], np.nan)
+    S = np.sort(X, axis=0)  # NaNs sort last
+    n = np.count_nonzero(~np.isnan(X), axis=0)
+    idx = (n - 1) * (q / 100.0)
+    lo = np.floor(idx)
+    g = idx - lo
+    lo = np.clip(lo.astype(int), 0, None)
+    hi = np.minimum(lo + 1, np.maximum(n - 1, 0))
+    cols = np.arange(X.shape[1])
+    a, b = S[lo, cols], S[hi, cols]
+    d = b - a
+    # numpy's interpolation, which switches form at g = 0.5 (so that g = 1 gives b exactly)
+    out = np.where(g >= 0.5, b - d * (1 - g), a + d * g)
+    return np.where(n > 0, out, np.nan)
+
+
 def world_motion(p_w: np.ndarray, visible: np.ndarray) -> np.ndarray:
     """Per-track extent in the world: 90th percentile of ‖p_t − median_t p_t‖ over visible frames (N,)."""
     vis = np.asarray(visible, dtype=bool)
@@ -101,7 +122,7 @@ def world_motion(p_w: np.ndarray, visible: np.ndarray) -> np.ndarray:
         warnings.simplefilter("ignore", RuntimeWarning)
         med = np.nanmedian(P, axis=0)
         dist = np.linalg.norm(P - med[None], axis=2)
-        out = np.nanpercentile(dist, 90, axis=0)
+    out = nanpercentile_columns(dist, 90)
     return np.where(vis.any(axis=0), out, 0.0)
 
 

@@ -6,7 +6,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from estimator.config import FilterConfig
-from estimator.filtering import dbscan, filter_tracks, reliable_tracks, variance_2d, world_motion
+from estimator.filtering import (
+    dbscan,
+    filter_tracks,
+    nanpercentile_columns,
+    reliable_tracks,
+    variance_2d,
+    world_motion,
+)
 
 
 def dbscan_reference(X, eps, min_samples):
@@ -126,3 +133,19 @@ def test_reliability_over_the_lifetime():
     assert reliable_tracks(vis, 0.5, "lifetime", min_visible=8).tolist() == [True, True, False, False]
     with pytest.raises(ValueError, match="reliable_over"):
         reliable_tracks(vis, 0.5, "frames")
+
+
+@settings(max_examples=200, deadline=None)
+@given(T=st.integers(0, 40), N=st.integers(1, 12), q=st.sampled_from([0.0, 10.0, 50.0, 90.0, 99.0, 100.0]),
+       nan_share=st.floats(0.0, 1.0), seed=st.integers(0, 2**31 - 1))
+def test_column_percentile_is_numpys_nanpercentile(T, N, q, nan_share, seed):
+    """The vectorised percentile gives np.nanpercentile's values bit for bit, all-NaN columns included."""
+    import warnings
+
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(T, N)) * rng.choice([1e-3, 1.0, 1e3])
+    X[rng.random((T, N)) < nan_share] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        want = np.nanpercentile(X, q, axis=0) if T else np.full(N, np.nan)
+    np.testing.assert_array_equal(nanpercentile_columns(X, q), want)
