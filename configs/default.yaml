@@ -48,7 +48,7 @@ graph:
   theta_prior_sigma_deg: 25.0
   huber_k: 1.345
   min_revolute_swing_deg: 8.0   # a revolute fit swinging less is typed prismatic (0: BIC alone)
-  swing_prior_radius: 1.0       # m: ... unless its axis is this close to the tracked points (0: always)
+  swing_prior_radius: 1.0       # m: ... but not one whose axis is this close to the tracked points (0: none spared)
   max_revolute_radius: 0.0      # m: a revolute axis farther from the tracked points is typed prismatic (0: no bound)
 viz:
   image_every: 1

@@ -86,8 +86,8 @@ class GraphConfig:
     huber_k: float = _f(1.345, min=0.0, help="Huber threshold of the robust point factors")
     min_revolute_swing_deg: float = _f(8.0, min=0.0, help="deg: a revolute fit swinging less is "
                                        "typed prismatic (0: BIC alone)")
-    swing_prior_radius: float = _f(1.0, min=0.0, help="m: ... unless its axis lies within this distance of "
-                                   "the tracked points (a hinge on the part; 0: the swing prior applies to all)")
+    swing_prior_radius: float = _f(1.0, min=0.0, help="m: the swing prior spares a revolute fit whose axis lies "
+                                   "within this distance of the tracked points (a hinge on the part; 0: none)")
     max_revolute_radius: float = _f(0.0, min=0.0, help="m: a revolute fit whose axis lies farther from the "
                                     "tracked points is typed prismatic (0: no bound)")
 

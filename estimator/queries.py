@@ -248,7 +248,7 @@ class QuerySelector:
                existing_uv: np.ndarray | None = None) -> Queries:
         """New queries for a keyframe: at most `budget` (what is left of `max_queries`)."""
         empty = np.zeros((0, 2), dtype=np.float32)
-        if budget <= 0:  # nothing wanted: not even the hand's tip (4 ms a keyframe at 640×480)
+        if budget <= 0:  # nothing wanted: not even the hand's tip (milliseconds a keyframe at 640×480)
             return Queries(empty, empty)
         # Prompts and masks come from the hand's tip (not the forearm); all of the hand is excluded.
         tip, _ = hand_tip(hand_mask, frame.depth, self.d_min, self.d_max)
