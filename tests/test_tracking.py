@@ -222,6 +222,28 @@ def test_motion_prior_lets_lk_follow_fast_motion():
     assert results[True][0] < 0.5  # without it most points are lost
 
 
+def test_the_prior_is_asked_once_per_point_and_frame():
+    """The own-motion term needs c → a, which the frame before asked as its a → b: reused, not asked
+    again, so the prior (lifting, transforming and projecting every point) runs once per point and
+    frame, and the tracks stay on target."""
+    tex = texture(4)
+    imgs = [np.ascontiguousarray(tex[120 : 120 + H, 160 + 5 * t : 160 + 5 * t + W]) for t in range(8)]
+    mask = np.zeros((H, W), bool)
+    mask[40:-40, 40:200] = True
+    q = gftt_in_mask(imgs[0], mask, 60)
+    asked = []
+
+    def prior(a, b, uv):
+        asked.append(len(uv))
+        return uv - np.array([5.0 * (b - a), 0])
+
+    tw = track(imgs, q, motion_prior=prior, max_gap=0)
+    assert sum(asked) <= len(q) * (len(imgs) - 1)  # once per point and step: no repeat for c → a
+    v = tw.visible[-1]
+    assert v.mean() > 0.9
+    assert np.median(np.linalg.norm(tw.uv[-1, v] - (q[v] - [5.0 * (len(imgs) - 1), 0]), axis=1)) < 0.1
+
+
 def test_contrast_normalisation_keeps_lk_on_target_under_exposure_changes():
     """Auto-exposure that drifts frame to frame and a shading gradient sliding over the image break LK's
     brightness constancy: raw LK drifts, LK on locally contrast-normalised frames stays on target."""

@@ -155,6 +155,7 @@ class LKTracker(TrackStore):
         self._pending: list[tuple[int, np.ndarray]] = []  # (local frame, ids) awaiting backward tracking
         self._since_chunk = 0
         self._shape: tuple[int, int] | None = None
+        self._last_prior = None  # ((frame a, frame b), ids, uv at a, prediction at b) of the last a → b guess
 
     def _grow(self, T: int, N: int) -> None:
         nN = super()._grow(T, N)
@@ -176,14 +177,37 @@ class LKTracker(TrackStore):
         locked its points onto the static texture behind, 120 px off (lab hard seed 4). Without a prior:
         constant velocity c → a."""
         if self.motion_prior is not None:
-            uv = self._uv[a, ids]
-            pred = np.asarray(self.motion_prior(self._frames[a], self._frames[b], uv), dtype=float)
-            d = pred - uv
+            own = self._own_motion(a, c, ids)  # first: it reuses what the last guess predicted for c → a
+            d = self._prior(a, b, ids, keep=True) - self._uv[a, ids]
             good = np.all(np.isfinite(d), axis=1)
             if np.any(good):
                 d[~good] = np.median(d[good], axis=0)
-                return d + self._own_motion(a, c, ids)
+                return d + own
         return self._velocity(a, c, ids)
+
+    def _prior(self, a: int, b: int, ids: np.ndarray, keep: bool = False) -> np.ndarray:
+        """`motion_prior` a → b at the frame-a positions of points `ids`. Each fed frame asks for c → a
+        what the frame before asked as a → b (`_own_motion`), so the last call's values are reused
+        for the points whose frame-a position is unchanged (backward tracking may have rewritten
+        others); `keep` makes this call the one to reuse."""
+        uv = self._uv[a, ids]
+        key = (self._frames[a], self._frames[b])
+        out = np.full((len(ids), 2), np.nan)
+        todo = np.ones(len(ids), dtype=bool)
+        if self._last_prior is not None and self._last_prior[0] == key:
+            _, ids0, uv0, pred0 = self._last_prior
+            row = np.full(self._N, -1)
+            row[ids0] = np.arange(len(ids0))
+            j = row[ids]
+            hit = np.flatnonzero(j >= 0)
+            hit = hit[np.all(uv0[j[hit]] == uv[hit], axis=1)]
+            out[hit] = pred0[j[hit]]
+            todo[hit] = False
+        if todo.any():
+            out[todo] = np.asarray(self.motion_prior(self._frames[a], self._frames[b], uv[todo]), dtype=float)
+        if keep:
+            self._last_prior = (key, ids.copy(), uv.copy(), out)
+        return out
 
     def _own_motion(self, a: int, c: int, ids: np.ndarray) -> np.ndarray:
         """(Q, 2) step c → a of points `ids` seen in both, less the camera's motion; zero where it is
@@ -194,8 +218,7 @@ class LKTracker(TrackStore):
         seen = np.flatnonzero(self._vis[a, ids] & self._vis[c, ids])
         if len(seen) == 0:
             return own
-        uv_c = self._uv[c, ids[seen]]
-        r = self._uv[a, ids[seen]] - np.asarray(self.motion_prior(self._frames[c], self._frames[a], uv_c), float)
+        r = self._uv[a, ids[seen]] - self._prior(c, a, ids[seen])
         moving = np.all(np.isfinite(r), axis=1) & (np.linalg.norm(r, axis=1) > OWN_MOTION_MIN)
         own[seen[moving]] = r[moving]
         return own
