@@ -148,9 +148,9 @@ def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0, max_
     kind = min(fits, key=lambda k: fits[k].bic(n_obs))
     if kind == REVOLUTE and PRISMATIC in fits and min_swing > 0:
         th = np.asarray(fits[kind].params.thetas, dtype=float)
-        near = (swing_radius > 0 and centre is not None
-                and revolute_radius(fits[kind].params, centre) <= swing_radius)
-        if len(th) and np.ptp(th) < min_swing and not near:
+        if len(th) and np.ptp(th) < min_swing and not (
+                swing_radius > 0 and centre is not None
+                and revolute_radius(fits[kind].params, centre) <= swing_radius):
             return PRISMATIC
     if kind == REVOLUTE and PRISMATIC in fits and max_radius > 0 and centre is not None:
         if revolute_radius(fits[kind].params, centre) > max_radius:
