@@ -251,6 +251,35 @@ def test_open3d_drops_what_disagrees_with_the_static_scene_while_a_part_moves():
     assert drift[0.02] < 0.01, drift
 
 
+def test_open3d_references_put_back_what_the_exclusion_added_where_nothing_moved():
+    """What an exclusion adds to its core (a part's plane region) is left out of the frame being aligned
+    but put back into the frame as a reference (the next frames' previous frame or keyframe) where it
+    agrees with the last clean keyframe: a static surface taken with the region would otherwise be
+    lost to every later alignment (office easy 4: 25 mm off). The pulled drawer, which no longer
+    agrees, stays out of the reference too."""
+    frames, T_wc, rest = _drawer_pull(frames=12)
+    moved = np.abs(frames[-1].depth - frames[0].depth) > 0.03
+    band = np.zeros_like(rest)
+    band[: rest.shape[0] // 4] = True
+    static = band & ~rest & ~moved & (frames[0].depth > 0)
+    exclude, core = rest | static, np.zeros_like(rest)
+    p = Open3dPoses(OdometryConfig())
+    p(frames[0])  # the clean keyframe: nothing excluded
+    for f in frames[1:]:
+        est = p(f, exclude, core)
+        assert est.T_wc is not None and np.linalg.norm(est.T_wc[:3, 3] - T_wc[:3, 3]) < 0.01
+    ref = p._prev[0]
+    s = p.downscale
+    h, w = ref.depth.shape
+    ds = lambda m: m[s // 2 :: s, s // 2 :: s][:h, :w]  # noqa: E731
+    assert static.sum() > 2000 and np.mean(ref.depth[ds(static)] > 0) > 0.95
+    pulled = ds(rest & moved)
+    assert pulled.sum() > 200 and np.mean(ref.depth[pulled] > 0) < 0.05
+    # The frame itself was aligned without either.
+    cur = p._rgbd(frames[-1], exclude)
+    assert not (cur.depth[ds(static)] > 0).any()
+
+
 def test_open3d_after_a_long_covered_view_the_same_place_resumes_the_first_map(seq):
     """A hand over the lens for longer than `reset_after` frames is no reason for a new map: the view
     after it is tried against the last tracked frame and the kept keyframes first."""

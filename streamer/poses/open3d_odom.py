@@ -61,7 +61,9 @@ sequences (from rest, 4 cm of motion: 40–70 mm error against < 1 mm for this o
 
 Each image's gain is normalised (mean intensity over the pixels used) so that auto-exposure changes are
 not read as motion. Frames are aligned at a reduced resolution (`downscale`). The hand and the moving
-part (`exclude`) are removed by zeroing their depth, which removes them from both terms.
+part (`exclude`) are removed by zeroing their depth, which removes them from both terms; in the view
+kept as the next frames' reference, what `exclude` adds to its core (a part's plane region) comes back
+where it agrees with the static scene (`_reference`).
 
 Why a static-scene check: `exclude` misses part of a moving object — the hull of the points tracked on
 a drawer's front leaves out its box behind the front and the front's growth as it comes closer (kitchen
@@ -313,26 +315,29 @@ class Open3dPoses:
         z_kf = np.where(inside, kf.depth[vk, uk], 0.0)
         return v, u, p_k[:, 2], z_kf, vk, uk
 
+    def _tolerance(self, z: np.ndarray) -> np.ndarray:
+        """How far a static pixel at depth z may land from the keyframe's surface: the sensor's axial
+        noise grows with z² (σ ≈ 1.2 mm + 1.9 mm·(z − 0.4)²), 3σ plus `moving_threshold`."""
+        return self.moving_threshold + 3.0 * (0.0012 + 0.0019 * (z - 0.4) ** 2)
+
     def _moving(self, cur: _View, kf: _View, T_k_c: np.ndarray) -> np.ndarray:
         """Pixels of `cur` whose depth, moved into the keyframe by T_k_c, lands well in front of or
         behind the keyframe's surface: things that moved (a door swinging, an arm) rather than the
         camera. Both images are of the same static scene elsewhere, so a correct T_k_c leaves only
         noise there."""
         v, u, z, z_kf, _, _ = self._project(cur, kf, T_k_c)
-        # Tolerance: the sensor's axial noise grows with z² (σ ≈ 1.2 mm + 1.9 mm·(z − 0.4)²), plus a floor.
-        tol = self.moving_threshold + 3.0 * (0.0012 + 0.0019 * (z - 0.4) ** 2)
-        moved = (z_kf > 0) & (np.abs(z - z_kf) > tol)
+        moved = (z_kf > 0) & (np.abs(z - z_kf) > self._tolerance(z))
         mask = np.zeros(cur.depth.shape, bool)
         mask[v[moved], u[moved]] = True
         return mask
 
     def _without_moving(self, cur: _View, exclude: np.ndarray, T_w_k: np.ndarray, T_k_c: np.ndarray,
-                        fitness: float) -> tuple[_View, np.ndarray, float]:
+                        fitness: float) -> tuple[_View, np.ndarray, float, np.ndarray | None]:
         """The static-scene check (module docstring): `cur` without the pixels that disagree with the
-        last clean keyframe, re-solved against the current keyframe — or everything unchanged when
-        there is nothing to remove or the check is not trusted."""
+        last clean keyframe, re-solved against the current keyframe, and those pixels — or everything
+        unchanged (and None) when there is nothing to remove or the check is not trusted."""
         if self._clean is None or self._clean[0] is self._kf[0]:
-            return cur, T_k_c, fitness  # the alignment itself was against the static scene
+            return cur, T_k_c, fitness, None  # the alignment itself was against the static scene
         clean, T_w_s = self._clean
         moving = self._moving(cur, clean, se3_inv(T_w_s) @ T_w_k @ T_k_c)
         s = self.downscale
@@ -344,21 +349,21 @@ class Open3dPoses:
         moving = np.isin(regions, touching[touching > 0])
         n = int(moving.sum())
         if n <= self.moving_min_fraction * cur.n:
-            return cur, T_k_c, fitness
+            return cur, T_k_c, fitness, None
         depth = cur.depth.copy()
         depth[moving] = 0.0
         still = self._view(cur.gray, depth)
         if still.n < 500:
-            return cur, T_k_c, fitness
+            return cur, T_k_c, fitness, None
         T2, fit2 = self._align(still, self._kf[0], T_k_c)
         # Removing what moved corrects the pose by what the part dragged it in one frame (millimetres to
         # a part's step); a re-solve that jumps further has lost its basin on the reduced view (a 150-frame
         # test sequence: 27 cm, in some runs only: Open3D's sums are not always deterministic).
         t, r = _motion(se3_inv(T_k_c) @ T2)
         if fit2 < self.min_fitness or t > self.jump_translation or r > self.jump_rotation:
-            return cur, T_k_c, fitness
+            return cur, T_k_c, fitness, None
         self.moving_pixels = n
-        return still, T2, fit2
+        return still, T2, fit2, moving
 
     def _score(self, cur: _View, kf: _View, T_k_c: np.ndarray) -> float:
         """Photometric disagreement of an alignment (lower is better): the mean absolute difference of
@@ -414,6 +419,7 @@ class Open3dPoses:
     def __call__(self, frame: Frame, exclude: np.ndarray | None = None,
                  exclude_core: np.ndarray | None = None) -> PoseEstimate:
         exclude = untrusted(frame, exclude)
+        core = None if exclude_core is None else untrusted(frame, exclude_core)
         cur = self._rgbd(frame, exclude)
         if self._kf is None:
             return self._start_map(frame, cur) if cur.n >= 500 else self._lose(
@@ -424,12 +430,11 @@ class Open3dPoses:
         # a weak one is a wrong basin that would put every later pose off by the turn.
         min_fit = self.min_fitness if self._lost == 0 else self.kf_min_fitness
         T_k_c, fitness = self._two_starts(cur, kf_view, min_fit) if cur.n >= 500 else (self._T_k_prev, 0.0)
-        if fitness < min_fit and exclude_core is not None and self._lost == 0:
+        if fitness < min_fit and core is not None and self._lost == 0:
             # What `exclude` adds to its core (the plane region of a part, with the static surfaces
             # coplanar with it) may leave too little to align on (kitchen hard seed 5: 87 % of the view
             # excluded, fitness 0.07): the core alone is excluded then; the part's drag is the lesser
             # harm than losing track.
-            core = untrusted(frame, exclude_core)
             cur2 = self._rgbd(frame, core) if not np.array_equal(core, exclude) else None
             if cur2 is not None and cur2.n >= 500:
                 T2, fit2 = self._two_starts(cur2, kf_view, min_fit)
@@ -472,12 +477,14 @@ class Open3dPoses:
                     self._keep(self._kf)
             T_w_k, T_k_c, fitness = best.ref[1], best.T_ref_c, best.fitness
         excluded = 0.0 if exclude is None else float(np.mean(exclude))
+        moved = None
         if self.moving_threshold > 0 and excluded > self.clean_max_excluded:
-            cur, T_k_c, fitness = self._without_moving(cur, exclude, T_w_k, T_k_c, fitness)
+            cur, T_k_c, fitness, moved = self._without_moving(cur, exclude, T_w_k, T_k_c, fitness)
         T_w_c = T_w_k @ T_k_c
+        ref = self._reference(frame, cur, exclude, core, moved, T_w_c)
         self._velocity = se3_inv(self._prev[1]) @ T_w_c if self._lost == 0 else np.eye(4)
         self._lost = 0
-        self._prev = (cur, T_w_c)
+        self._prev = (ref, T_w_c)
         self._T_k_prev = T_k_c
         t, r = _motion(T_k_c)
         if t > self.kf_translation or r > self.kf_rotation or fitness < self.kf_min_fitness:
@@ -487,11 +494,11 @@ class Open3dPoses:
                 # re-expressed through it (the drift since that keyframe is dropped, not carried on).
                 self._kf, self._T_k_prev = (old[0], old[1]), old[2]
                 T_w_c = old[1] @ old[2]
-                self._prev = (cur, T_w_c)
+                self._prev = (ref, T_w_c)
                 self.revisits += 1
             else:
                 # This frame, well registered, becomes the new reference.
-                self._kf = (cur, T_w_c)
+                self._kf = (ref, T_w_c)
                 self._T_k_prev = np.eye(4)
                 self.keyframes += 1
                 self._keep(self._kf)
@@ -500,6 +507,35 @@ class Open3dPoses:
         if self.map > 0 and self.relocalise:
             T_w_c = self._join(cur, T_w_c)
         return PoseEstimate(T_w_c, map=self.map)
+
+    def _reference(self, frame: Frame, cur: _View, exclude: np.ndarray | None, core: np.ndarray | None,
+                   moved: np.ndarray | None, T_w_c: np.ndarray) -> _View:
+        """The view of this frame that later frames align to (as the previous frame or a keyframe).
+
+        What `exclude` adds to its core (the part's plane region) is mostly the part, but with it the
+        static surfaces coplanar with a part barely opened, and a reference without them can lose what
+        pins the view: office easy 4, frame 64 against the keyframe of frame 54, whose region had taken
+        7 000 more pixels (13 %) than the ground-truth object masks, came out 25–28 mm off whatever
+        frame 64 excluded, and 0.3 mm off against frame 54 with only the object masks out. Nor can the
+        reference simply keep the part: unexcluded pixels of it in later frames then match it a step
+        away and drag them (kitchen hard 5, a drawer pulled towards the camera: 6° in one frame). So
+        the added pixels go back into the reference where they agree with the last clean keyframe (the
+        static scene, `_moving`'s test), i.e. where nothing has moved since; the rest stay out, as do
+        the pixels the static-scene check removed (`moved`)."""
+        if core is None or exclude is None or core is exclude or np.array_equal(core, exclude) \
+                or self._clean is None:
+            return cur
+        ref = self._rgbd(frame, core)
+        s = self.downscale
+        h, w = ref.depth.shape
+        added = (exclude & ~core)[s // 2 :: s, s // 2 :: s][:h, :w] & (ref.depth > 0)
+        clean, T_w_s = self._clean
+        v, u, z, z_kf, _, _ = self._project(ref, clean, se3_inv(T_w_s) @ T_w_c)
+        agree = np.zeros(ref.depth.shape, bool)
+        ok = (z_kf > 0) & (np.abs(z - z_kf) <= self._tolerance(z))
+        agree[v[ok], u[ok]] = True
+        drop = added & ~agree if moved is None else (added & ~agree) | moved
+        return self._view(ref.gray, np.where(drop, 0.0, ref.depth).astype(np.float32))
 
     def _start_map(self, frame: Frame, cur: _View) -> PoseEstimate:
         """Start a map at this frame: the first one at the world's anchor; when a frame with depth still
