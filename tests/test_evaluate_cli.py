@@ -60,11 +60,21 @@ def test_evaluate_registers_each_map_of_a_trajectory_on_its_own(root, tmp_path):
     (art,) = json.loads((tmp_path / "file" / "door.json").read_text())["articulations"]
     assert art["map"] == 0 and art["segment"][1] < 80
     assert m["overall"]["revolute"]["theta_err_deg"] == pytest.approx(gt, abs=0.05)
+    # The trajectory's ATE, each map aligned on its own: both are the ground truth up to the file's
+    # rounding, where one alignment over both maps would be off by the 34° turn.
+    odo = m["odometry"]["door"]
+    assert odo["no_pose"] == 0 and [(r["map"], r["frames"]) for r in odo["maps"]] == [(0, 80), (1, len(T) - 80)]
+    assert all(r["ate_m"] < 1e-4 and r["ate_rot_deg"] < 0.01 for r in odo["maps"])
+    from streamer.formats import read_tum
+    back = read_tum(tmp_path / "file" / "door.tum").associate(t, 0.02)
+    assert np.allclose(back[:80], T[:80], atol=1e-5)
 
 
 @pytest.mark.slow
 def test_evaluate_with_open3d_odometry(root, tmp_path):
     m = _metrics(root, tmp_path / "o3d", "--poses", "open3d")
     assert m["poses"] == "open3d" and m["detection"]["recall"] == 1.0
+    (odo,) = m["odometry"]["door"]["maps"]
+    assert odo["ate_percent"] < 2.0, odo
     rev = m["overall"]["revolute"]
     assert rev["type_accuracy"] == 1.0 and rev["theta_err_deg"] < 5.0

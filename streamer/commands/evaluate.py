@@ -53,6 +53,26 @@ def _run_one(seq: Path, args: argparse.Namespace, out: Path):
     return run_sequence(one)
 
 
+def _odometry(seq: Path, source, run, out: Path) -> dict:
+    """The estimated trajectory, written next to the results (`out/SEQ.tum`, with its maps: `run
+    --poses` reads it back), and its ATE per map when the sequence has ground-truth poses."""
+    import numpy as np
+
+    from streamer.formats import write_tum
+    from streamer.poses.metrics import per_map
+
+    write_tum(out / f"{seq.name}.tum", np.asarray(source.timestamps)[run.frames], run.T_wc, run.maps)
+    row = {"frames": int(len(run.frames)), "no_pose": int((run.maps < 0).sum()), "maps": None}
+    if source.gt.T_wc is not None:
+        row["maps"] = per_map(run.T_wc, np.asarray(source.gt.T_wc)[run.frames], run.maps)
+        log.info("%s: %d frames without a pose; %s", seq.name, row["no_pose"], "; ".join(
+            f"map {m['map']} {m['frames']} frames" + ("" if m["ate_m"] is None else
+                                                      f" ATE {m['ate_percent']:.2f} % ({m['ate_m'] * 100:.1f} cm), "
+                                                      f"ATE-rot {m['ate_rot_deg']:.2f}°")
+            for m in row["maps"]))
+    return row
+
+
 def main(args) -> int:
     from streamer.commands.run import config_from_args
     from streamer.evaluation import align_maps, format_summary, score_sequence, summarize
@@ -72,10 +92,12 @@ def main(args) -> int:
             all_results = list(pool.map(_run_one, seqs, [job] * len(seqs), [out] * len(seqs)))
     else:
         all_results = [_run_one(s, args, out) for s in seqs]
-    matches, counts = [], []
+    matches, counts, odometry = [], [], {}
     for seq, run in zip(seqs, all_results, strict=True):
         source, results = open_source(seq), run.results
         align = None
+        if args.poses != "gt":
+            odometry[seq.name] = _odometry(seq, source, run, out)
         if args.poses != "gt" and source.gt.T_wc is not None:
             align = align_maps(run.T_wc, source.gt.T_wc[run.frames], run.maps)
         m, c = score_sequence(results, source.gt, scene=seq.parent.name, world_align=align)
@@ -86,6 +108,8 @@ def main(args) -> int:
     summary = summarize(matches, counts)
     summary["sequences"] = [str(s) for s in seqs]
     summary["poses"] = args.poses
+    if odometry:
+        summary["odometry"] = odometry
     write_json_atomic(out / "metrics.json", summary)
     print(format_summary(summary))
     print(f"metrics: {out / 'metrics.json'}")

@@ -189,3 +189,23 @@ def twist_to_gt(T_gt_est: np.ndarray, twist: np.ndarray) -> np.ndarray:
     w, v = np.asarray(twist[:3], dtype=float), np.asarray(twist[3:], dtype=float)
     w2 = R @ w
     return np.concatenate([w2, R @ v + np.cross(t, w2)])
+
+
+def per_map(T_est: np.ndarray, T_gt: np.ndarray, maps: np.ndarray) -> list[dict]:
+    """ATE (after SE(3) alignment; m and % of the path) and ATE-rot (after the full-pose alignment) of
+    each map's frames, each map aligned on its own: maps are not registered to each other. T_est and
+    T_gt are (N, 4, 4) with NaN where unknown, maps (N,) with -1 where unknown. A map with fewer than 3
+    frames with both poses gets no figures (None): too few to align."""
+    T_est, T_gt, maps = np.asarray(T_est, float), np.asarray(T_gt, float), np.asarray(maps)
+    out = []
+    for m in np.unique(maps[maps >= 0]):
+        T_m = np.where((maps == m)[:, None, None], T_est, np.nan)
+        n = int((_known(T_m) & _known(T_gt)).sum())
+        row = {"map": int(m), "frames": int((maps == m).sum()), "ate_m": None, "ate_percent": None,
+               "ate_rot_deg": None}
+        if n >= 3:
+            a = ate(T_m, T_gt)
+            row.update(ate_m=a.rmse, ate_percent=a.percent, ate_rot_deg=ate_rot(T_m, T_gt).rmse_deg)
+        out.append(row)
+    return out
+
