@@ -68,5 +68,5 @@ odometry:
   max_iterations: 30
   open3d_moving_threshold: 0.02
   open3d_relocalise: true
-  exclude_part_plane: false   # the part's plane region too (README: Poses and odometry)
+  exclude_part_plane: true    # the part's plane region too, not only the hull (README: Poses and odometry)
   open3d_reset_after: 5

@@ -12,9 +12,10 @@ which costs odometry some static scene. A region of more than MAX_REGION_SHARE o
 left out: it is a part barely opened together with what is coplanar with it, which has hardly moved
 yet, and excluding it left Open3D too little to align on (kitchen hard seed 5: 79–88 % of the view
 excluded, track lost at frame 31, where the hull alone never lost it); at 60 % the door above no
-longer drags it (ATE 3.5 % → 2.0 %; 2.2 % with the region allowed up to 95 %). The region is opt-in
-(`odometry.exclude_part_plane`): it can still leave too little static scene (README, Poses and
-odometry)."""
+longer drags it (ATE 3.5 % → 2.0 %; 2.2 % with the region allowed up to 95 %). Open3D puts the static
+pixels the region took back into a frame it keeps as a reference (`Open3dPoses._reference`), and
+aligns on the core alone when the region leaves too little (`exclude_core`).
+`odometry.exclude_part_plane=false` excludes the hull alone (README, Poses and odometry)."""
 
 from __future__ import annotations
 

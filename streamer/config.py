@@ -40,9 +40,9 @@ class OdometryConfig:
     open3d_moving_threshold: float = _f(0.02, min=0.0, help="m: Open3D static-scene check while a part is "
                                         "operated (0: off; off loses less on hard sequences, drags on easy ones)")
     open3d_relocalise: bool = _f(True, help="Open3D: sparse ORB + PnP poses when the dense alignment fails")
-    exclude_part_plane: bool = _f(False, help="odometry also ignores the moving part's plane region, not only "
-                                  "the hull of its tracked points (estimator.exclusion; off: it can leave too "
-                                  "little static scene, see the README)")
+    exclude_part_plane: bool = _f(True, help="odometry also ignores the moving part's plane region, not only "
+                                  "the hull of its tracked points (estimator.exclusion; off: the hull alone, "
+                                  "which a large part drags, see the README)")
     open3d_reset_after: int = _f(5, min=0, help="Open3D: frames without a pose before a new map starts "
                                  "(0: never; stay unknown until a kept keyframe is matched)")
 
