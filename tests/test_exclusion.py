@@ -133,7 +133,7 @@ def test_the_pipeline_grows_the_mask_and_keeps_the_region_a_few_frames():
         return s
 
     assert after(0, uv).exclusion_mask(grow=True)[door].all()
-    assert after(0, uv).exclusion_mask()[door].mean() < 0.6  # the hull alone: the default
+    assert after(0, uv).exclusion_mask()[door].mean() < 0.6  # grow=False: the hull alone
     # Tracks lost for a frame or two (too few for a plane): the last region stays, within the segment.
     assert after(2, uv[:2]).exclusion_mask(grow=True)[door].all()
     assert after(3, uv[:2], segment=1).exclusion_mask(grow=True)[door].mean() < 0.6
