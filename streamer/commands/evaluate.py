@@ -65,12 +65,17 @@ def _odometry(seq: Path, source, run, out: Path) -> dict:
     row = {"frames": int(len(run.frames)), "no_pose": int((run.maps < 0).sum()), "maps": None}
     if source.gt.T_wc is not None:
         row["maps"] = per_map(run.T_wc, np.asarray(source.gt.T_wc)[run.frames], run.maps)
-        log.info("%s: %d frames without a pose; %s", seq.name, row["no_pose"], "; ".join(
-            f"map {m['map']} {m['frames']} frames" + ("" if m["ate_m"] is None else
-                                                      f" ATE {m['ate_percent']:.2f} % ({m['ate_m'] * 100:.1f} cm), "
-                                                      f"ATE-rot {m['ate_rot_deg']:.2f}°")
-            for m in row["maps"]))
+        log.info("%s: %d frames without a pose; %s", seq.name, row["no_pose"],
+                 "; ".join(_describe(m) for m in row["maps"]))
     return row
+
+
+def _describe(m: dict) -> str:
+    """One map's line of the log: its frames, and its ATE when it has one."""
+    frames = f"map {m['map']} {m['frames']} frames"
+    if m["ate_m"] is None:
+        return frames
+    return f"{frames} ATE {m['ate_percent']:.2f} % ({m['ate_m'] * 100:.1f} cm), ATE-rot {m['ate_rot_deg']:.2f}°"
 
 
 def main(args) -> int:
