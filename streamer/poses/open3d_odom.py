@@ -262,17 +262,17 @@ class Open3dPoses:
         self.joins = 0
         self._join_cursor = 0
 
-    def _rgbd(self, frame: Frame, exclude: np.ndarray | None) -> _View:
+    def _rgbd(self, frame: Frame, exclude: np.ndarray | None, gray: np.ndarray | None = None) -> _View:
+        """The frame's view without the `exclude` pixels' depth; `gray`: the frame's reduced intensity
+        when another view of the same frame has it already."""
         s = self.downscale
         depth = np.asarray(frame.depth, dtype=np.float32).copy()
         depth[~np.isfinite(depth)] = 0.0
         if exclude is not None:
             depth[np.asarray(exclude, dtype=bool)] = 0.0
         depth[(depth < self.cfg.min_range) | (depth > self.cfg.max_range)] = 0.0
-        rgb = np.asarray(frame.rgb)
         if s > 1:
             h, w = depth.shape[0] // s, depth.shape[1] // s
-            rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
             # Nearest keeps depth edges sharp (no mixed foreground/background depths).
             depth = np.ascontiguousarray(depth[s // 2 :: s, s // 2 :: s][:h, :w])
         if self._intrinsic is None:
@@ -283,7 +283,11 @@ class Open3dPoses:
                                  [0.0, K[1, 1] / s, (K[1, 2] + 0.5) / s - 0.5], [0.0, 0.0, 1.0]])
             self._intrinsic = self.o3d.camera.PinholeCameraIntrinsic(
                 w, h, self._Ks[0, 0], self._Ks[1, 1], self._Ks[0, 2], self._Ks[1, 2])
-        gray = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY).astype(np.float32)
+        if gray is None:
+            rgb = np.asarray(frame.rgb)
+            if s > 1:
+                rgb = cv2.resize(rgb, depth.shape[::-1], interpolation=cv2.INTER_AREA)
+            gray = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY).astype(np.float32)
         return self._view(gray, depth)
 
     def _view(self, gray: np.ndarray, depth: np.ndarray) -> _View:
@@ -435,7 +439,7 @@ class Open3dPoses:
             # coplanar with it) may leave too little to align on (kitchen hard seed 5: 87 % of the view
             # excluded, fitness 0.07): the core alone is excluded then; the part's drag is the lesser
             # harm than losing track.
-            cur2 = self._rgbd(frame, core) if not np.array_equal(core, exclude) else None
+            cur2 = self._rgbd(frame, core, cur.gray) if not np.array_equal(core, exclude) else None
             if cur2 is not None and cur2.n >= 500:
                 T2, fit2 = self._two_starts(cur2, kf_view, min_fit)
                 if fit2 > fitness:
@@ -525,7 +529,7 @@ class Open3dPoses:
         if core is None or exclude is None or core is exclude or np.array_equal(core, exclude) \
                 or self._clean is None:
             return cur
-        ref = self._rgbd(frame, core)
+        ref = self._rgbd(frame, core, cur.gray)
         s = self.downscale
         h, w = ref.depth.shape
         added = (exclude & ~core)[s // 2 :: s, s // 2 :: s][:h, :w] & (ref.depth > 0)
