@@ -103,8 +103,8 @@ def main(args) -> int:
         align = None
         if args.poses != "gt":
             odometry[seq.name] = _odometry(seq, source, run, out)
-        if args.poses != "gt" and source.gt.T_wc is not None:
-            align = align_maps(run.T_wc, source.gt.T_wc[run.frames], run.maps)
+            if source.gt.T_wc is not None:
+                align = align_maps(run.T_wc, source.gt.T_wc[run.frames], run.maps)
         m, c = score_sequence(results, source.gt, scene=seq.parent.name, world_align=align)
         matches += m
         counts.append(c)
