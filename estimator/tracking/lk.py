@@ -16,6 +16,11 @@ patch matched by ZNCC), which bridges one-frame glitches and short occlusions; t
 are interpolated and marked not visible. Points unseen for longer are dropped; fresh queries on later
 keyframes replace them.
 
+Chained frame-to-frame steps accumulate their errors, so every `anchor_every` frames each track is
+also re-aligned with the patch it was queried on, under an affine warp (`anchor.AffineAnchors`,
+`anchor_radius` > 0), starting from where the chain put it: its error stays that of one alignment
+instead of growing with its age.
+
 With `normalize_sigma` > 0, LK aligns locally contrast-normalised copies of the frames
 (`normalize_contrast`), robust to exposure and shading changes; the patch checks above still compare the
 frames themselves (ZNCC is already invariant to gain and offset, and normalisation amplifies noise).
@@ -29,6 +34,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from estimator.tracking.anchor import AffineAnchors
 from estimator.tracking.base import TrackStore, TrackWindow
 
 OWN_MOTION_MIN = 1.0  # px: a point's step beyond the camera's motion below this is the prior's own error
@@ -121,6 +127,8 @@ class LKTracker(TrackStore):
         recover_ncc: float = 0.85,
         iters: int = 30,
         normalize_sigma: float = 0.0,
+        anchor_radius: int = 0,
+        anchor_every: int = 2,
         motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = None,
     ):
         self.window, self.step, self.backward = int(window), int(step), bool(backward)
@@ -135,6 +143,9 @@ class LKTracker(TrackStore):
         # front-end sets it from poses and depth, so fast camera motion starts LK near the answer.
         self.motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = motion_prior
         self.normalize_sigma = float(normalize_sigma)
+        # Drift correction against each track's query patch (`AffineAnchors`); 0: chained LK alone.
+        self.anchors = AffineAnchors(radius=int(anchor_radius)) if anchor_radius > 0 else None
+        self.anchor_every = max(1, int(anchor_every))
         self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(iters), 0.01)
         self.start()
 
@@ -156,6 +167,8 @@ class LKTracker(TrackStore):
         self._since_chunk = 0
         self._shape: tuple[int, int] | None = None
         self._last_prior = None  # ((frame a, frame b), ids, uv at a, prediction at b) of the last a → b guess
+        if self.anchors is not None:
+            self.anchors.clear()
 
     def _grow(self, T: int, N: int) -> None:
         nN = super()._grow(T, N)
@@ -302,14 +315,31 @@ class LKTracker(TrackStore):
             alive = np.flatnonzero(self._alive[: self._N])
             last = self._last[alive]
             ids = alive[last == t - 1]
+            seen, uv = ids[:0], np.zeros((0, 2), np.float32)
             if len(ids):
                 p1, ok = self._track(t - 1, t, self._uv[t - 1, ids], self._guess(t - 1, t, ids, t - 2))
-                self._accept(t, ids[ok], p1[ok])
-            self._recover(t, np.flatnonzero(self._alive[: self._N] & (self._last[: self._N] < t)))
+                seen, uv = ids[ok], p1[ok]
+                self._accept(t, seen, uv)  # recovery below follows the neighbours found here
+            back, uv_back = self._recover(t, np.flatnonzero(self._alive[: self._N] & (self._last[: self._N] < t)))
+            # Both corrected in one call: its cost is mostly per call below a few hundred points.
+            uv = self._anchor(t, np.concatenate([seen, back]), np.concatenate([uv, uv_back]))
+            self._uv[t, seen] = uv[: len(seen)]
+            self._accept(t, back, uv[len(seen):])
         self._since_chunk += 1
         if self._since_chunk >= self.step:
             return self._complete_chunk()
         return None
+
+    def _anchor(self, t: int, ids: np.ndarray, uv: np.ndarray, warps: np.ndarray | None = None) -> np.ndarray:
+        """Positions uv of points `ids` at local frame t, corrected against their query patches."""
+        if self.anchors is None or len(ids) == 0:
+            return uv
+        # Each track every `anchor_every` frames, staggered by id so that each frame costs the same;
+        # between corrections a track drifts for that many chained steps only.
+        sel = np.flatnonzero((ids + t) % self.anchor_every == 0)
+        uv = uv.copy()
+        uv[sel] = self.anchors.refine(ids[sel], self._lk[t], uv[sel], warps)[0]
+        return uv
 
     def _accept(self, t: int, ids: np.ndarray, uv: np.ndarray) -> None:
         """Points `ids` found at local frame t; a gap since their last sighting gets interpolated
@@ -339,13 +369,13 @@ class LKTracker(TrackStore):
         disp = self._uv[t, both] - self._uv[g, both]
         return np.median(disp[nb], axis=1)
 
-    def _recover(self, t: int, ids: np.ndarray) -> None:
+    def _recover(self, t: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Points lost since their last sighting g < t are searched for again, from frame g, around
-        where their neighbours' motion puts them. Most losses are one-frame glitches (aliasing on fine
-        print, a window clipped by the hand's edge, JPEG blocks); a 1 % loss per frame would otherwise
-        kill half the tracks over a 60-frame interaction. After `max_gap` frames unseen a point is dead."""
-        if len(ids) == 0:
-            return
+        where their neighbours' motion puts them: (ids found, their uv at t), for `_accept`. Most
+        losses are one-frame glitches (aliasing on fine print, a window clipped by the hand's edge,
+        JPEG blocks); a 1 % loss per frame would otherwise kill half the tracks over a 60-frame
+        interaction. After `max_gap` frames unseen a point is dead."""
+        found, at = [ids[:0]], [np.zeros((0, 2), np.float32)]
         last = self._last[ids]
         dead = ids[t - last > self.max_gap]
         self._alive[dead] = False
@@ -353,7 +383,9 @@ class LKTracker(TrackStore):
         for g in np.unique(last[last < t - 1]):  # the frame after a loss: the loss itself is fresh
             sel = ids[last == g]
             p1, ok = self._rematch(int(g), t, sel)
-            self._accept(t, sel[ok], p1[ok])
+            found.append(sel[ok])
+            at.append(p1[ok])
+        return np.concatenate(found), np.concatenate(at)
 
     def _rematch(self, g: int, t: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Search frame t for points `ids` last seen in frame g: their (2r+1)² patch from frame g is
@@ -392,14 +424,16 @@ class LKTracker(TrackStore):
     def add_queries(self, frame_index: int, points: np.ndarray) -> np.ndarray:
         if len(points) == 0:
             return np.zeros(0, dtype=int)
-        f, ids, _ = self._append_queries(frame_index, points)
+        f, ids, pts = self._append_queries(frame_index, points)
+        if self.anchors is not None:
+            self.anchors.add(ids, self._lk[f], pts)
         self._alive[ids] = True
         self._last[ids] = f
         # A query on an earlier frame catches up to the latest one now.
         cur = ids
         for b in range(f + 1, self._T):
             p1, ok = self._track(b - 1, b, self._uv[b - 1, cur], self._guess(b - 1, b, cur, b - 2))
-            self._uv[b, cur[ok]] = p1[ok]
+            self._uv[b, cur[ok]] = self._anchor(b, cur[ok], p1[ok])
             self._vis[b, cur[ok]] = True
             self._last[cur[ok]] = b
             self._alive[cur[~ok]] = False
@@ -422,13 +456,14 @@ class LKTracker(TrackStore):
         self._pending = []
         active = np.zeros(0, dtype=int)
         lost: dict[int, np.ndarray] = {}  # frame last seen (going back) -> ids
+        warps = np.broadcast_to(np.eye(2, dtype=np.float32), (self._N, 2, 2)).copy()  # going back from each query
         for b in range(max(starts), 0, -1):
             if b in starts:
                 active = np.concatenate([active, *starts[b]])
             t = b - 1
             if len(active):
                 p0, ok = self._track(b, t, self._uv[b, active], self._guess(b, t, active, b + 1))
-                self._uv[t, active[ok]] = p0[ok]
+                self._uv[t, active[ok]] = self._anchor(t, active[ok], p0[ok], warps)
                 self._vis[t, active[ok]] = True
                 if np.any(~ok):
                     lost[b] = np.concatenate([lost.get(b, np.zeros(0, dtype=int)), active[~ok]])
@@ -443,10 +478,11 @@ class LKTracker(TrackStore):
                 p1, ok = self._rematch(g, t, ids)
                 if np.any(ok):
                     found = ids[ok]
+                    p1 = self._anchor(t, found, p1[ok], warps)
                     for r in range(t + 1, g):  # the gap: interpolated, not visible
                         w = (r - t) / (g - t)
-                        self._uv[r, found] = (1 - w) * p1[ok] + w * self._uv[g, found]
-                    self._uv[t, found] = p1[ok]
+                        self._uv[r, found] = (1 - w) * p1 + w * self._uv[g, found]
+                    self._uv[t, found] = p1
                     self._vis[t, found] = True
                     active = np.concatenate([active, found])
                     lost[g] = ids[~ok]
