@@ -315,16 +315,15 @@ class LKTracker(TrackStore):
             alive = np.flatnonzero(self._alive[: self._N])
             last = self._last[alive]
             ids = alive[last == t - 1]
-            seen, uv = ids[:0], np.zeros((0, 2), np.float32)
             if len(ids):
                 p1, ok = self._track(t - 1, t, self._uv[t - 1, ids], self._guess(t - 1, t, ids, t - 2))
-                seen, uv = ids[ok], p1[ok]
-                self._accept(t, seen, uv)  # recovery below follows the neighbours found here
-            back, uv_back = self._recover(t, np.flatnonzero(self._alive[: self._N] & (self._last[: self._N] < t)))
-            # Both corrected in one call: its cost is mostly per call below a few hundred points.
-            uv = self._anchor(t, np.concatenate([seen, back]), np.concatenate([uv, uv_back]))
-            self._uv[t, seen] = uv[: len(seen)]
-            self._accept(t, back, uv[len(seen):])
+                self._accept(t, ids[ok], p1[ok])
+            self._recover(t, np.flatnonzero(self._alive[: self._N] & (self._last[: self._N] < t)))
+            if self.anchors is not None:
+                # Tracked and recovered points corrected in one call (its cost is mostly per call below
+                # a few hundred points); a recovered point's gap keeps its interpolation from before.
+                seen = np.flatnonzero(self._vis[t, : self._N])
+                self._uv[t, seen] = self._anchor(t, seen, self._uv[t, seen])
         self._since_chunk += 1
         if self._since_chunk >= self.step:
             return self._complete_chunk()
@@ -369,13 +368,13 @@ class LKTracker(TrackStore):
         disp = self._uv[t, both] - self._uv[g, both]
         return np.median(disp[nb], axis=1)
 
-    def _recover(self, t: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _recover(self, t: int, ids: np.ndarray) -> None:
         """Points lost since their last sighting g < t are searched for again, from frame g, around
-        where their neighbours' motion puts them: (ids found, their uv at t), for `_accept`. Most
-        losses are one-frame glitches (aliasing on fine print, a window clipped by the hand's edge,
-        JPEG blocks); a 1 % loss per frame would otherwise kill half the tracks over a 60-frame
-        interaction. After `max_gap` frames unseen a point is dead."""
-        found, at = [ids[:0]], [np.zeros((0, 2), np.float32)]
+        where their neighbours' motion puts them. Most losses are one-frame glitches (aliasing on fine
+        print, a window clipped by the hand's edge, JPEG blocks); a 1 % loss per frame would otherwise
+        kill half the tracks over a 60-frame interaction. After `max_gap` frames unseen a point is dead."""
+        if len(ids) == 0:
+            return
         last = self._last[ids]
         dead = ids[t - last > self.max_gap]
         self._alive[dead] = False
@@ -383,9 +382,7 @@ class LKTracker(TrackStore):
         for g in np.unique(last[last < t - 1]):  # the frame after a loss: the loss itself is fresh
             sel = ids[last == g]
             p1, ok = self._rematch(int(g), t, sel)
-            found.append(sel[ok])
-            at.append(p1[ok])
-        return np.concatenate(found), np.concatenate(at)
+            self._accept(t, sel[ok], p1[ok])
 
     def _rematch(self, g: int, t: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Search frame t for points `ids` last seen in frame g: their (2r+1)² patch from frame g is
