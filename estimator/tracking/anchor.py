@@ -67,7 +67,6 @@ class AffineAnchors:
 
         self._tmpl, self._tn, self._g = grow(self._tmpl), grow(self._tn, 1.0), grow(self._g)
         self._Hinv, self._A, self._valid = grow(self._Hinv), grow(self._A), grow(self._valid, False)
-        self._A[m:] = np.eye(2, dtype=np.float32)
 
     def _sample(self, img: np.ndarray, rx: np.ndarray, ry: np.ndarray) -> np.ndarray:
         """(Q, P) float32 samples of img under the warps whose rows are rx = [a11 a12 cx] and
@@ -119,9 +118,10 @@ class AffineAnchors:
         ids = np.asarray(ids, int)
         uv = np.asarray(uv, np.float32)
         out, acc = uv.copy(), np.zeros(len(ids), bool)
-        if len(ids):
-            self._ensure(int(ids.max()) + 1)
-        sel = np.flatnonzero(self._valid[ids] & np.all(np.isfinite(uv), axis=1)) if len(ids) else ids
+        if len(ids) == 0:
+            return out, acc
+        self._ensure(int(ids.max()) + 1)
+        sel = np.flatnonzero(self._valid[ids] & np.all(np.isfinite(uv), axis=1))
         if len(sel) == 0:
             return out, acc
         tid = ids[sel]
@@ -143,12 +143,14 @@ class AffineAnchors:
             m11, m12, m21, m22 = 1 + dp[:, 0], dp[:, 1], dp[:, 3], 1 + dp[:, 4]
             det = m11 * m22 - m12 * m21
             det = np.where(np.abs(det) > 1e-6, det, 1e-6)
+            shift = []
             for r in (rx, ry):
                 a1, a2 = r[:, 0].copy(), r[:, 1].copy()
                 r[:, 0] = (a1 * m22 - a2 * m21) / det
                 r[:, 1] = (a2 * m11 - a1 * m12) / det
-                r[:, 2] -= r[:, 0] * dp[:, 2] + r[:, 1] * dp[:, 5]
-            step = np.hypot(rx[:, 0] * dp[:, 2] + rx[:, 1] * dp[:, 5], ry[:, 0] * dp[:, 2] + ry[:, 1] * dp[:, 5])
+                shift.append(r[:, 0] * dp[:, 2] + r[:, 1] * dp[:, 5])  # the new A times d
+                r[:, 2] -= shift[-1]
+            step = np.hypot(*shift)
             if step.max() < 0.1 * self.tol:
                 break
         A = np.stack([rx[:, :2], ry[:, :2]], 1)

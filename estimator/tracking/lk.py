@@ -453,7 +453,8 @@ class LKTracker(TrackStore):
         self._pending = []
         active = np.zeros(0, dtype=int)
         lost: dict[int, np.ndarray] = {}  # frame last seen (going back) -> ids
-        warps = np.broadcast_to(np.eye(2, dtype=np.float32), (self._N, 2, 2)).copy()  # going back from each query
+        # The re-alignment's warps going back, each from the identity at its query.
+        warps = None if self.anchors is None else np.tile(np.eye(2, dtype=np.float32), (self._N, 1, 1))
         for b in range(max(starts), 0, -1):
             if b in starts:
                 active = np.concatenate([active, *starts[b]])
