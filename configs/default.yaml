@@ -28,6 +28,7 @@ tracking:
   lk_iters: 30                  # iterations per level (or until a 0.01 px step)
   lk_anchor_radius: 0           # px: re-align each track with its (2r+1)² query patch, affine (0: off; 10 measured)
   lk_anchor_every: 2            # frames between a track's re-alignments
+  lk_blur_exposure: 0.0         # shutter open / frame interval: re-alignments at equal motion blur (0: off)
   checkpoint: ""
 filter:
   sigma_reliable: 0.5

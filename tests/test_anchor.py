@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from estimator.config import TrackingConfig
 from estimator.tracking import LKTracker, make_tracker
-from estimator.tracking.anchor import AffineAnchors, _singular_values2
+from estimator.tracking.anchor import AffineAnchors, _singular_values2, line_kernel
 
 W, H = 320, 240
 
@@ -157,3 +157,51 @@ def test_late_queries_are_re_aligned_going_backwards_with_the_config_s_anchor():
     chained, _ = errors(make_tracker(TrackingConfig(lk_anchor_radius=0)), imgs, maps, query_frame=39)
     assert vis > 0.9
     assert np.median(anchored) < 0.3 and np.median(anchored) < 0.5 * np.median(chained)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(1.0, 20.0), st.floats(-np.pi, np.pi))
+def test_line_kernel_is_a_centred_box_along_the_motion(length, angle):
+    d = np.array([np.cos(angle), np.sin(angle)])
+    k = line_kernel(length * d, max_len=40.0)
+    h = k.shape[0] // 2
+    yy, xx = np.mgrid[-h : h + 1, -h : h + 1]
+    assert k.min() >= 0 and abs(k.sum() - 1) < 1e-5
+    assert abs((k * xx).sum()) < 1e-4 and abs((k * yy).sum()) < 1e-4  # centred: it moves nothing
+    along, across = xx * d[0] + yy * d[1], -xx * d[1] + yy * d[0]
+    # A box of length n has variance n²/12; the bilinear splats add less than half a pixel².
+    assert 0 <= (k * along**2).sum() - length**2 / 12 < 0.5
+    assert (k * across**2).sum() < 0.25
+
+
+def test_line_kernel_below_a_pixel_and_clipped():
+    assert line_kernel(np.array([0.6, 0.5]), 20.0) is None
+    k = line_kernel(np.array([30.0, 0.0]), max_len=10.0)
+    xx = np.mgrid[-(k.shape[0] // 2) : k.shape[0] // 2 + 1][None, :]
+    assert abs((k * xx**2).sum() - 100 / 12) < 0.5
+
+
+def test_alignment_at_equal_blur_across_different_motion_blurs():
+    """The template seen blurred 7 px one way, the frame 11 px another (a camera that turned
+    differently fast): aligned as they are, the two pull the point off by most of a pixel; compared at
+    equal blur, each blurred by the other's kernel, the alignment is as good as between sharp images."""
+    rng = np.random.default_rng(0)
+    img = texture(3).astype(np.float32)
+    pts = np.stack([rng.uniform(60, 580, 200), rng.uniform(60, 420, 200)], 1).astype(np.float32)
+    M = similarity(1.05, 3.0, (320, 240), (2.3, -1.6))
+    blur_q, blur_t = np.array([7.0, 2.0]), np.array([-3.0, 11.0])
+
+    def blurred(im, b):
+        return cv2.filter2D(im, -1, line_kernel(b, 40.0), borderType=cv2.BORDER_REFLECT).astype(np.uint8)
+
+    query, frame = blurred(img, blur_q), blurred(cv2.warpAffine(img, M, (640, 480)), blur_t)
+    true = pts @ M[:, :2].T + M[:, 2]
+    start = (true + rng.normal(0, 1.0, true.shape)).astype(np.float32)
+    errs = {}
+    for max_blur in (0.0, 20.0):
+        an = AffineAnchors(radius=10, iters=20, max_blur=max_blur)
+        an.add(np.arange(200), query, pts, blur_q)
+        uv, ok = an.refine(np.arange(200), frame, start, None, blur_t)
+        errs[max_blur] = (ok.mean(), np.median(np.linalg.norm(uv[ok] - true[ok], axis=1)))
+    assert errs[0.0][1] > 0.5  # the blurs disagree: off by most of a pixel, where accepted at all
+    assert errs[20.0][0] > 0.95 and errs[20.0][1] < 0.12

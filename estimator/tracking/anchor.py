@@ -12,12 +12,43 @@ track, and each iteration only samples the current image.
 
 All tracks are aligned together (one `cv2.remap` over every patch per iteration), so the cost does not
 grow with the number of keyframes the tracks were queried on.
+
+Motion blur changes a patch's appearance with the camera's speed: a template taken while the camera
+turned fast does not look like the same surface seen still, and the alignment between them is
+pulled by whichever texture the two blurs leave alike (generated hard sequences: 8 px of blur in the
+median frame, 18 px at p90; the error grows from 0.7 px where the template's and the frame's blur
+differ by 1–3 px to 3 px where they differ by 10 px or more). Given each frame's blur (a linear kernel,
+the image motion during the exposure), the two are compared at equal blur instead (Jin, Favaro &
+Cipolla 2005): the template blurred by the current frame's kernel, the current frame by the
+template's, so both carry both kernels (convolutions commute).
 """
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
+
+
+def line_kernel(blur: np.ndarray, max_len: float) -> np.ndarray | None:
+    """The motion-blur kernel of an image motion `blur` (du, dv) px during the exposure: a box along it,
+    centred, its length clipped to `max_len`, anti-aliased (bilinear splats); None below 1 px."""
+    blur = np.asarray(blur, float)
+    n = float(np.hypot(*blur))
+    if not n >= 1.0:
+        return None
+    d = blur / n * min(n, max_len)
+    half = int(np.ceil(max(abs(d[0]), abs(d[1])) / 2)) + 1
+    ker = np.zeros((2 * half + 1, 2 * half + 1), np.float32)
+    k = 4 * int(np.ceil(n))  # samples a quarter pixel apart, at the middles of equal steps
+    for s in (np.arange(k) + 0.5) / k - 0.5:
+        x, y = half + s * d[0], half + s * d[1]
+        x0, y0 = int(np.floor(x)), int(np.floor(y))
+        fx, fy = x - x0, y - y0
+        ker[y0, x0] += (1 - fx) * (1 - fy)
+        ker[y0, x0 + 1] += fx * (1 - fy)
+        ker[y0 + 1, x0] += (1 - fx) * fy
+        ker[y0 + 1, x0 + 1] += fx * fy
+    return ker / ker.sum()
 
 
 class AffineAnchors:
@@ -28,12 +59,19 @@ class AffineAnchors:
     point at most `max_shift` px from where the tracker put it, the warp's scale stays within
     [1/`max_scale`, `max_scale`] and the patch correlates with the template (ZNCC ≥ `min_ncc`);
     otherwise the tracker's position stands and the warp is kept.
+
+    `max_blur` > 0 (px) compares at equal motion blur: `add` and `refine` then take each image's blur
+    (du, dv), kernels longer than `max_blur` clipped; each track keeps its raw patch with a margin for
+    the template's blurring.
     """
 
     def __init__(self, radius: int = 10, iters: int = 4, tol: float = 0.3, max_shift: float = 3.0,
-                 max_scale: float = 1.6, min_ncc: float = 0.5):
+                 max_scale: float = 1.6, min_ncc: float = 0.5, max_blur: float = 0.0):
         self.r, self.iters, self.tol = int(radius), int(iters), float(tol)
         self.max_shift, self.max_scale, self.min_ncc = float(max_shift), float(max_scale), float(min_ncc)
+        self.max_blur = float(max_blur)
+        # The raw patch's margin: half the longest kernel, plus one pixel for the template's gradient.
+        self.m = int(np.ceil(self.max_blur / 2)) + 2 if self.max_blur > 0 else 0
         g = np.arange(-self.r, self.r + 1, dtype=np.float32)
         gy, gx = np.meshgrid(g, g, indexing="ij")
         x = np.stack([gx.ravel(), gy.ravel()], 1)  # (P, 2) template coordinates about its centre
@@ -53,6 +91,9 @@ class AffineAnchors:
         self._Hinv = np.zeros((0, 6, 6), np.float32)
         self._A = np.zeros((0, 2, 2), np.float32)  # the last accepted warp's linear part
         self._valid = np.zeros(0, bool)
+        S = 2 * (self.r + self.m) + 1
+        self._raw = np.zeros((0, S, S) if self.m else (0, 0, 0), np.float32)  # query patch with margin
+        self._blur_q = np.zeros((0, 2), np.float32)  # the query image's blur
 
     def _ensure(self, n: int) -> None:
         m = len(self._valid)
@@ -67,54 +108,66 @@ class AffineAnchors:
 
         self._tmpl, self._tn, self._g = grow(self._tmpl), grow(self._tn, 1.0), grow(self._g)
         self._Hinv, self._A, self._valid = grow(self._Hinv), grow(self._A), grow(self._valid, False)
+        self._raw, self._blur_q = grow(self._raw), grow(self._blur_q)
 
     def _sample(self, img: np.ndarray, rx: np.ndarray, ry: np.ndarray) -> np.ndarray:
         """(Q, P) float32 samples of img under the warps whose rows are rx = [a11 a12 cx] and
         ry = [a21 a22 cy] (Q, 3), bilinear. An 8-bit frame is sampled as 8-bit: converting it to float
         for a few thousand samples costs more than the alignment, and rounding to a grey level is far
         below the noise of the contrast-stretched frames the tracker aligns."""
-        out = cv2.remap(img, rx @ self._xy1t, ry @ self._xy1t, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return out.astype(np.float32, copy=False)
+        return _remap(img, rx @ self._xy1t, ry @ self._xy1t)
 
     def _centre(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each row less its weighted mean, and the weighted norm of that: (Q, P), (Q,)."""
         v = v - (v @ self._wn)[:, None]
         return v, np.sqrt((v * v) @ self._w)
 
-    def add(self, ids: np.ndarray, img: np.ndarray, uv: np.ndarray) -> None:
+    def add(self, ids: np.ndarray, img: np.ndarray, uv: np.ndarray, blur: np.ndarray | None = None) -> None:
         """Templates for tracks `ids` at their query positions uv (Q, 2) in img (the image the tracker
-        aligns); their warps start as the identity. Flat patches get none."""
+        aligns), whose motion blur is `blur` (du, dv) px; their warps start as the identity. Flat
+        patches get none."""
         ids = np.asarray(ids, int)
         if len(ids) == 0:
             return
         self._ensure(int(ids.max()) + 1)
         f = img.astype(np.float32)  # the template at full precision: it is sampled once
         c = np.asarray(uv, np.float32)
-        one, zero = np.ones((len(c), 1), np.float32), np.zeros((len(c), 1), np.float32)
+        if self.m:
+            self._raw[ids] = _grid_patches(f, c, self.r + self.m)
+            self._blur_q[ids] = np.zeros(2) if blur is None else np.asarray(blur, np.float32)
+            k = self.m - 1
+            patch = self._raw[ids, k:-k, k:-k]
+        else:
+            patch = _grid_patches(f, c, self.r + 1)
+        t0, tn, gw, Hinv, ok = self._prepare(patch)
+        self._Hinv[ids], self._g[ids], self._tmpl[ids], self._tn[ids] = Hinv, gw, t0, tn
+        self._A[ids] = np.eye(2, dtype=np.float32)
+        self._valid[ids] = ok
 
-        def at(dx, dy):
-            return self._sample(f, np.hstack([one, zero, c[:, :1] + dx]), np.hstack([zero, one, c[:, 1:] + dy]))
-
-        gx, gy = 0.5 * (at(1, 0) - at(-1, 0)), 0.5 * (at(0, 1) - at(0, -1))
+    def _prepare(self, patch: np.ndarray):
+        """Inverse-compositional quantities of templates given as (Q, 2r+3, 2r+3) patches (one pixel of
+        margin for the central-difference gradient): the template less its mean, its norm, its weighted
+        gradient, the inverse Gauss–Newton Hessian, and whether that is well conditioned."""
+        gx = 0.5 * (patch[:, 1:-1, 2:] - patch[:, 1:-1, :-2]).reshape(len(patch), -1)
+        gy = 0.5 * (patch[:, 2:, 1:-1] - patch[:, :-2, 1:-1]).reshape(len(patch), -1)
         x, y = self._xy1[:, 0], self._xy1[:, 1]
         # ∂W/∂p at the identity for p = (a11, a12, tx, a21, a22, ty): x' = (1 + a11) x + a12 y + tx, …
         sd = np.stack([gx * x, gx * y, gx, gy * x, gy * y, gy], axis=1)  # (Q, 6, P)
         sd -= (sd @ self._wn)[..., None]  # the patch's offset is solved for: the residual has zero mean
         H = (sd * self._w) @ sd.transpose(0, 2, 1)
         ok = np.linalg.cond(H) < 1e7
-        self._Hinv[ids[ok]] = np.linalg.inv(H[ok])
-        t0, tn = self._centre(at(0, 0))
-        self._g[ids] = np.stack([gx, gy], 1) * self._w
-        self._tmpl[ids], self._tn[ids] = t0, np.maximum(tn, 1e-6)
-        self._A[ids] = np.eye(2, dtype=np.float32)
-        self._valid[ids] = ok
+        Hinv = np.zeros_like(H)
+        Hinv[ok] = np.linalg.inv(H[ok])
+        t0, tn = self._centre(np.ascontiguousarray(patch[:, 1:-1, 1:-1]).reshape(len(patch), -1))
+        return t0, np.maximum(tn, 1e-6), np.stack([gx, gy], 1) * self._w, Hinv, ok
 
-    def refine(self, ids: np.ndarray, img: np.ndarray, uv: np.ndarray, warps: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+    def refine(self, ids: np.ndarray, img: np.ndarray, uv: np.ndarray, warps: np.ndarray | None = None,
+               blur: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Align the templates of tracks `ids` with img, starting at uv (Q, 2) and their last warps:
         (uv refined (Q, 2), accepted (Q,)); where not accepted, uv is returned unchanged. Accepted
         warps are kept per track for the next call; a pass in the other direction (backward tracking)
-        keeps its own in `warps` (≥ max(ids) + 1, 2, 2), updated in place."""
+        keeps its own in `warps` (≥ max(ids) + 1, 2, 2), updated in place. `blur` (du, dv) px is img's
+        motion blur (with `max_blur` > 0)."""
         ids = np.asarray(ids, int)
         uv = np.asarray(uv, np.float32)
         out, acc = uv.copy(), np.zeros(len(ids), bool)
@@ -129,10 +182,53 @@ class AffineAnchors:
         g, Hinv, tmpl, tn = self._g[tid], self._Hinv[tid], self._tmpl[tid], self._tn[tid]
         rx = np.concatenate([store[tid, 0], uv[sel, :1]], 1).astype(np.float32)  # [a11 a12 cx]
         ry = np.concatenate([store[tid, 1], uv[sel, 1:]], 1).astype(np.float32)  # [a21 a22 cy]
+        taps = None
+        if self.m and blur is not None:
+            # The template blurred by this frame's kernel (one filter over all the raw patches stacked:
+            # a kernel reaches at most m − 1 px, so the part kept never mixes neighbouring patches) ...
+            raw = self._raw[tid]
+            ker = line_kernel(blur, self.max_blur)
+            if ker is not None:
+                S = raw.shape[1]
+                raw = cv2.filter2D(raw.reshape(-1, S), -1, ker, borderType=cv2.BORDER_REPLICATE).reshape(raw.shape)
+            k = self.m - 1
+            tmpl, tn, g, Hinv, ok = self._prepare(raw[:, k:-k, k:-k])
+            # ... and this frame by the template's, as it appears here (the warp maps the template's
+            # frame into this one): a box of taps along it. Tracks are grouped by
+            # their number of taps: a sharp template costs one sample, not the longest kernel's count.
+            v = np.einsum("qij,qj->qi", store[tid], self._blur_q[tid])[ok]
+            n = np.linalg.norm(v, axis=1)
+            v *= np.minimum(1.0, self.max_blur / np.maximum(n, 1e-6))[:, None]
+            # k taps at the middles of k equal steps are n / k ≤ 1 px apart; k rounded up to a multiple
+            # of 3 keeps the groups few.
+            n_taps = np.where(n < 1.5, 1, 3 * np.ceil(np.minimum(n, self.max_blur) / 3)).astype(int)
+            taps = [(np.flatnonzero(n_taps == k), k) for k in np.unique(n_taps)]
+            sel, tid, rx, ry = sel[ok], tid[ok], rx[ok], ry[ok]
+            tmpl, tn, g, Hinv = tmpl[ok], tn[ok], g[ok], Hinv[ok]
+            if len(sel) == 0:
+                return out, acc
+
+        def sample(rx, ry):
+            if taps is None:
+                return self._sample(img, rx, ry)
+            mx, my = rx @ self._xy1t, ry @ self._xy1t
+            out_ = np.empty_like(mx)
+            for rows, k in taps:
+                gx, gy = mx[rows], my[rows]
+                if k == 1:
+                    out_[rows] = _remap(img, gx, gy)
+                    continue
+                vx, vy = v[rows, :1], v[rows, 1:]
+                acc_ = np.zeros_like(gx)
+                for s in ((np.arange(k) + 0.5) / k - 0.5).astype(np.float32):  # as `line_kernel`: midpoints
+                    acc_ += _remap(img, gx + s * vx, gy + s * vy)
+                out_[rows] = acc_ * (1.0 / k)
+            return out_
+
         for _ in range(self.iters):
             # Exposure and shading change a patch by a gain and an offset: the warped patch is brought
             # to the template's before the residual is taken.
-            cur, n = self._centre(self._sample(img, rx, ry))
+            cur, n = self._centre(sample(rx, ry))
             n = np.maximum(n, 1e-6)
             ncc = (cur * tmpl) @ self._w / (n * tn)  # before the last step, which moved < tol if accepted
             e = cur * (tn / n)[:, None] - tmpl
@@ -163,6 +259,22 @@ class AffineAnchors:
         acc[sel[good]] = True
         store[tid[good]] = A[good]
         return out, acc
+
+
+def _grid_patches(f: np.ndarray, c: np.ndarray, R: int) -> np.ndarray:
+    """(Q, 2R+1, 2R+1) bilinear samples of float image f on the pixel grid around the points c (Q, 2)."""
+    g = np.arange(-R, R + 1, dtype=np.float32)
+    S = len(g)
+    mx = np.broadcast_to(c[:, None, None, 0] + g[None, None, :], (len(c), S, S))
+    my = np.broadcast_to(c[:, None, None, 1] + g[None, :, None], (len(c), S, S))
+    return cv2.remap(f, np.ascontiguousarray(mx).reshape(-1, S), np.ascontiguousarray(my).reshape(-1, S),
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(len(c), S, S)
+
+
+def _remap(img: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
+    """img sampled bilinearly at (mx, my), as float32."""
+    out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.astype(np.float32, copy=False)
 
 
 def _singular_values2(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -19,7 +19,9 @@ keyframes replace them.
 Chained frame-to-frame steps accumulate their errors, so every `anchor_every` frames each track is
 also re-aligned with the patch it was queried on, under an affine warp (`anchor.AffineAnchors`,
 `anchor_radius` > 0), starting from where the chain put it: its error stays that of one alignment
-instead of growing with its age.
+instead of growing with its age. With `blur_exposure` > 0 the two are compared at equal motion blur:
+each frame's blur is the camera's image motion over the last frame interval (from `motion_prior`,
+else the tracks' median step) times the fraction of it the shutter is open.
 
 With `normalize_sigma` > 0, LK aligns locally contrast-normalised copies of the frames
 (`normalize_contrast`), robust to exposure and shading changes; the patch checks above still compare the
@@ -38,6 +40,7 @@ from estimator.tracking.anchor import AffineAnchors
 from estimator.tracking.base import TrackStore, TrackWindow
 
 OWN_MOTION_MIN = 1.0  # px: a point's step beyond the camera's motion below this is the prior's own error
+MAX_BLUR = 20.0  # px: motion-blur kernels are clipped to this length (generated hard sequences: p90 18 px)
 
 
 def patch_zncc(img_a: np.ndarray, pa: np.ndarray, img_b: np.ndarray, pb: np.ndarray,
@@ -129,6 +132,7 @@ class LKTracker(TrackStore):
         normalize_sigma: float = 0.0,
         anchor_radius: int = 0,
         anchor_every: int = 2,
+        blur_exposure: float = 0.0,
         motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = None,
     ):
         self.window, self.step, self.backward = int(window), int(step), bool(backward)
@@ -144,7 +148,9 @@ class LKTracker(TrackStore):
         self.motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = motion_prior
         self.normalize_sigma = float(normalize_sigma)
         # Drift correction against each track's query patch (`AffineAnchors`); 0: chained LK alone.
-        self.anchors = AffineAnchors(radius=int(anchor_radius)) if anchor_radius > 0 else None
+        self.blur_exposure = float(blur_exposure) if anchor_radius > 0 else 0.0
+        self.anchors = (AffineAnchors(radius=int(anchor_radius), max_blur=MAX_BLUR if self.blur_exposure else 0.0)
+                        if anchor_radius > 0 else None)
         self.anchor_every = max(1, int(anchor_every))
         self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(iters), 0.01)
         self.start()
@@ -156,6 +162,7 @@ class LKTracker(TrackStore):
         self._img: list[np.ndarray] = []
         self._lk: list[np.ndarray] = []  # what LK aligns: the frames contrast-normalised (or themselves)
         self._occ: list[np.ndarray | None] = []
+        self._blur: list[np.ndarray] = []  # per frame: its motion blur (du, dv) px, with `blur_exposure`
         self._uv = np.full((0, 0, 2), np.nan, dtype=np.float32)
         self._vis = np.zeros((0, 0), dtype=bool)
         self._T = 0
@@ -311,6 +318,8 @@ class LKTracker(TrackStore):
         t = self._T
         self._grow(t + 1, self._N)
         self._T = t + 1
+        if t == 0 and self.blur_exposure:
+            self._blur.append(np.zeros(2))  # no frame before: taken as sharp
         if t > 0:
             alive = np.flatnonzero(self._alive[: self._N])
             last = self._last[alive]
@@ -318,6 +327,8 @@ class LKTracker(TrackStore):
             if len(ids):
                 p1, ok = self._track(t - 1, t, self._uv[t - 1, ids], self._guess(t - 1, t, ids, t - 2))
                 self._accept(t, ids[ok], p1[ok])
+            if self.blur_exposure:
+                self._blur.append(self.blur_exposure * self._camera_step(t, ids))
             self._recover(t, np.flatnonzero(self._alive[: self._N] & (self._last[: self._N] < t)))
             if self.anchors is not None:
                 # Tracked and recovered points corrected in one call (its cost is mostly per call below
@@ -329,6 +340,24 @@ class LKTracker(TrackStore):
             return self._complete_chunk()
         return None
 
+    def _camera_step(self, t: int, ids: np.ndarray) -> np.ndarray:
+        """The image motion (du, dv) t − 1 → t that blurs frame t: with a `motion_prior`, the median
+        of its prediction over a grid on the whole image (the camera's motion, at the scene's depths:
+        the points tracked crowd around the hand, nearer than the scene and partly on the moving
+        part); else the median step of the points tracked into t; zero without either."""
+        if self.motion_prior is not None:
+            H, W = self._shape
+            gu, gv = np.meshgrid(np.linspace(0.1, 0.9, 7) * (W - 1), np.linspace(0.1, 0.9, 7) * (H - 1))
+            grid = np.stack([gu.ravel(), gv.ravel()], 1)
+            d = np.asarray(self.motion_prior(self._frames[t - 1], self._frames[t], grid), float) - grid
+            d = d[np.all(np.isfinite(d), axis=1)]
+            if len(d):
+                return np.median(d, axis=0)
+        both = ids[self._vis[t, ids] & self._vis[t - 1, ids]] if len(ids) else ids
+        if len(both) == 0:
+            return np.zeros(2)
+        return np.median(self._uv[t, both] - self._uv[t - 1, both], axis=0)
+
     def _anchor(self, t: int, ids: np.ndarray, uv: np.ndarray, warps: np.ndarray | None = None) -> np.ndarray:
         """Positions uv of points `ids` at local frame t, corrected against their query patches."""
         if self.anchors is None or len(ids) == 0:
@@ -337,7 +366,8 @@ class LKTracker(TrackStore):
         # between corrections a track drifts for that many chained steps only.
         sel = np.flatnonzero((ids + t) % self.anchor_every == 0)
         uv = uv.copy()
-        uv[sel] = self.anchors.refine(ids[sel], self._lk[t], uv[sel], warps)[0]
+        blur = self._blur[t] if self.blur_exposure else None
+        uv[sel] = self.anchors.refine(ids[sel], self._lk[t], uv[sel], warps, blur)[0]
         return uv
 
     def _accept(self, t: int, ids: np.ndarray, uv: np.ndarray) -> None:
@@ -423,7 +453,7 @@ class LKTracker(TrackStore):
             return np.zeros(0, dtype=int)
         f, ids, pts = self._append_queries(frame_index, points)
         if self.anchors is not None:
-            self.anchors.add(ids, self._lk[f], pts)
+            self.anchors.add(ids, self._lk[f], pts, self._blur[f] if self.blur_exposure else None)
         self._alive[ids] = True
         self._last[ids] = f
         # A query on an earlier frame catches up to the latest one now.
