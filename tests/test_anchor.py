@@ -1,6 +1,8 @@
 """Drift correction against the query patch (`estimator.tracking.anchor`): the affine alignment itself,
 its refusals, and what it does for LK over a long, noisy zoom."""
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -205,3 +207,40 @@ def test_alignment_at_equal_blur_across_different_motion_blurs():
         errs[max_blur] = (ok.mean(), np.median(np.linalg.norm(uv[ok] - true[ok], axis=1)))
     assert errs[0.0][1] > 0.5  # the blurs disagree: off by most of a pixel, where accepted at all
     assert errs[20.0][0] > 0.95 and errs[20.0][1] < 0.12
+
+
+def test_a_camera_jerk_loses_no_point_when_compared_at_equal_blur():
+    """A camera panning at 12 px a frame, blurred over 0.6 of each frame's motion, jerks 26 px for one
+    frame. Chained LK loses a fifth of the points there (the blur changed under them); re-aligned with
+    their query patches at equal blur, the points the step lost are found where the camera's motion puts
+    them, and every point stays tracked, to a few hundredths of a pixel."""
+    big = texture(7, (700, 1400)).astype(np.float32)
+    steps = [12.0] * 5 + [26.0] + [12.0] * 6
+    x = np.concatenate([[0.0], np.cumsum(steps)])
+    exposure = 0.6
+
+    def frame(i):
+        im = cv2.warpAffine(big, np.float32([[1, 0, -x[i]], [0, 1, 0]]), (640, 480), flags=cv2.INTER_LINEAR)
+        if i:
+            im = cv2.filter2D(im, -1, line_kernel(np.array([-exposure * steps[i - 1], 0.0]), 40.0),
+                              borderType=cv2.BORDER_REFLECT)
+        return np.clip(im + np.random.default_rng(i).normal(0, 2, im.shape), 0, 255).astype(np.uint8)
+
+    rng = np.random.default_rng(0)
+    q = np.stack([rng.uniform(180, 420, 150), rng.uniform(60, 420, 150)], 1).astype(np.float32)
+    true = q[None] - np.stack([np.repeat(x[:, None], len(q), 1), np.zeros((len(x), len(q)))], 2)
+    result = {}
+    for cfg in (TrackingConfig(), TrackingConfig(lk_anchor_radius=10, lk_blur_exposure=exposure)):
+        trk = make_tracker(dataclasses.replace(cfg, step=4))
+        trk.motion_prior = lambda a, b, uv: uv - np.array([x[b] - x[a], 0.0])  # the camera's motion
+        for i in range(len(x)):
+            trk.feed(i, frame(i))
+            if i == 0:
+                trk.add_queries(0, q)
+        trk.flush()
+        tw = trk.tracks()
+        err = np.linalg.norm(tw.uv - true, axis=2)
+        result[cfg.lk_blur_exposure] = (tw.visible[6].mean(), tw.visible[-1].mean(), np.median(err[tw.visible]))
+    chained, at_equal_blur = result[0.0], result[exposure]
+    assert chained[0] < 0.9 and chained[2] > 0.1
+    assert at_equal_blur[0] == 1.0 and at_equal_blur[1] > 0.95 and at_equal_blur[2] < 0.08

@@ -162,12 +162,12 @@ class AffineAnchors:
         return t0, np.maximum(tn, 1e-6), np.stack([gx, gy], 1) * self._w, Hinv, ok
 
     def refine(self, ids: np.ndarray, img: np.ndarray, uv: np.ndarray, warps: np.ndarray | None = None,
-               blur: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               blur: np.ndarray | None = None, min_ncc: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Align the templates of tracks `ids` with img, starting at uv (Q, 2) and their last warps:
         (uv refined (Q, 2), accepted (Q,)); where not accepted, uv is returned unchanged. Accepted
         warps are kept per track for the next call; a pass in the other direction (backward tracking)
         keeps its own in `warps` (≥ max(ids) + 1, 2, 2), updated in place. `blur` (du, dv) px is img's
-        motion blur (with `max_blur` > 0)."""
+        motion blur (with `max_blur` > 0); `min_ncc` overrides the correlation an alignment needs."""
         ids = np.asarray(ids, int)
         uv = np.asarray(uv, np.float32)
         out, acc = uv.copy(), np.zeros(len(ids), bool)
@@ -252,8 +252,9 @@ class AffineAnchors:
         A = np.stack([rx[:, :2], ry[:, :2]], 1)
         c = np.stack([rx[:, 2], ry[:, 2]], 1)
         s_max, s_min = _singular_values2(A)
+        min_ncc = self.min_ncc if min_ncc is None else min_ncc
         good = ((step < self.tol) & (np.linalg.norm(c - uv[sel], axis=1) <= self.max_shift)
-                & (s_max <= self.max_scale) & (s_min >= 1 / self.max_scale) & (ncc >= self.min_ncc)
+                & (s_max <= self.max_scale) & (s_min >= 1 / self.max_scale) & (ncc >= min_ncc)
                 & np.all(np.isfinite(c), axis=1))
         out[sel[good]] = c[good]
         acc[sel[good]] = True

@@ -40,6 +40,7 @@ from estimator.tracking.anchor import AffineAnchors
 from estimator.tracking.base import TrackStore, TrackWindow
 
 OWN_MOTION_MIN = 1.0  # px: a point's step beyond the camera's motion below this is the prior's own error
+RESCUE_NCC = 0.8  # the correlation with its query patch a point the step lost needs to be found again
 MAX_BLUR = 20.0  # px: motion-blur kernels are clipped to this length (generated hard sequences: p90 18 px)
 
 
@@ -324,11 +325,16 @@ class LKTracker(TrackStore):
             alive = np.flatnonzero(self._alive[: self._N])
             last = self._last[alive]
             ids = alive[last == t - 1]
+            guess = None
             if len(ids):
-                p1, ok = self._track(t - 1, t, self._uv[t - 1, ids], self._guess(t - 1, t, ids, t - 2))
+                guess = self._guess(t - 1, t, ids, t - 2)
+                p1, ok = self._track(t - 1, t, self._uv[t - 1, ids], guess)
                 self._accept(t, ids[ok], p1[ok])
             if self.blur_exposure:
                 self._blur.append(self.blur_exposure * self._camera_step(t, ids))
+            if self.anchors is not None and len(ids) and not ok.all():
+                pred = self._uv[t - 1, ids[~ok]] + (0.0 if guess is None else guess[~ok])
+                self._rescue(t, ids[~ok], pred)
             self._recover(t, np.flatnonzero(self._alive[: self._N] & (self._last[: self._N] < t)))
             if self.anchors is not None:
                 # Tracked and recovered points corrected in one call (its cost is mostly per call below
@@ -339,6 +345,26 @@ class LKTracker(TrackStore):
         if self._since_chunk >= self.step:
             return self._complete_chunk()
         return None
+
+    def _rescue(self, t: int, ids: np.ndarray, pred: np.ndarray, warps: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Points `ids` the step into frame t lost, looked for by their re-alignment with the query
+        patch from where the motion predicts them (`pred`). A step fails where consecutive frames
+        differ more than the point moved: the camera jerked, its blur changed; the query patch, compared
+        at this frame's blur, still finds the point (generated hard sequences: the one-frame gaps these
+        leave are 11–12 px off when interpolated). Accepted only where the patch correlates well
+        (`RESCUE_NCC`), off the occluder and inside the image."""
+        blur = self._blur[t] if self.blur_exposure else None
+        uv, ok = self.anchors.refine(ids, self._lk[t], pred.astype(np.float32), warps, blur, min_ncc=RESCUE_NCC)
+        H, W = self._shape
+        ok &= (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+        occ = self._occ[t]
+        if occ is not None and np.any(ok):
+            idx = np.flatnonzero(ok)
+            ok[idx[occ[np.rint(uv[idx, 1]).astype(int), np.rint(uv[idx, 0]).astype(int)]]] = False
+        if warps is None:
+            self._accept(t, ids[ok], uv[ok])
+        return uv, ok
 
     def _camera_step(self, t: int, ids: np.ndarray) -> np.ndarray:
         """The image motion (du, dv) t − 1 → t that blurs frame t: with a `motion_prior`, the median
@@ -490,8 +516,15 @@ class LKTracker(TrackStore):
                 active = np.concatenate([active, *starts[b]])
             t = b - 1
             if len(active):
-                p0, ok = self._track(b, t, self._uv[b, active], self._guess(b, t, active, b + 1))
+                guess = self._guess(b, t, active, b + 1)
+                p0, ok = self._track(b, t, self._uv[b, active], guess)
                 self._uv[t, active[ok]] = self._anchor(t, active[ok], p0[ok], warps)
+                if self.anchors is not None and not ok.all():
+                    miss = np.flatnonzero(~ok)
+                    pred = self._uv[b, active[miss]] + (0.0 if guess is None else guess[miss])
+                    uv_r, found = self._rescue(t, active[miss], pred, warps)
+                    self._uv[t, active[miss[found]]] = uv_r[found]
+                    ok[miss[found]] = True
                 self._vis[t, active[ok]] = True
                 if np.any(~ok):
                     lost[b] = np.concatenate([lost.get(b, np.zeros(0, dtype=int)), active[~ok]])
