@@ -57,7 +57,8 @@ class TrackingConfig:
                                "affine) against drift (0: off, chained LK alone)")
     lk_anchor_every: int = _f(2, min=1, help="frames between a track's re-alignments (staggered over tracks)")
     lk_blur_exposure: float = _f(0.0, min=0.0, max=1.0, help="fraction of the frame interval the shutter is "
-                                 "open: re-alignments compare at equal motion blur (0: off)")
+                                 "open: re-alignments compare at equal motion blur and look again for "
+                                 "points a step lost (needs lk_anchor_radius > 0; 0: off)")
     checkpoint: str = _f("", help="CoTracker3 online checkpoint (.pth); empty: backend unavailable")
 
 

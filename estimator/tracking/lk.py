@@ -19,9 +19,11 @@ keyframes replace them.
 Chained frame-to-frame steps accumulate their errors, so every `anchor_every` frames each track is
 also re-aligned with the patch it was queried on, under an affine warp (`anchor.AffineAnchors`,
 `anchor_radius` > 0), starting from where the chain put it: its error stays that of one alignment
-instead of growing with its age. With `blur_exposure` > 0 the two are compared at equal motion blur:
-each frame's blur is the camera's image motion over the last frame interval (from `motion_prior`,
-else the tracks' median step) times the fraction of it the shutter is open.
+instead of growing with its age. With `blur_exposure` > 0 the two are compared at equal motion blur
+(each frame's blur: the camera's image motion over the last frame interval, from `motion_prior` or
+else the tracks' median step, times the fraction of it the shutter is open), and the points a step
+loses are looked for again by that re-alignment (`_rescue`). Without the blur compared, looking again
+made the hard sequences' doors worse.
 
 With `normalize_sigma` > 0, LK aligns locally contrast-normalised copies of the frames
 (`normalize_contrast`), robust to exposure and shading changes; the patch checks above still compare the
@@ -332,7 +334,7 @@ class LKTracker(TrackStore):
                 self._accept(t, ids[ok], p1[ok])
             if self.blur_exposure:
                 self._blur.append(self.blur_exposure * self._camera_step(t, ids))
-            if self.anchors is not None and len(ids) and not ok.all():
+            if self.blur_exposure and len(ids) and not ok.all():  # `_rescue`: at equal blur only
                 pred = self._uv[t - 1, ids[~ok]] + (0.0 if guess is None else guess[~ok])
                 self._rescue(t, ids[~ok], pred)
             self._recover(t, np.flatnonzero(self._alive[: self._N] & (self._last[: self._N] < t)))
@@ -354,8 +356,8 @@ class LKTracker(TrackStore):
         at this frame's blur, still finds the point (generated hard sequences: the one-frame gaps these
         leave are 11–12 px off when interpolated). Accepted only where the patch correlates well
         (`RESCUE_NCC`), off the occluder and inside the image."""
-        blur = self._blur[t] if self.blur_exposure else None
-        uv, ok = self.anchors.refine(ids, self._lk[t], pred.astype(np.float32), warps, blur, min_ncc=RESCUE_NCC)
+        uv, ok = self.anchors.refine(ids, self._lk[t], pred.astype(np.float32), warps, self._blur[t],
+                                     min_ncc=RESCUE_NCC)
         H, W = self._shape
         ok &= (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
         occ = self._occ[t]
@@ -519,7 +521,7 @@ class LKTracker(TrackStore):
                 guess = self._guess(b, t, active, b + 1)
                 p0, ok = self._track(b, t, self._uv[b, active], guess)
                 self._uv[t, active[ok]] = self._anchor(t, active[ok], p0[ok], warps)
-                if self.anchors is not None and not ok.all():
+                if self.blur_exposure and not ok.all():
                     miss = np.flatnonzero(~ok)
                     pred = self._uv[b, active[miss]] + (0.0 if guess is None else guess[miss])
                     uv_r, found = self._rescue(t, active[miss], pred, warps)
