@@ -184,11 +184,12 @@ class AffineAnchors:
             return out, acc
         tid = ids[sel]
         store = self._A if warps is None else warps
-        g, Hinv, tmpl, tn = self._g[tid], self._Hinv[tid], self._tmpl[tid], self._tn[tid]
         rx = np.concatenate([store[tid, 0], uv[sel, :1]], 1).astype(np.float32)  # [a11 a12 cx]
         ry = np.concatenate([store[tid, 1], uv[sel, 1:]], 1).astype(np.float32)  # [a21 a22 cy]
         taps = None
-        if self.m and blur is not None:
+        if not (self.m and blur is not None):
+            g, Hinv, tmpl, tn = self._g[tid], self._Hinv[tid], self._tmpl[tid], self._tn[tid]
+        else:
             # The template blurred by this frame's kernel (one filter over all the raw patches stacked:
             # a kernel reaches at most m − 1 px, so the part kept never mixes neighbouring patches) ...
             raw = self._raw[tid]
@@ -196,8 +197,8 @@ class AffineAnchors:
             if ker is not None:
                 S = raw.shape[1]
                 raw = cv2.filter2D(raw.reshape(-1, S), -1, ker, borderType=cv2.BORDER_REPLICATE).reshape(raw.shape)
-            k = self.m - 1
-            tmpl, tn, g, Hinv, ok = self._prepare(raw[:, k:-k, k:-k])
+            c = self.m - 1  # the part kept: the template and its gradient's one-pixel rim
+            tmpl, tn, g, Hinv, ok = self._prepare(raw[:, c:-c, c:-c])
             # ... and this frame by the template's, as it appears here (the warp maps the template's
             # frame into this one): a box of taps along it. Tracks are grouped by
             # their number of taps: a sharp template costs one sample, not the longest kernel's count.
@@ -206,8 +207,7 @@ class AffineAnchors:
             v *= np.minimum(1.0, self.max_blur / np.maximum(n, 1e-6))[:, None]
             # k taps at the middles of k equal steps are n / k ≤ TAP_STEP px apart; k rounded up to a
             # multiple of 3 keeps the groups few.
-            k = np.ceil(np.minimum(n, self.max_blur) / TAP_STEP)
-            n_taps = np.where(n < 1.5, 1, 3 * np.ceil(k / 3)).astype(int)
+            n_taps = np.where(n < 1.5, 1, 3 * np.ceil(np.minimum(n, self.max_blur) / (3 * TAP_STEP))).astype(int)
             taps = [(np.flatnonzero(n_taps == k), k) for k in np.unique(n_taps)]
             sel, tid, rx, ry = sel[ok], tid[ok], rx[ok], ry[ok]
             tmpl, tn, g, Hinv = tmpl[ok], tn[ok], g[ok], Hinv[ok]

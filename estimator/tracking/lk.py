@@ -285,9 +285,7 @@ class LKTracker(TrackStore):
                                                    criteria=self.criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
         p1 = p1.reshape(-1, 2)
         fb = np.linalg.norm(p0r.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
-        H, W = self._shape
-        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_thresh)
-        ok &= (p1[:, 0] >= 0) & (p1[:, 0] <= W - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= H - 1)
+        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_thresh) & self._in_image(p1)
         if self.min_ncc > -1.0 and np.any(ok):
             # The FB check alone passes ~20 % of points whose surface was replaced (LK converges
             # consistently on the new texture both ways); the patches must also look alike.
@@ -296,14 +294,19 @@ class LKTracker(TrackStore):
             ok[idx[ncc < self.min_ncc]] = False
         if self.motion_tol > 0 and np.count_nonzero(ok) >= 4:
             ok &= _motion_support(p0.reshape(-1, 2), p1, ok, self.motion_tol)
-        occ = self._occ[b]
+        return p1, self._off_occluder(b, p1, ok)
+
+    def _in_image(self, uv: np.ndarray) -> np.ndarray:
+        H, W = self._shape
+        return (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+
+    def _off_occluder(self, t: int, uv: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        """`ok` less the points (inside the image) that land on frame t's occluder mask (the hand)."""
+        occ = self._occ[t]
         if occ is not None and np.any(ok):
-            iu = np.rint(p1[ok, 0]).astype(int)
-            iv = np.rint(p1[ok, 1]).astype(int)
-            hidden = occ[iv, iu]
             idx = np.flatnonzero(ok)
-            ok[idx[hidden]] = False
-        return p1, ok
+            ok[idx[occ[np.rint(uv[idx, 1]).astype(int), np.rint(uv[idx, 0]).astype(int)]]] = False
+        return ok
 
     # -- protocol ---------------------------------------------------------------------------------
     def feed(self, frame_index: int, gray: np.ndarray,
@@ -358,12 +361,7 @@ class LKTracker(TrackStore):
         (`RESCUE_NCC`), off the occluder and inside the image."""
         uv, ok = self.anchors.refine(ids, self._lk[t], pred.astype(np.float32), warps, self._blur[t],
                                      min_ncc=RESCUE_NCC)
-        H, W = self._shape
-        ok &= (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
-        occ = self._occ[t]
-        if occ is not None and np.any(ok):
-            idx = np.flatnonzero(ok)
-            ok[idx[occ[np.rint(uv[idx, 1]).astype(int), np.rint(uv[idx, 0]).astype(int)]]] = False
+        ok = self._off_occluder(t, uv, ok & self._in_image(uv))
         if warps is None:
             self._accept(t, ids[ok], uv[ok])
         return uv, ok
