@@ -40,14 +40,12 @@ def line_kernel(blur: np.ndarray, max_len: float) -> np.ndarray | None:
     half = int(np.ceil(max(abs(d[0]), abs(d[1])) / 2)) + 1
     ker = np.zeros((2 * half + 1, 2 * half + 1), np.float32)
     k = 4 * int(np.ceil(n))  # samples a quarter pixel apart, at the middles of equal steps
-    for s in (np.arange(k) + 0.5) / k - 0.5:
-        x, y = half + s * d[0], half + s * d[1]
-        x0, y0 = int(np.floor(x)), int(np.floor(y))
-        fx, fy = x - x0, y - y0
-        ker[y0, x0] += (1 - fx) * (1 - fy)
-        ker[y0, x0 + 1] += fx * (1 - fy)
-        ker[y0 + 1, x0] += (1 - fx) * fy
-        ker[y0 + 1, x0 + 1] += fx * fy
+    s = (np.arange(k) + 0.5) / k - 0.5
+    x, y = half + s * d[0], half + s * d[1]
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = (x - x0).astype(np.float32), (y - y0).astype(np.float32)
+    for dy, dx, w in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)), (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
+        np.add.at(ker, (y0 + dy, x0 + dx), w)
     return ker / ker.sum()
 
 
@@ -160,7 +158,8 @@ class AffineAnchors:
         sd = np.stack([gx * x, gx * y, gx, gy * x, gy * y, gy], axis=1)  # (Q, 6, P)
         sd -= (sd @ self._wn)[..., None]  # the patch's offset is solved for: the residual has zero mean
         H = (sd * self._w) @ sd.transpose(0, 2, 1)
-        ok = np.linalg.cond(H) < 1e7
+        lam = np.linalg.eigvalsh(H)  # ascending: the condition number is the ratio of the ends
+        ok = lam[:, -1] < 1e7 * lam[:, 0]
         Hinv = np.zeros_like(H)
         Hinv[ok] = np.linalg.inv(H[ok])
         t0, tn = self._centre(np.ascontiguousarray(patch[:, 1:-1, 1:-1]).reshape(len(patch), -1))
@@ -186,8 +185,8 @@ class AffineAnchors:
         store = self._A if warps is None else warps
         rx = np.concatenate([store[tid, 0], uv[sel, :1]], 1).astype(np.float32)  # [a11 a12 cx]
         ry = np.concatenate([store[tid, 1], uv[sel, 1:]], 1).astype(np.float32)  # [a21 a22 cy]
-        taps = None
-        if not (self.m and blur is not None):
+        blurred = self.m and blur is not None
+        if not blurred:
             g, Hinv, tmpl, tn = self._g[tid], self._Hinv[tid], self._tmpl[tid], self._tn[tid]
         else:
             # The template blurred by this frame's kernel (one filter over all the raw patches stacked:
@@ -208,52 +207,59 @@ class AffineAnchors:
             # k taps at the middles of k equal steps are n / k ≤ TAP_STEP px apart; k rounded up to a
             # multiple of 3 keeps the groups few.
             n_taps = np.where(n < 1.5, 1, 3 * np.ceil(np.minimum(n, self.max_blur) / (3 * TAP_STEP))).astype(int)
-            taps = [(np.flatnonzero(n_taps == k), k) for k in np.unique(n_taps)]
             sel, tid, rx, ry = sel[ok], tid[ok], rx[ok], ry[ok]
             tmpl, tn, g, Hinv = tmpl[ok], tn[ok], g[ok], Hinv[ok]
             if len(sel) == 0:
                 return out, acc
 
-        def sample(rx, ry):
-            if taps is None:
-                return self._sample(img, rx, ry)
-            mx, my = rx @ self._xy1t, ry @ self._xy1t
+        def sample(act):
+            if not blurred:
+                return self._sample(img, rx[act], ry[act])
+            mx, my = rx[act] @ self._xy1t, ry[act] @ self._xy1t
             out_ = np.empty_like(mx)
-            for rows, k in taps:
-                gx, gy = mx[rows], my[rows]
+            k_act = n_taps[act]
+            for k in np.unique(k_act):
+                rows = np.flatnonzero(k_act == k)
                 if k == 1:
-                    out_[rows] = _remap(img, gx, gy)
+                    out_[rows] = _remap(img, mx[rows], my[rows])
                     continue
-                vx, vy = v[rows, :1], v[rows, 1:]
-                acc_ = np.zeros_like(gx)
-                for s in ((np.arange(k) + 0.5) / k - 0.5).astype(np.float32):  # as `line_kernel`: midpoints
-                    acc_ += _remap(img, gx + s * vx, gy + s * vy)
-                out_[rows] = acc_ * (1.0 / k)
+                # A group's k taps in one remap, (rows, k, P), then summed: the alignment normalises
+                # each patch's gain, so a sum of taps compares as their mean.
+                s = ((np.arange(k) + 0.5) / k - 0.5).astype(np.float32)[None, :, None]  # as `line_kernel`
+                vx, vy = v[act[rows], None, :1], v[act[rows], None, 1:]
+                tx = (mx[rows, None, :] + s * vx).reshape(-1, mx.shape[1])
+                ty = (my[rows, None, :] + s * vy).reshape(-1, mx.shape[1])
+                out_[rows] = _remap(img, tx, ty).reshape(len(rows), k, -1).sum(1)
             return out_
 
+        Q = len(sel)
+        act = np.arange(Q)  # the tracks still iterating: one whose step fell below tol / 10 is done
+        step, ncc = np.full(Q, np.inf, np.float32), np.zeros(Q, np.float32)
         for _ in range(self.iters):
             # Exposure and shading change a patch by a gain and an offset: the warped patch is brought
             # to the template's before the residual is taken.
-            cur, n = self._centre(sample(rx, ry))
+            cur, n = self._centre(sample(act))
             n = np.maximum(n, 1e-6)
-            ncc = (cur * tmpl) @ self._w / (n * tn)  # before the last step, which moved < tol if accepted
-            e = cur * (tn / n)[:, None] - tmpl
+            t_a, tn_a = tmpl[act], tn[act]
+            ncc[act] = (cur * t_a) @ self._w / (n * tn_a)  # before the last step, which moved < tol if accepted
+            e = cur * (tn_a / n)[:, None] - t_a
             # Σ w ∇T ∂W/∂p e without forming the steepest-descent images: ∂W/∂p is (x, y, 1) per axis.
-            b = ((g * e[:, None, :]).reshape(2 * len(sel), -1) @ self._xy1).reshape(len(sel), 6)
-            dp = (Hinv @ b[:, :, None])[:, :, 0]
+            b = ((g[act] * e[:, None, :]).reshape(2 * len(act), -1) @ self._xy1).reshape(len(act), 6)
+            dp = (Hinv[act] @ b[:, :, None])[:, :, 0]
             # Inverse composition W ← W ∘ W(Δp)⁻¹, W(Δp): x ↦ (I + D) x + d, (I + D)⁻¹ in closed form.
             m11, m12, m21, m22 = 1 + dp[:, 0], dp[:, 1], dp[:, 3], 1 + dp[:, 4]
             det = m11 * m22 - m12 * m21
             det = np.where(np.abs(det) > 1e-6, det, 1e-6)
             shift = []
             for r in (rx, ry):
-                a1, a2 = r[:, 0].copy(), r[:, 1].copy()
-                r[:, 0] = (a1 * m22 - a2 * m21) / det
-                r[:, 1] = (a2 * m11 - a1 * m12) / det
-                shift.append(r[:, 0] * dp[:, 2] + r[:, 1] * dp[:, 5])  # the new A times d
-                r[:, 2] -= shift[-1]
-            step = np.hypot(*shift)
-            if step.max() < 0.1 * self.tol:
+                a1, a2 = r[act, 0], r[act, 1]
+                r[act, 0] = (a1 * m22 - a2 * m21) / det
+                r[act, 1] = (a2 * m11 - a1 * m12) / det
+                shift.append(r[act, 0] * dp[:, 2] + r[act, 1] * dp[:, 5])  # the new A times d
+                r[act, 2] -= shift[-1]
+            step[act] = np.hypot(*shift)
+            act = act[step[act] >= 0.1 * self.tol]
+            if len(act) == 0:
                 break
         A = np.stack([rx[:, :2], ry[:, :2]], 1)
         c = np.stack([rx[:, 2], ry[:, 2]], 1)
