@@ -337,14 +337,16 @@ class LKTracker(TrackStore):
                 self._accept(t, ids[ok], p1[ok])
             if self.blur_exposure:
                 self._blur.append(self.blur_exposure * self._camera_step(t, ids))
+            rescued = np.zeros(self._N, bool)
             if self.blur_exposure and len(ids) and not ok.all():  # `_rescue`: at equal blur only
                 pred = self._uv[t - 1, ids[~ok]] + (0.0 if guess is None else guess[~ok])
-                self._rescue(t, ids[~ok], pred)
+                rescued[ids[~ok][self._rescue(t, ids[~ok], pred)[1]]] = True
             self._recover(t, np.flatnonzero(self._alive[: self._N] & (self._last[: self._N] < t)))
             if self.anchors is not None:
                 # Tracked and recovered points corrected in one call (its cost is mostly per call below
-                # a few hundred points); a recovered point's gap keeps its interpolation from before.
-                seen = np.flatnonzero(self._vis[t, : self._N])
+                # a few hundred points); a recovered point's gap keeps its interpolation from before. A
+                # rescued point was just aligned with its query patch.
+                seen = np.flatnonzero(self._vis[t, : self._N] & ~rescued)
                 self._uv[t, seen] = self._anchor(t, seen, self._uv[t, seen])
         self._since_chunk += 1
         if self._since_chunk >= self.step:
