@@ -59,6 +59,8 @@ class TrackingConfig:
     lk_blur_exposure: float = _f(0.0, min=0.0, max=1.0, help="fraction of the frame interval the shutter is "
                                  "open: re-alignments compare at equal motion blur and look again for "
                                  "points a step lost (needs lk_anchor_radius > 0; 0: off)")
+    lk_blur_estimate: bool = _f(False, help="estimate the exposure online from the re-alignments (the blur is "
+                                "compared once it is known; lk_blur_exposure, if > 0, is used until then)")
     checkpoint: str = _f("", help="CoTracker3 online checkpoint (.pth); empty: backend unavailable")
 
 

@@ -202,8 +202,8 @@ def test_alignment_at_equal_blur_across_different_motion_blurs():
     errs = {}
     for max_blur in (0.0, 20.0):
         an = AffineAnchors(radius=10, iters=20, max_blur=max_blur)
-        an.add(np.arange(200), query, pts, blur_q)
-        uv, ok = an.refine(np.arange(200), frame, start, None, blur_t)
+        an.add(np.arange(200), query, pts, blur_q)  # as image motions with the shutter always open
+        uv, ok = an.refine(np.arange(200), frame, start, None, blur_t, exposure=1.0)
         errs[max_blur] = (ok.mean(), np.median(np.linalg.norm(uv[ok] - true[ok], axis=1)))
     assert errs[0.0][1] > 0.5  # the blurs disagree: off by most of a pixel, where accepted at all
     assert errs[20.0][0] > 0.95 and errs[20.0][1] < 0.12

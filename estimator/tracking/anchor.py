@@ -63,9 +63,10 @@ class AffineAnchors:
     [1/`max_scale`, `max_scale`] and the patch correlates with the template (ZNCC ≥ `min_ncc`);
     otherwise the tracker's position stands and the warp is kept.
 
-    `max_blur` > 0 (px) compares at equal motion blur: `add` and `refine` then take each image's blur
-    (du, dv), kernels longer than `max_blur` clipped; each track keeps its raw patch with a margin for
-    the template's blurring.
+    `max_blur` > 0 (px) compares at equal motion blur: `add` and `refine` then take each image's motion
+    (du, dv) px over the frame interval, and `refine` the exposure (the fraction of that interval the
+    shutter is open): an image's blur is the two's product, kernels longer than `max_blur` clipped. Each
+    track keeps its raw patch with a margin for the template's blurring.
     """
 
     def __init__(self, radius: int = 10, iters: int = 4, tol: float = 0.3, max_shift: float = 3.0,
@@ -96,7 +97,7 @@ class AffineAnchors:
         self._valid = np.zeros(0, bool)
         S = 2 * (self.r + self.m) + 1
         self._raw = np.zeros((0, S, S) if self.m else (0, 0, 0), np.float32)  # query patch with margin
-        self._blur_q = np.zeros((0, 2), np.float32)  # the query image's blur
+        self._motion_q = np.zeros((0, 2), np.float32)  # the query image's motion
 
     def _ensure(self, n: int) -> None:
         m = len(self._valid)
@@ -111,7 +112,7 @@ class AffineAnchors:
 
         self._tmpl, self._tn, self._g = grow(self._tmpl), grow(self._tn, 1.0), grow(self._g)
         self._Hinv, self._A, self._valid = grow(self._Hinv), grow(self._A), grow(self._valid, False)
-        self._raw, self._blur_q = grow(self._raw), grow(self._blur_q)
+        self._raw, self._motion_q = grow(self._raw), grow(self._motion_q)
 
     def _sample(self, img: np.ndarray, rx: np.ndarray, ry: np.ndarray) -> np.ndarray:
         """(Q, P) float32 samples of img under the warps whose rows are rx = [a11 a12 cx] and
@@ -125,10 +126,10 @@ class AffineAnchors:
         v = v - (v @ self._wn)[:, None]
         return v, np.sqrt((v * v) @ self._w)
 
-    def add(self, ids: np.ndarray, img: np.ndarray, uv: np.ndarray, blur: np.ndarray | None = None) -> None:
+    def add(self, ids: np.ndarray, img: np.ndarray, uv: np.ndarray, motion: np.ndarray | None = None) -> None:
         """Templates for tracks `ids` at their query positions uv (Q, 2) in img (the image the tracker
-        aligns), whose motion blur is `blur` (du, dv) px; their warps start as the identity. Flat
-        patches get none."""
+        aligns), whose image motion over the frame interval is `motion` (du, dv) px; their warps start as
+        the identity. Flat patches get none."""
         ids = np.asarray(ids, int)
         if len(ids) == 0:
             return
@@ -137,7 +138,7 @@ class AffineAnchors:
         c = np.asarray(uv, np.float32)
         if self.m:
             self._raw[ids] = _grid_patches(f, c, self.r + self.m)
-            self._blur_q[ids] = np.zeros(2) if blur is None else np.asarray(blur, np.float32)
+            self._motion_q[ids] = np.zeros(2) if motion is None else np.asarray(motion, np.float32)
             k = self.m - 1
             patch = self._raw[ids, k:-k, k:-k]
         else:
@@ -166,33 +167,66 @@ class AffineAnchors:
         return t0, np.maximum(tn, 1e-6), np.stack([gx, gy], 1) * self._w, Hinv, ok
 
     def refine(self, ids: np.ndarray, img: np.ndarray, uv: np.ndarray, warps: np.ndarray | None = None,
-               blur: np.ndarray | None = None, min_ncc: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+               motion: np.ndarray | None = None, exposure: float = 0.0, min_ncc: float | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """Align the templates of tracks `ids` with img, starting at uv (Q, 2) and their last warps:
         (uv refined (Q, 2), accepted (Q,)); where not accepted, uv is returned unchanged. Accepted
         warps are kept per track for the next call; a pass in the other direction (backward tracking)
-        keeps its own in `warps` (≥ max(ids) + 1, 2, 2), updated in place. `blur` (du, dv) px is img's
-        motion blur (with `max_blur` > 0); `min_ncc` overrides the correlation an alignment needs."""
-        ids = np.asarray(ids, int)
+        keeps its own in `warps` (≥ max(ids) + 1, 2, 2), updated in place. `motion` (du, dv) px is img's
+        image motion and `exposure` the shutter's fraction of the frame interval (with `max_blur` > 0);
+        `min_ncc` overrides the correlation an alignment needs."""
         uv = np.asarray(uv, np.float32)
         out, acc = uv.copy(), np.zeros(len(ids), bool)
-        if len(ids) == 0:
+        fit = self._align(ids, img, uv, warps, motion, exposure)
+        if fit is None:
             return out, acc
+        sel, tid, A, c, step, ncc = fit
+        s_max, s_min = _singular_values2(A)
+        min_ncc = self.min_ncc if min_ncc is None else min_ncc
+        good = ((step < self.tol) & (np.linalg.norm(c - uv[sel], axis=1) <= self.max_shift)
+                & (s_max <= self.max_scale) & (s_min >= 1 / self.max_scale) & (ncc >= min_ncc)
+                & np.all(np.isfinite(c), axis=1))
+        out[sel[good]] = c[good]
+        acc[sel[good]] = True
+        (self._A if warps is None else warps)[tid[good]] = A[good]
+        return out, acc
+
+    def score(self, ids: np.ndarray, img: np.ndarray, uv: np.ndarray, motion: np.ndarray, exposure: float
+              ) -> np.ndarray:
+        """The correlation (ZNCC) of each track's template with img once aligned from uv (Q, 2) at this
+        exposure, NaN where a track has no template; nothing is kept (`ExposureEstimate` compares
+        exposures by it)."""
+        uv = np.asarray(uv, np.float32)
+        out = np.full(len(ids), np.nan, np.float32)
+        fit = self._align(ids, img, uv, None, motion, exposure)
+        if fit is not None:
+            out[fit[0]] = fit[5]
+        return out
+
+    def _align(self, ids, img, uv, warps, motion, exposure):
+        """The Gauss–Newton alignment shared by `refine` and `score`: (rows of ids aligned, their track
+        ids, warps' linear parts (n, 2, 2), centres (n, 2), last steps, ZNCC before the last step), or
+        None when no track has a template."""
+        ids = np.asarray(ids, int)
+        if len(ids) == 0:
+            return None
         self._ensure(int(ids.max()) + 1)
         sel = np.flatnonzero(self._valid[ids] & np.all(np.isfinite(uv), axis=1))
         if len(sel) == 0:
-            return out, acc
+            return None
         tid = ids[sel]
         store = self._A if warps is None else warps
         rx = np.concatenate([store[tid, 0], uv[sel, :1]], 1).astype(np.float32)  # [a11 a12 cx]
         ry = np.concatenate([store[tid, 1], uv[sel, 1:]], 1).astype(np.float32)  # [a21 a22 cy]
-        blurred = self.m and blur is not None
+        exposure = float(exposure)  # a Python float: it keeps the float32 arrays float32
+        blurred = bool(self.m and motion is not None and exposure > 0)
         if not blurred:
             g, Hinv, tmpl, tn = self._g[tid], self._Hinv[tid], self._tmpl[tid], self._tn[tid]
         else:
             # The template blurred by this frame's kernel (one filter over all the raw patches stacked:
             # a kernel reaches at most m − 1 px, so the part kept never mixes neighbouring patches) ...
             raw = self._raw[tid]
-            ker = line_kernel(blur, self.max_blur)
+            ker = line_kernel(exposure * np.asarray(motion, float), self.max_blur)
             if ker is not None:
                 S = raw.shape[1]
                 raw = cv2.filter2D(raw.reshape(-1, S), -1, ker, borderType=cv2.BORDER_REPLICATE).reshape(raw.shape)
@@ -201,7 +235,7 @@ class AffineAnchors:
             # ... and this frame by the template's, as it appears here (the warp maps the template's
             # frame into this one): a box of taps along it. Tracks are grouped by
             # their number of taps: a sharp template costs one sample, not the longest kernel's count.
-            v = np.einsum("qij,qj->qi", store[tid], self._blur_q[tid])[ok]
+            v = exposure * np.einsum("qij,qj->qi", store[tid], self._motion_q[tid])[ok]
             n = np.linalg.norm(v, axis=1)
             v *= np.minimum(1.0, self.max_blur / np.maximum(n, 1e-6))[:, None]
             # k taps at the middles of k equal steps are n / k ≤ TAP_STEP px apart; k rounded up to a
@@ -210,18 +244,18 @@ class AffineAnchors:
             sel, tid, rx, ry = sel[ok], tid[ok], rx[ok], ry[ok]
             tmpl, tn, g, Hinv = tmpl[ok], tn[ok], g[ok], Hinv[ok]
             if len(sel) == 0:
-                return out, acc
+                return None
 
         def sample(act):
             if not blurred:
                 return self._sample(img, rx[act], ry[act])
             mx, my = rx[act] @ self._xy1t, ry[act] @ self._xy1t
-            out_ = np.empty_like(mx)
+            out = np.empty_like(mx)
             k_act = n_taps[act]
             for k in np.unique(k_act):
                 rows = np.flatnonzero(k_act == k)
                 if k == 1:
-                    out_[rows] = _remap(img, mx[rows], my[rows])
+                    out[rows] = _remap(img, mx[rows], my[rows])
                     continue
                 # A group's k taps in one remap, (rows, k, P), then summed: the alignment normalises
                 # each patch's gain, so a sum of taps compares as their mean.
@@ -229,8 +263,8 @@ class AffineAnchors:
                 vx, vy = v[act[rows], None, :1], v[act[rows], None, 1:]
                 tx = (mx[rows, None, :] + s * vx).reshape(-1, mx.shape[1])
                 ty = (my[rows, None, :] + s * vy).reshape(-1, mx.shape[1])
-                out_[rows] = _remap(img, tx, ty).reshape(len(rows), k, -1).sum(1)
-            return out_
+                out[rows] = _remap(img, tx, ty).reshape(len(rows), k, -1).sum(1)
+            return out
 
         Q = len(sel)
         act = np.arange(Q)  # the tracks still iterating: one whose step fell below tol / 10 is done
@@ -263,15 +297,7 @@ class AffineAnchors:
                 break
         A = np.stack([rx[:, :2], ry[:, :2]], 1)
         c = np.stack([rx[:, 2], ry[:, 2]], 1)
-        s_max, s_min = _singular_values2(A)
-        min_ncc = self.min_ncc if min_ncc is None else min_ncc
-        good = ((step < self.tol) & (np.linalg.norm(c - uv[sel], axis=1) <= self.max_shift)
-                & (s_max <= self.max_scale) & (s_min >= 1 / self.max_scale) & (ncc >= min_ncc)
-                & np.all(np.isfinite(c), axis=1))
-        out[sel[good]] = c[good]
-        acc[sel[good]] = True
-        store[tid[good]] = A[good]
-        return out, acc
+        return sel, tid, A, c, step, ncc
 
 
 def _grid_patches(f: np.ndarray, c: np.ndarray, R: int) -> np.ndarray:

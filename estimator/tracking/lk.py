@@ -19,11 +19,12 @@ keyframes replace them.
 Chained frame-to-frame steps accumulate their errors, so every `anchor_every` frames each track is
 also re-aligned with the patch it was queried on, under an affine warp (`anchor.AffineAnchors`,
 `anchor_radius` > 0), starting from where the chain put it: its error stays that of one alignment
-instead of growing with its age. With `blur_exposure` > 0 the two are compared at equal motion blur
-(each frame's blur: the camera's image motion over the last frame interval, from `motion_prior` or
-else the tracks' median step, times the fraction of it the shutter is open), and the points a step
-loses are looked for again by that re-alignment (`_rescue`). Without the blur compared, looking again
-made the hard sequences' doors worse.
+instead of growing with its age. With an exposure (`blur_exposure` > 0, the fraction of the frame
+interval the shutter is open, or `estimate_exposure`: found online by `exposure.ExposureEstimate`) the
+two are compared at equal motion blur (each frame's blur: the camera's image motion over the last frame
+interval, from `motion_prior` or else the tracks' median step, times the exposure), and the points a
+step loses are looked for again by that re-alignment (`_rescue`). Without the blur compared, looking
+again made the hard sequences' doors worse.
 
 With `normalize_sigma` > 0, LK aligns locally contrast-normalised copies of the frames
 (`normalize_contrast`), robust to exposure and shading changes; the patch checks above still compare the
@@ -40,6 +41,7 @@ from scipy.spatial import cKDTree
 
 from estimator.tracking.anchor import AffineAnchors
 from estimator.tracking.base import TrackStore, TrackWindow
+from estimator.tracking.exposure import ExposureEstimate
 
 OWN_MOTION_MIN = 1.0  # px: a point's step beyond the camera's motion below this is the prior's own error
 RESCUE_NCC = 0.8  # the correlation with its query patch a point the step lost needs to be found again
@@ -136,6 +138,7 @@ class LKTracker(TrackStore):
         anchor_radius: int = 0,
         anchor_every: int = 2,
         blur_exposure: float = 0.0,
+        estimate_exposure: bool = False,
         motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = None,
     ):
         self.window, self.step, self.backward = int(window), int(step), bool(backward)
@@ -151,8 +154,12 @@ class LKTracker(TrackStore):
         self.motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = motion_prior
         self.normalize_sigma = float(normalize_sigma)
         # Drift correction against each track's query patch (`AffineAnchors`); 0: chained LK alone.
-        self.blur_exposure = float(blur_exposure) if anchor_radius > 0 else 0.0
-        self.anchors = (AffineAnchors(radius=int(anchor_radius), max_blur=MAX_BLUR if self.blur_exposure else 0.0)
+        # The exposure in use (0: the blur is not compared): the one given, else the estimate once
+        # there is one. The estimate is the camera's, so it outlives the segment it was found in.
+        self.exposure = float(blur_exposure) if anchor_radius > 0 else 0.0
+        self.exposure_estimate = ExposureEstimate() if anchor_radius > 0 and estimate_exposure else None
+        blur = bool(self.exposure > 0 or self.exposure_estimate is not None)
+        self.anchors = (AffineAnchors(radius=int(anchor_radius), max_blur=MAX_BLUR if blur else 0.0)
                         if anchor_radius > 0 else None)
         self.anchor_every = max(1, int(anchor_every))
         self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(iters), 0.01)
@@ -165,7 +172,7 @@ class LKTracker(TrackStore):
         self._img: list[np.ndarray] = []
         self._lk: list[np.ndarray] = []  # what LK aligns: the frames contrast-normalised (or themselves)
         self._occ: list[np.ndarray | None] = []
-        self._blur: list[np.ndarray] = []  # per frame: its motion blur (du, dv) px, with `blur_exposure`
+        self._motion: list[np.ndarray] = []  # per frame: its image motion (du, dv) px, when blur may be compared
         self._uv = np.full((0, 0, 2), np.nan, dtype=np.float32)
         self._vis = np.zeros((0, 0), dtype=bool)
         self._T = 0
@@ -324,8 +331,8 @@ class LKTracker(TrackStore):
         t = self._T
         self._grow(t + 1, self._N)
         self._T = t + 1
-        if t == 0 and self.blur_exposure:
-            self._blur.append(np.zeros(2))  # no frame before: taken as sharp
+        if t == 0 and self._with_motion:
+            self._motion.append(np.zeros(2))  # no frame before: taken as sharp
         if t > 0:
             alive = np.flatnonzero(self._alive[: self._N])
             last = self._last[alive]
@@ -335,10 +342,12 @@ class LKTracker(TrackStore):
                 guess = self._guess(t - 1, t, ids, t - 2)
                 p1, ok = self._track(t - 1, t, self._uv[t - 1, ids], guess)
                 self._accept(t, ids[ok], p1[ok])
-            if self.blur_exposure:
-                self._blur.append(self.blur_exposure * self._camera_step(t, ids))
+            if self._with_motion:
+                self._motion.append(self._camera_step(t, ids))
+            if self.exposure_estimate is not None and len(ids):
+                self._estimate_exposure(t, ids[ok])
             rescued = np.zeros(self._N, bool)
-            if self.blur_exposure and len(ids) and not ok.all():  # `_rescue`: at equal blur only
+            if self.exposure and len(ids) and not ok.all():  # `_rescue`: at equal blur only
                 pred = self._uv[t - 1, ids[~ok]] + (0.0 if guess is None else guess[~ok])
                 rescued[ids[~ok][self._rescue(t, ids[~ok], pred)[1]]] = True
             self._recover(t, np.flatnonzero(self._alive[: self._N] & (self._last[: self._N] < t)))
@@ -361,8 +370,8 @@ class LKTracker(TrackStore):
         at this frame's blur, still finds the point (generated hard sequences: the one-frame gaps these
         leave are 11–12 px off when interpolated). Accepted only where the patch correlates well
         (`RESCUE_NCC`), off the occluder and inside the image."""
-        uv, ok = self.anchors.refine(ids, self._lk[t], pred.astype(np.float32), warps, self._blur[t],
-                                     min_ncc=RESCUE_NCC)
+        uv, ok = self.anchors.refine(ids, self._lk[t], pred.astype(np.float32), warps, self._motion[t],
+                                     self.exposure, min_ncc=RESCUE_NCC)
         ok = self._off_occluder(t, uv, ok & self._in_image(uv))
         if warps is None:
             self._accept(t, ids[ok], uv[ok])
@@ -386,6 +395,24 @@ class LKTracker(TrackStore):
             return np.zeros(2)
         return np.median(self._uv[t, both] - self._uv[t - 1, both], axis=0)
 
+    @property
+    def _with_motion(self) -> bool:
+        """Whether each frame's image motion is kept: the blur is or may come to be compared."""
+        return self.anchors is not None and self.anchors.max_blur > 0
+
+    def _estimate_exposure(self, t: int, ids: np.ndarray) -> None:
+        """Feed the exposure estimate with frame t: the correlation of points `ids` (tracked into t)
+        with their query patches, aligned at each exposure of its grid. A few dozen points tell the
+        exposure as well as all of them; each exposure costs one alignment."""
+        est = self.exposure_estimate
+        if not est.wants(self._motion[t], len(ids)):
+            return
+        ids = ids[:: max(1, len(ids) // 48)]
+        uv = self._uv[t, ids]
+        est.add(np.stack([self.anchors.score(ids, self._lk[t], uv, self._motion[t], e) for e in est.grid]))
+        if est.value is not None:
+            self.exposure = est.value
+
     def _anchor(self, t: int, ids: np.ndarray, uv: np.ndarray, warps: np.ndarray | None = None) -> np.ndarray:
         """Positions uv of points `ids` at local frame t, corrected against their query patches."""
         if self.anchors is None or len(ids) == 0:
@@ -394,8 +421,8 @@ class LKTracker(TrackStore):
         # between corrections a track drifts for that many chained steps only.
         sel = np.flatnonzero((ids + t) % self.anchor_every == 0)
         uv = uv.copy()
-        blur = self._blur[t] if self.blur_exposure else None
-        uv[sel] = self.anchors.refine(ids[sel], self._lk[t], uv[sel], warps, blur)[0]
+        motion = self._motion[t] if self._with_motion else None
+        uv[sel] = self.anchors.refine(ids[sel], self._lk[t], uv[sel], warps, motion, self.exposure)[0]
         return uv
 
     def _accept(self, t: int, ids: np.ndarray, uv: np.ndarray) -> None:
@@ -481,7 +508,7 @@ class LKTracker(TrackStore):
             return np.zeros(0, dtype=int)
         f, ids, pts = self._append_queries(frame_index, points)
         if self.anchors is not None:
-            self.anchors.add(ids, self._lk[f], pts, self._blur[f] if self.blur_exposure else None)
+            self.anchors.add(ids, self._lk[f], pts, self._motion[f] if self._with_motion else None)
         self._alive[ids] = True
         self._last[ids] = f
         # A query on an earlier frame catches up to the latest one now.
@@ -521,7 +548,7 @@ class LKTracker(TrackStore):
                 guess = self._guess(b, t, active, b + 1)
                 p0, ok = self._track(b, t, self._uv[b, active], guess)
                 self._uv[t, active[ok]] = self._anchor(t, active[ok], p0[ok], warps)
-                if self.blur_exposure and not ok.all():
+                if self.exposure and not ok.all():
                     miss = np.flatnonzero(~ok)
                     pred = self._uv[b, active[miss]] + (0.0 if guess is None else guess[miss])
                     uv_r, found = self._rescue(t, active[miss], pred, warps)
