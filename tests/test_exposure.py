@@ -20,7 +20,7 @@ def test_the_estimate_is_the_peak_of_the_summed_correlation(true, seed):
     parabola through the best grid point finds it between the grid's points (inside the grid: at its
     ends the estimate is the end)."""
     rng = np.random.default_rng(seed)
-    est = ExposureEstimate(frames=6, min_tracks=10)
+    est = ExposureEstimate(min_frames=6, min_tracks=10)
     for _ in range(6):
         ncc = 0.95 - (est.grid[:, None] - true) ** 2 + rng.normal(0, 0.005, (len(est.grid), 40))
         ncc[:, :5] = np.nan  # tracks without a template: left out at every exposure
@@ -28,19 +28,23 @@ def test_the_estimate_is_the_peak_of_the_summed_correlation(true, seed):
     assert est.value is not None and abs(est.value - true) < 0.03
 
 
-def test_frames_that_tell_little_are_not_used_and_the_estimate_then_stays():
-    est = ExposureEstimate(frames=2, min_tracks=10, min_motion=4.0)
+def test_frames_that_tell_little_are_not_used_and_later_ones_refine_the_estimate():
+    est = ExposureEstimate(min_frames=2, every=3, min_tracks=10, min_motion=4.0)
     assert not est.wants(np.array([2.0, 2.0]), 50)  # kernels under 2 px at any exposure
     assert not est.wants(np.array([10.0, 0.0]), 5)  # too few tracks
     assert est.wants(np.array([10.0, 0.0]), 50)
     peaked = np.tile(-np.abs(est.grid - 0.4)[:, None], (1, 20))
     est.add(peaked[:, :5])  # fewer tracks than needed: ignored
-    assert est.frames_used == 0
+    assert est.frames_used == 0 and est.value is None
     est.add(peaked)
+    assert est.value is None  # one frame is not enough
     est.add(peaked)
-    assert abs(est.value - 0.4) < 1e-9 and not est.wants(np.array([10.0, 0.0]), 50)
-    est.add(np.tile(-np.abs(est.grid - 0.9)[:, None], (1, 20)))
     assert abs(est.value - 0.4) < 1e-9
+    # With a value, one eligible frame in `every` is scored.
+    assert [est.wants(np.array([10.0, 0.0]), 50) for _ in range(6)].count(True) == 2
+    for _ in range(4):  # later frames peaking elsewhere move the estimate towards them
+        est.add(np.tile(-np.abs(est.grid - 0.8)[:, None], (1, 20)))
+    assert 0.6 < est.value <= 0.8
 
 
 def test_the_tracker_finds_the_exposure_of_a_panning_camera():

@@ -22,33 +22,40 @@ GRID = tuple(np.round(np.arange(0.1, 1.0001, 0.1), 2))  # the exposures compared
 
 class ExposureEstimate:
     """Accumulates `add(ncc)` over frames, `ncc` (len(GRID), Q): each track's correlation at each
-    exposure; after `frames` frames with at least `min_tracks` tracks aligned at every exposure, `value`
-    is the peak (parabola through the best grid point and its neighbours), and stays fixed.
+    exposure, on a frame with at least `min_tracks` tracks aligned at every exposure. From `min_frames`
+    such frames on, `value` is the peak of their mean (a parabola through the best grid point and its
+    neighbours), refined with every frame added after.
 
     `wants(motion, n)` says whether a frame whose image motion is `motion` (du, dv) px, with n tracks
-    to compare, is worth the cost (one alignment per exposure): below `min_motion` px every kernel is
-    short and the exposures look alike.
+    to compare, is to be scored (one alignment per exposure): not below `min_motion` px, where every
+    kernel is short and the exposures look alike; once there is a value, every `every`-th such frame
+    only, which bounds the cost.
     """
 
-    def __init__(self, frames: int = 12, min_tracks: int = 16, min_motion: float = 4.0,
+    def __init__(self, min_frames: int = 6, every: int = 4, min_tracks: int = 16, min_motion: float = 4.0,
                  grid: tuple[float, ...] = GRID):
         self.grid = np.asarray(grid, float)
-        self.frames, self.min_tracks, self.min_motion = int(frames), int(min_tracks), float(min_motion)
+        self.min_frames, self.every = int(min_frames), max(1, int(every))
+        self.min_tracks, self.min_motion = int(min_tracks), float(min_motion)
         self._sum = np.zeros(len(self.grid))
         self._n = 0
+        self._eligible = 0
         self.value: float | None = None
 
     def wants(self, motion: np.ndarray, n_tracks: int) -> bool:
-        return self.value is None and n_tracks >= self.min_tracks and float(np.hypot(*motion)) >= self.min_motion
+        if n_tracks < self.min_tracks or float(np.hypot(*motion)) < self.min_motion:
+            return False
+        self._eligible += 1
+        return self.value is None or self._eligible % self.every == 0
 
     def add(self, ncc: np.ndarray) -> None:
         ncc = np.asarray(ncc, float)
         both = np.all(np.isfinite(ncc), axis=0)  # the same tracks at every exposure
-        if self.value is not None or both.sum() < self.min_tracks:
+        if both.sum() < self.min_tracks:
             return
         self._sum += ncc[:, both].mean(axis=1)
         self._n += 1
-        if self._n >= self.frames:
+        if self._n >= self.min_frames:
             self.value = self._peak(self._sum / self._n)
 
     @property
