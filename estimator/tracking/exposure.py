@@ -9,8 +9,9 @@ matter, the tracks' correlation is taken at every exposure of a grid, averaged o
 over frames; the estimate is the peak of that sum.
 
 The sum leans towards longer exposures where the blur is slight: blurring both sides more also
-averages out their noise. On generated sequences the peak lies at 0.6 for a true 0.6 (hard) and at
-0.3–0.45 for a true 0.15 (easy), where the tracks are insensitive to it (README, issue 4).
+averages out their noise. On the generated sequences the estimate ends at 0.55–0.60 for a true 0.6
+(hard) and at 0.27–0.30 for a true 0.15 (easy), where the tracks are insensitive to it (README,
+Tracking backends).
 """
 
 from __future__ import annotations

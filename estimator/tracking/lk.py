@@ -402,8 +402,8 @@ class LKTracker(TrackStore):
 
     def _estimate_exposure(self, t: int, ids: np.ndarray) -> None:
         """Feed the exposure estimate with frame t: the correlation of points `ids` (tracked into t)
-        with their query patches, aligned at each exposure of its grid. A few dozen points tell the
-        exposure as well as all of them; each exposure costs one alignment."""
+        with their query patches, aligned at each exposure of its grid. About 50 points (every k-th)
+        tell the exposure as well as all of them; each exposure costs one alignment."""
         est = self.exposure_estimate
         if not est.wants(self._motion[t], len(ids)):
             return
