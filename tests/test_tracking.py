@@ -146,6 +146,45 @@ def test_occlusion_and_fb_check():
     assert np.all(np.isnan(tw.uv[15, left & ~tw.visible[15]]))
 
 
+@pytest.mark.parametrize("hidden, back", [(range(1, 3), 3), (range(1, 6), 8), (range(1, 20), None)])
+def test_a_lost_point_is_looked_for_again_on_a_schedule(hidden, back):
+    """Points under the occluder mask for the frames `hidden` are lost; once it lifts they are found
+    again on the first frame the recovery looks: every frame up to RECOVER_DENSE after the last
+    sighting, every RECOVER_DENSE-th after that; never after `max_gap`. The gap in between is
+    interpolated and not visible."""
+    from estimator.tracking.lk import RECOVER_DENSE
+
+    assert RECOVER_DENSE == 4  # the frames `back` below follow from it
+    tex = texture(3)
+    imgs = list(frames(24, tex))
+    mask = np.zeros((H, W), bool)
+    mask[40:-40, 40:-40] = True
+    q = gftt_in_mask(imgs[0], mask, 100)
+    occ = np.zeros((H, W), bool)
+    occ[:, : W // 2] = True
+    trk = LKTracker(window=16, step=8, max_gap=16)
+    trk.start()
+    for t, g in enumerate(imgs):
+        trk.feed(t, g, occluder=occ if t in hidden else None)
+        if t == 0:
+            trk.add_queries(0, q)
+    tw = trk.tracks()
+    # The points under the mask in every hidden frame, and clear of its edge.
+    gt = np.stack([apply_h(homography(t), q) for t in range(len(imgs))])
+    left = np.all(gt[list(hidden), :, 0] < W / 2 - 15, axis=0) & np.all(gt[:, :, 0] > 15, axis=0)
+    assert left.sum() > 10
+    last = hidden[-1] + 1  # the first frame the mask is lifted
+    assert not tw.visible[list(hidden)][:, left].any()
+    if back is None:  # hidden longer than max_gap: dead
+        assert not tw.visible[last:, left].any()
+        return
+    assert not tw.visible[last:back, left].any()  # not looked for on those frames
+    # Most: the last patch seen is matched untransformed, and by frame 8 the view has turned 3°.
+    assert tw.visible[back, left].mean() > 0.75
+    err = np.linalg.norm(tw.uv[1:back, left] - gt[1:back, left], axis=-1)
+    assert np.median(err) < 0.5  # the gap interpolated between the two sightings (smooth motion)
+
+
 def test_flush_and_restart():
     tex = texture(3)
     imgs = list(frames(11, tex))

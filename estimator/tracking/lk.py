@@ -46,6 +46,11 @@ from estimator.tracking.exposure import ExposureEstimate
 OWN_MOTION_MIN = 1.0  # px: a point's step beyond the camera's motion below this is the prior's own error
 RESCUE_NCC = 0.8  # the correlation with its query patch a point the step lost needs to be found again
 MAX_BLUR = 20.0  # px: motion-blur kernels are clipped to this length (generated hard sequences: p90 18 px)
+# A point unseen since frame g is looked for in frame t when t − g ≤ RECOVER_DENSE, then when t − g is a
+# multiple of it: few come back later, and each look is a template match (kitchen hard 4, with and
+# without the re-alignment: 39–43 % of the looks at t − g = 2 succeed, 4 % at 3, 0.2–2.3 % from 4 on,
+# where 80 % of the looks were).
+RECOVER_DENSE = 4
 
 
 def patch_zncc(img_a: np.ndarray, pa: np.ndarray, img_b: np.ndarray, pb: np.ndarray,
@@ -109,6 +114,11 @@ def _motion_support(p0: np.ndarray, p1: np.ndarray, ok: np.ndarray, tol: float, 
     tol_i = np.maximum(tol, 0.1 * np.linalg.norm(flow, axis=1))
     keep[idx[dev > tol_i]] = False
     return keep
+
+
+def _looks_again(gap: int) -> bool:
+    """Whether a point unseen for `gap` frames is looked for again in this frame (`RECOVER_DENSE`)."""
+    return gap <= RECOVER_DENSE or gap % RECOVER_DENSE == 0
 
 
 def _parabola(a: float, b: float, c: float) -> float:
@@ -465,6 +475,8 @@ class LKTracker(TrackStore):
         self._alive[dead] = False
         ids, last = ids[t - last <= self.max_gap], last[t - last <= self.max_gap]
         for g in np.unique(last[last < t - 1]):  # the frame after a loss: the loss itself is fresh
+            if not _looks_again(t - g):
+                continue
             sel = ids[last == g]
             p1, ok = self._rematch(int(g), t, sel)
             self._accept(t, sel[ok], p1[ok])
@@ -563,7 +575,7 @@ class LKTracker(TrackStore):
                 if g - t > self.max_gap or len(ids) == 0:
                     del lost[g]
                     continue
-                if g - t < 2:  # just lost: the plain attempt above failed, search again from the next frame
+                if g - t < 2 or not _looks_again(g - t):  # just lost: the attempt above failed
                     continue
                 p1, ok = self._rematch(g, t, ids)
                 if np.any(ok):
