@@ -167,14 +167,14 @@ class AffineAnchors:
         return t0, np.maximum(tn, 1e-6), np.stack([gx, gy], 1) * self._w, Hinv, ok
 
     def refine(self, ids: np.ndarray, img: np.ndarray, uv: np.ndarray, warps: np.ndarray | None = None,
-               motion: np.ndarray | None = None, exposure: float = 0.0, min_ncc: float | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+               motion: np.ndarray | None = None, exposure: float = 0.0,
+               min_ncc: float | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Align the templates of tracks `ids` with img, starting at uv (Q, 2) and their last warps:
         (uv refined (Q, 2), accepted (Q,)); where not accepted, uv is returned unchanged. Accepted
         warps are kept per track for the next call; a pass in the other direction (backward tracking)
         keeps its own in `warps` (≥ max(ids) + 1, 2, 2), updated in place. `motion` (du, dv) px is img's
         image motion and `exposure` the shutter's fraction of the frame interval (with `max_blur` > 0);
-        `min_ncc` overrides the correlation an alignment needs."""
+        `min_ncc` overrides the correlation an alignment needs (one for all, or one per track)."""
         uv = np.asarray(uv, np.float32)
         out, acc = uv.copy(), np.zeros(len(ids), bool)
         fit = self._align(ids, img, uv, warps, motion, exposure)
@@ -182,9 +182,9 @@ class AffineAnchors:
             return out, acc
         sel, tid, A, c, step, ncc = fit
         s_max, s_min = _singular_values2(A)
-        min_ncc = self.min_ncc if min_ncc is None else min_ncc
+        need = np.broadcast_to(np.float32(self.min_ncc) if min_ncc is None else min_ncc, len(ids))[sel]
         good = ((step < self.tol) & (np.linalg.norm(c - uv[sel], axis=1) <= self.max_shift)
-                & (s_max <= self.max_scale) & (s_min >= 1 / self.max_scale) & (ncc >= min_ncc)
+                & (s_max <= self.max_scale) & (s_min >= 1 / self.max_scale) & (ncc >= need)
                 & np.all(np.isfinite(c), axis=1))
         out[sel[good]] = c[good]
         acc[sel[good]] = True
@@ -225,13 +225,20 @@ class AffineAnchors:
         else:
             # The template blurred by this frame's kernel (one filter over all the raw patches stacked:
             # a kernel reaches at most m − 1 px, so the part kept never mixes neighbouring patches) ...
-            raw = self._raw[tid]
+            c = self.m - 1  # the part kept: the template and its gradient's one-pixel rim
             ker = line_kernel(exposure * np.asarray(motion, float), self.max_blur)
-            if ker is not None:
+            if ker is None:
+                patch = self._raw[tid, c:-c, c:-c]
+            else:
+                # Only as much margin as this kernel reaches is filtered (the margin is sized for the
+                # longest): the kept part is the same, at a fraction of the pixels for a short kernel.
+                h = len(ker) // 2
+                e = c - h
+                raw = np.ascontiguousarray(self._raw[tid, e:-e, e:-e]) if e > 0 else self._raw[tid]
                 S = raw.shape[1]
                 raw = cv2.filter2D(raw.reshape(-1, S), -1, ker, borderType=cv2.BORDER_REPLICATE).reshape(raw.shape)
-            c = self.m - 1  # the part kept: the template and its gradient's one-pixel rim
-            tmpl, tn, g, Hinv, ok = self._prepare(raw[:, c:-c, c:-c])
+                patch = raw[:, c - e:S - (c - e), c - e:S - (c - e)]
+            tmpl, tn, g, Hinv, ok = self._prepare(patch)
             # ... and this frame by the template's, as it appears here (the warp maps the template's
             # frame into this one): a box of taps along it. Tracks are grouped by
             # their number of taps: a sharp template costs one sample, not the longest kernel's count.

@@ -356,36 +356,21 @@ class LKTracker(TrackStore):
                 self._motion.append(self._camera_step(t, ids))
             if self.exposure_estimate is not None and len(ids):
                 self._estimate_exposure(t, ids[ok])
-            rescued = np.zeros(self._N, bool)
-            if self.exposure and len(ids) and not ok.all():  # `_rescue`: at equal blur only
-                pred = self._uv[t - 1, ids[~ok]] + (0.0 if guess is None else guess[~ok])
-                rescued[ids[~ok][self._rescue(t, ids[~ok], pred)[1]]] = True
+            lost, pred = np.zeros(0, int), np.zeros((0, 2), np.float32)
+            if self.exposure and len(ids):  # looked for again at equal blur only
+                lost = ids[~ok]
+                pred = self._uv[t - 1, lost] + (0.0 if guess is None else guess[~ok])
             self._recover(t, np.flatnonzero(self._alive[: self._N] & (self._last[: self._N] < t)))
             if self.anchors is not None:
-                # Tracked and recovered points corrected in one call (its cost is mostly per call below
-                # a few hundred points); a recovered point's gap keeps its interpolation from before. A
-                # rescued point was just aligned with its query patch.
-                seen = np.flatnonzero(self._vis[t, : self._N] & ~rescued)
-                self._uv[t, seen] = self._anchor(t, seen, self._uv[t, seen])
+                # Tracked and recovered points are corrected, and the points the step lost looked for,
+                # together; a recovered point's gap keeps its interpolation from before.
+                seen = np.flatnonzero(self._vis[t, : self._N])
+                self._uv[t, seen], uv, found = self._correct(t, seen, self._uv[t, seen], lost, pred)
+                self._accept(t, lost[found], uv[found])
         self._since_chunk += 1
         if self._since_chunk >= self.step:
             return self._complete_chunk()
         return None
-
-    def _rescue(self, t: int, ids: np.ndarray, pred: np.ndarray, warps: np.ndarray | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
-        """Points `ids` the step into frame t lost, looked for by their re-alignment with the query
-        patch from where the motion predicts them (`pred`). A step fails where consecutive frames
-        differ more than the point moved: the camera jerked, its blur changed; the query patch, compared
-        at this frame's blur, still finds the point (generated hard sequences: the one-frame gaps these
-        leave are 11–12 px off when interpolated). Accepted only where the patch correlates well
-        (`RESCUE_NCC`), off the occluder and inside the image."""
-        uv, ok = self.anchors.refine(ids, self._lk[t], pred.astype(np.float32), warps, self._motion[t],
-                                     self.exposure, min_ncc=RESCUE_NCC)
-        ok = self._off_occluder(t, uv, ok & self._in_image(uv))
-        if warps is None:
-            self._accept(t, ids[ok], uv[ok])
-        return uv, ok
 
     def _camera_step(self, t: int, ids: np.ndarray) -> np.ndarray:
         """The image motion (du, dv) t − 1 → t that blurs frame t: with a `motion_prior`, the median
@@ -423,17 +408,37 @@ class LKTracker(TrackStore):
         if est.value is not None:
             self.exposure = est.value
 
-    def _anchor(self, t: int, ids: np.ndarray, uv: np.ndarray, warps: np.ndarray | None = None) -> np.ndarray:
-        """Positions uv of points `ids` at local frame t, corrected against their query patches."""
-        if self.anchors is None or len(ids) == 0:
-            return uv
+    def _correct(self, t: int, ids: np.ndarray, uv: np.ndarray, lost: np.ndarray | None = None,
+                 pred: np.ndarray | None = None, warps: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Points `ids` at uv in local frame t corrected against their query patches, and points `lost`
+        (the step into t lost them) looked for by the same re-alignment from where the motion predicts
+        them (`pred`), in one call: its cost is mostly per call below a few hundred points. Returns
+        (uv corrected, the lost points' uv, found).
+
+        A step fails where consecutive frames differ more than the point moved: the camera jerked, its
+        blur changed; the query patch, compared at this frame's blur, still finds the point (generated
+        hard sequences: the one-frame gaps these leave are 11–12 px off when interpolated). A lost
+        point is found where its patch correlates well (`RESCUE_NCC`), off the occluder and inside the
+        image."""
+        if lost is None:
+            lost, pred = np.zeros(0, int), np.zeros((0, 2), np.float32)
+        found = np.zeros(len(lost), bool)
+        if self.anchors is None or len(ids) + len(lost) == 0:
+            return uv, np.zeros((len(lost), 2), np.float32), found
         # Each track every `anchor_every` frames, staggered by id so that each frame costs the same;
         # between corrections a track drifts for that many chained steps only.
         sel = np.flatnonzero((ids + t) % self.anchor_every == 0)
-        uv = uv.copy()
+        k = len(sel)
+        uv0 = np.concatenate([uv[sel], pred]).astype(np.float32)
+        need = np.r_[np.full(k, self.anchors.min_ncc), np.full(len(lost), RESCUE_NCC)]
         motion = self._motion[t] if self._with_motion else None
-        uv[sel] = self.anchors.refine(ids[sel], self._lk[t], uv[sel], warps, motion, self.exposure)[0]
-        return uv
+        fit, ok = self.anchors.refine(np.r_[ids[sel], lost], self._lk[t], uv0, warps, motion, self.exposure,
+                                      min_ncc=need)
+        uv = uv.copy()
+        uv[sel] = fit[:k]
+        found = self._off_occluder(t, fit[k:], ok[k:] & self._in_image(fit[k:]))
+        return uv, fit[k:], found
 
     def _accept(self, t: int, ids: np.ndarray, uv: np.ndarray) -> None:
         """Points `ids` found at local frame t; a gap since their last sighting gets interpolated
@@ -527,7 +532,7 @@ class LKTracker(TrackStore):
         cur = ids
         for b in range(f + 1, self._T):
             p1, ok = self._track(b - 1, b, self._uv[b - 1, cur], self._guess(b - 1, b, cur, b - 2))
-            self._uv[b, cur[ok]] = self._anchor(b, cur[ok], p1[ok])
+            self._uv[b, cur[ok]] = self._correct(b, cur[ok], p1[ok])[0]
             self._vis[b, cur[ok]] = True
             self._last[cur[ok]] = b
             self._alive[cur[~ok]] = False
@@ -559,13 +564,12 @@ class LKTracker(TrackStore):
             if len(active):
                 guess = self._guess(b, t, active, b + 1)
                 p0, ok = self._track(b, t, self._uv[b, active], guess)
-                self._uv[t, active[ok]] = self._anchor(t, active[ok], p0[ok], warps)
-                if self.exposure and not ok.all():
-                    miss = np.flatnonzero(~ok)
-                    pred = self._uv[b, active[miss]] + (0.0 if guess is None else guess[miss])
-                    uv_r, found = self._rescue(t, active[miss], pred, warps)
-                    self._uv[t, active[miss[found]]] = uv_r[found]
-                    ok[miss[found]] = True
+                miss = np.flatnonzero(~ok) if self.exposure else np.zeros(0, int)
+                pred = self._uv[b, active[miss]] + (0.0 if guess is None else guess[miss])
+                uv, uv_r, found = self._correct(t, active[ok], p0[ok], active[miss], pred, warps)
+                self._uv[t, active[ok]] = uv
+                self._uv[t, active[miss[found]]] = uv_r[found]
+                ok[miss[found]] = True
                 self._vis[t, active[ok]] = True
                 if np.any(~ok):
                     lost[b] = np.concatenate([lost.get(b, np.zeros(0, dtype=int)), active[~ok]])
@@ -580,7 +584,7 @@ class LKTracker(TrackStore):
                 p1, ok = self._rematch(g, t, ids)
                 if np.any(ok):
                     found = ids[ok]
-                    p1 = self._anchor(t, found, p1[ok], warps)
+                    p1 = self._correct(t, found, p1[ok], warps=warps)[0]
                     for r in range(t + 1, g):  # the gap: interpolated, not visible
                         w = (r - t) / (g - t)
                         self._uv[r, found] = (1 - w) * p1 + w * self._uv[g, found]
