@@ -168,3 +168,20 @@ def test_recorded_exclusion_replays_the_odometry_inputs_of_a_run(small_seq, tmp_
         assert c is None or not (c & ~m).any(), i  # the core lies inside the mask
     assert main(["odometry", str(small_seq), "--exclude", str(tmp_path / "nope.npz"), "--out", str(out)]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_bench_quick_writes_every_figure(tmp_path, capsys):
+    """`artistream bench --quick` on a short generated sequence: each SPEC §8 figure is measured (the
+    memory run, skipped, is null), the front-end's among them, and a config overlay reaches it."""
+    out = tmp_path / "bench.json"
+    assert main(["--quiet", "bench", "--quick", "--frames", "150", "--data", str(tmp_path / "data"),
+                 "--out", str(out), "tracking.lk_anchor_radius=10"]) == 0
+    fig = json.loads(out.read_text())
+    assert fig["frames"] == 150 and fig["decode"]["fps"] > 0 and fig["config"]["tracking"]["lk_anchor_radius"] == 10
+    assert all(v > 0 for v in fig["realtime_factor"].values())
+    fe = fig["frontend"]
+    assert fe["frames"] == 150 and fe["frames_in_segments"] > 0 and fe["tracks_median"] > 0
+    assert 0 < fe["per_stage_ms"]["frontend"]["median"] < fe["per_stage_ms"]["frontend"]["p95"] * 1.0001
+    assert fig["peak_rss_mb"] is None and fig["backend"]
+    assert "front-end per frame in interactions, 300 tracks: median" in capsys.readouterr().out

@@ -18,6 +18,8 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="out/bench.json", help="JSON figures go here")
     p.add_argument("--data", default="out/bench-data", help="where the generated sequences are kept")
     p.add_argument("--frames", type=int, default=450, help="length of the generated sequence")
+    p.add_argument("--preset", choices=("easy", "hard"), default="easy",
+                   help="the generated sequence's preset (hard: motion blur, noise, faster camera)")
     add_config_arguments(p)
 
 
@@ -65,13 +67,13 @@ def _run(seq: Path, cfg, sink=None, **kw):
     return out.results, time.perf_counter() - t0
 
 
-def _memory_run(seq: str, overrides: list[str]) -> dict:
+def _memory_run(seq: str, files: list[str], overrides: list[str]) -> dict:
     """In a fresh process, so that peak RSS is this run's alone."""
     from streamer.bench import peak_rss_mb
     from streamer.config import load_config
 
     sink = RecordingSink(rss_at=(1, 1000, 2000, 3000))
-    results, wall = _run(Path(seq), load_config(overrides=overrides), sink=sink)
+    results, wall = _run(Path(seq), load_config(files, overrides), sink=sink)
     return {"frames": results["frames"], "fps": results["frames"] / wall, "rss_mb": sink.rss,
             "peak_rss_mb": peak_rss_mb()}
 
@@ -79,21 +81,28 @@ def _memory_run(seq: str, overrides: list[str]) -> dict:
 def main(args) -> int:
     from streamer.bench import decode_bench, loop_sequence
     from streamer.bench_backend import backend_bench
+    from streamer.bench_frontend import bench_frontend
     from streamer.commands.run import config_from_args
+    from streamer.config import to_dict
+    from streamer.sources.arti4d import Arti4DSequence
     from streamer.synth import generate
 
     cfg = config_from_args(args)
     data = Path(args.data)
-    seq = data / "bench_kitchen"
+    seq = data / ("bench_kitchen" if args.preset == "easy" else f"bench_kitchen_{args.preset}")
     say = (lambda *a: None) if args.quiet else (lambda *a: print("bench:", *a, flush=True))
     if not (seq / "rgb").is_dir() or len(list((seq / "rgb").glob("*.jpg"))) != args.frames:
         say(f"generating {args.frames} frames at 640x480 in {seq}")
-        generate(seq, scene="kitchen", preset="easy", seed=0, frames=args.frames, size=(640, 480),
+        generate(seq, scene="kitchen", preset=args.preset, seed=0, frames=args.frames, size=(640, 480),
                  progress=not args.quiet)
-    fig: dict = {"machine": {"cpus": multiprocessing.cpu_count()}, "sequence": str(seq), "frames": args.frames}
+    fig: dict = {"machine": {"cpus": multiprocessing.cpu_count()}, "sequence": str(seq), "frames": args.frames,
+                 "config": to_dict(cfg)}
 
     say("decode + associate (fast playback)")
     fig["decode"] = decode_bench(seq)
+
+    say("front-end per frame, 300 tracks")
+    fig["frontend"] = bench_frontend(Arti4DSequence(seq), cfg, tracks=300)
 
     say("estimator, ground-truth poses, Rerun off")
     sink = RecordingSink()
@@ -123,7 +132,7 @@ def main(args) -> int:
         long_seq = loop_sequence(seq, data / "bench_long", 3000)
         ctx = multiprocessing.get_context("spawn")
         with ctx.Pool(1) as pool:
-            mem = pool.apply(_memory_run, (str(long_seq), list(args.overrides)))
+            mem = pool.apply(_memory_run, (str(long_seq), list(args.config), list(args.overrides)))
         fig["memory_run"] = mem
         fig["peak_rss_mb"] = mem["peak_rss_mb"]
         fig["rss_growth_mb"] = mem["rss_mb"][3000] - mem["rss_mb"][1000]
@@ -133,6 +142,9 @@ def main(args) -> int:
     rt = fig["realtime_factor"]
     print(f"real-time factor: gt {rt['gt']:.2f}, gt+rerun {rt['gt_rerun']:.2f}, kiss-icp {rt['kiss_icp']:.2f} "
           f"(targets 2, 1.3, 1); realtime playback dropped {fig['realtime_dropped_frames']} frames")
+    fe = fig["frontend"]["per_stage_ms"]["frontend"]
+    print(f"front-end per frame in interactions, 300 tracks: median {fe['median']:.1f} ms, p95 {fe['p95']:.1f} ms "
+          f"(target: median 15 ms)")
     print(f"decode+associate {fig['decode']['fps']:.0f} frames/s; first estimate after "
           f"{fig['first_estimate_frames']} frames; close latency {fig['close_latency_s']} s")
     b = fig["backend"]
