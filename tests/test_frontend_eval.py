@@ -58,3 +58,30 @@ def test_eval_command_line(kitchen_easy):
     d = json.loads(out)
     assert d["summary"]["sequences"] == 1 and d["summary"]["detection"]["recall"] >= 0.95
     assert "errors_px" not in d["runs"][0]["segments"][0]
+
+
+@pytest.fixture(scope="module")
+def kitchen_hard(tmp_path_factory):
+    root = tmp_path_factory.mktemp("fe_eval_hard")
+    return generate(root / "kitchen_hard", scene="kitchen", preset="hard", seed=6, frames=240, size=(640, 480),
+                    progress=False)
+
+
+@pytest.mark.slow
+def test_motion_blur_overlay_against_ground_truth(kitchen_hard):
+    """`configs/motion_blur.yaml` on a hard (blurred, noisy) sequence at full size: the tracks are
+    re-aligned at equal blur with the exposure estimated online, and they are better than the default's
+    where the default misses issue 4's 1 px and F1 0.9."""
+    from pathlib import Path
+
+    from streamer.config import load_config
+
+    overlay = Path(__file__).parents[1] / "configs" / "motion_blur.yaml"
+    cfg = load_config([overlay])
+    assert cfg.tracking.lk_anchor_radius > 0 and cfg.tracking.lk_blur_estimate
+    base = summarize_frontend([eval_frontend(kitchen_hard, "oracle")])
+    blur = summarize_frontend([eval_frontend(kitchen_hard, "oracle", cfg)])
+    print(base, blur)
+    assert blur["median_err_px"] <= 1.0 and blur["median_err_px"] < 0.8 * base["median_err_px"]
+    assert blur["visibility"]["lifetime"]["f1"] >= 0.88
+    assert blur["dynamic_on_part"] >= 0.95

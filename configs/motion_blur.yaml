@@ -1,0 +1,9 @@
+# Overlay for cameras whose frames blur with their motion (hand-held, dim light, long exposures):
+#   artistream run SEQ --config configs/motion_blur.yaml
+# Each track is re-aligned with its query patch every second frame, the two compared at equal motion
+# blur, and the points a step loses looked for again; the shutter's exposure is estimated online.
+# Costs about 4 ms a frame more than the default at 640x480 (README, Measured).
+tracking:
+  lk_anchor_radius: 10        # px: (2r+1)^2 query patches, affine
+  lk_blur_exposure: 0.3       # the exposure used until the first estimate
+  lk_blur_estimate: true
