@@ -277,11 +277,11 @@ def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = 
     return {"sequence": seq_dir.name, "hands": hands, "detection": det, "segments": segs}
 
 
-if __name__ == "__main__":  # python -m streamer.bench_frontend bench|eval [--hands H] [SEQ...] [key=value...]
+if __name__ == "__main__":  # python -m streamer.bench_frontend bench|eval [options] [SEQ...] [key=value...]
     import argparse
     import json
 
-    from streamer.config import load_config
+    from streamer.config import load_config, to_dict
     from streamer.sources.arti4d import Arti4DSequence
 
     ap = argparse.ArgumentParser(prog="python -m streamer.bench_frontend")
@@ -289,18 +289,19 @@ if __name__ == "__main__":  # python -m streamer.bench_frontend bench|eval [--ha
     ap.add_argument("args", nargs="*", metavar="SEQ|key=value",
                     help="synthetic sequence directories, and config overrides (tracking.lk_anchor_radius=10)")
     ap.add_argument("--hands", default="oracle", choices=("oracle", "skin", "auto"))
+    ap.add_argument("--config", action="append", default=[], metavar="FILE", help="YAML overlay (repeatable)")
     ap.add_argument("--repeats", type=int, default=1, help="bench: per frame, the minimum over this many runs")
     ap.add_argument("--max-frames", type=int, default=None, help="bench: the first N frames only")
     a = ap.parse_intermixed_args()  # options may sit between the mode and the sequences
     seqs = [x for x in a.args if "=" not in x]
-    cfg = load_config(overrides=[x for x in a.args if "=" in x])
+    cfg = load_config(a.config, [x for x in a.args if "=" in x])
     if a.mode == "eval":
         runs = [eval_frontend(s, a.hands, cfg) for s in seqs]
         summary = summarize_frontend(runs) if runs else None
         for r in runs:
             for g in r["segments"]:
                 del g["errors_px"]
-        print(json.dumps({"summary": summary, "runs": runs}))
+        print(json.dumps({"config": to_dict(cfg), "summary": summary, "runs": runs}))
     else:
         src = Arti4DSequence(seqs[0]) if seqs else None
         print(json.dumps(bench_frontend(src, cfg, hands=a.hands, max_frames=a.max_frames, repeats=a.repeats),

@@ -48,16 +48,20 @@ def test_summary_pools_counts_not_means():
 
 @pytest.mark.slow
 def test_eval_command_line(kitchen_easy):
-    """`python -m streamer.bench_frontend eval --hands oracle SEQ` prints the pooled summary as JSON."""
+    """`python -m streamer.bench_frontend eval --hands oracle SEQ key=value` prints the pooled summary
+    and the config it ran with as JSON; a bad key fails before any work."""
     import json
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "streamer.bench_frontend", "eval", "--hands", "oracle",
-                          str(kitchen_easy)], check=True, capture_output=True, text=True).stdout
+    cmd = [sys.executable, "-m", "streamer.bench_frontend", "eval", "--hands", "oracle", str(kitchen_easy)]
+    out = subprocess.run([*cmd, "tracking.lk_anchor_every=3"], check=True, capture_output=True, text=True).stdout
     d = json.loads(out)
+    assert d["config"]["tracking"]["lk_anchor_every"] == 3
     assert d["summary"]["sequences"] == 1 and d["summary"]["detection"]["recall"] >= 0.95
     assert "errors_px" not in d["runs"][0]["segments"][0]
+    bad = subprocess.run([*cmd, "tracking.no_such_key=1"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "no_such_key" in bad.stderr
 
 
 @pytest.fixture(scope="module")
