@@ -2,7 +2,8 @@
 #   artistream run SEQ --config configs/motion_blur.yaml
 # Each track is re-aligned with its query patch every second frame, the two compared at equal motion
 # blur, and the points a step loses looked for again; the shutter's exposure is estimated online.
-# Costs about 4 ms a frame more than the default at 640x480 (README, Measured).
+# Costs about 11 ms a frame more than the default at 640x480 (front-end median 20 ms against 9 on a
+# generated hard sequence, over issue 4's 15 ms; README, Measured).
 tracking:
   lk_anchor_radius: 10        # px: (2r+1)^2 query patches, affine
   lk_blur_exposure: 0.3       # the exposure used until the first estimate
