@@ -26,6 +26,7 @@ tracking:
   lk_win_size: 21               # px: LK window at every pyramid level
   lk_max_level: 3               # pyramid levels above the full image
   lk_iters: 30                  # iterations per level (or until a 0.01 px step)
+  lk_recover_every: 1           # a lost point looked for on each of the first N frames, then every N-th
   lk_anchor_radius: 0           # px: re-align each track with its (2r+1)² query patch, affine (0: off; 10 measured)
   lk_anchor_every: 2            # frames between a track's re-alignments
   lk_blur_exposure: 0.0         # shutter open / frame interval: re-alignments at equal motion blur (0: off)

@@ -5,6 +5,7 @@
 # Costs about 11 ms a frame more than the default at 640x480 (front-end median 20 ms against 9 on a
 # generated hard sequence, over issue 4's 15 ms; README, Measured).
 tracking:
+  lk_recover_every: 4         # lost points looked for on frames 2-4 after the last sighting, then every 4th
   lk_anchor_radius: 10        # px: (2r+1)^2 query patches, affine
   lk_blur_exposure: 0.3       # the exposure used until the first estimate
   lk_blur_estimate: true

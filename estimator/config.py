@@ -53,6 +53,8 @@ class TrackingConfig:
     lk_win_size: int = _f(21, min=3, help="px: LK's square window at every pyramid level")
     lk_max_level: int = _f(3, min=0, help="LK pyramid levels above the full image")
     lk_iters: int = _f(30, min=1, help="LK iterations per pyramid level (or until a step of 0.01 px)")
+    lk_recover_every: int = _f(1, min=1, help="a lost point is looked for on each of this many frames after "
+                               "its last sighting, then on every this-many-th (1: every frame)")
     lk_anchor_radius: int = _f(0, min=0, help="px: re-align each track with its query patch ((2r+1)², "
                                "affine) against drift (0: off, chained LK alone)")
     lk_anchor_every: int = _f(2, min=1, help="frames between a track's re-alignments (staggered over tracks)")

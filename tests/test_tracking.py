@@ -146,15 +146,13 @@ def test_occlusion_and_fb_check():
     assert np.all(np.isnan(tw.uv[15, left & ~tw.visible[15]]))
 
 
-@pytest.mark.parametrize("hidden, back", [(range(1, 3), 3), (range(1, 6), 8), (range(1, 20), None)])
-def test_a_lost_point_is_looked_for_again_on_a_schedule(hidden, back):
+@pytest.mark.parametrize("every, hidden, back", [(4, range(1, 3), 3), (4, range(1, 6), 8), (1, range(1, 6), 6),
+                                                 (4, range(1, 20), None)])
+def test_a_lost_point_is_looked_for_again_on_a_schedule(every, hidden, back):
     """Points under the occluder mask for the frames `hidden` are lost; once it lifts they are found
-    again on the first frame the recovery looks: every frame up to RECOVER_DENSE after the last
-    sighting, every RECOVER_DENSE-th after that; never after `max_gap`. The gap in between is
-    interpolated and not visible."""
-    from estimator.tracking.lk import RECOVER_DENSE
-
-    assert RECOVER_DENSE == 4  # the frames `back` below follow from it
+    again on the first frame the recovery looks (`tracking.lk_recover_every`): every frame up to that
+    many after the last sighting, then every that-many-th; never after `max_gap` (16). The gap in
+    between is interpolated and not visible."""
     tex = texture(3)
     imgs = list(frames(24, tex))
     mask = np.zeros((H, W), bool)
@@ -162,7 +160,8 @@ def test_a_lost_point_is_looked_for_again_on_a_schedule(hidden, back):
     q = gftt_in_mask(imgs[0], mask, 100)
     occ = np.zeros((H, W), bool)
     occ[:, : W // 2] = True
-    trk = LKTracker(window=16, step=8, max_gap=16)
+    trk = make_tracker(TrackingConfig(backend="lk", lk_normalize_sigma=0.0, lk_recover_every=every))
+    assert trk.recover_every == every and trk.max_gap == 16
     trk.start()
     for t, g in enumerate(imgs):
         trk.feed(t, g, occluder=occ if t in hidden else None)

@@ -46,11 +46,6 @@ from estimator.tracking.exposure import ExposureEstimate
 OWN_MOTION_MIN = 1.0  # px: a point's step beyond the camera's motion below this is the prior's own error
 RESCUE_NCC = 0.8  # the correlation with its query patch a point the step lost needs to be found again
 MAX_BLUR = 20.0  # px: motion-blur kernels are clipped to this length (generated hard sequences: p90 18 px)
-# A point unseen since frame g is looked for in frame t when t − g ≤ RECOVER_DENSE, then when t − g is a
-# multiple of it: few come back later, and each look is a template match (kitchen hard 4, with and
-# without the re-alignment: 39–43 % of the looks at t − g = 2 succeed, 4 % at 3, 0.2–2.3 % from 4 on,
-# where 80 % of the looks were).
-RECOVER_DENSE = 4
 
 
 def patch_zncc(img_a: np.ndarray, pa: np.ndarray, img_b: np.ndarray, pb: np.ndarray,
@@ -116,11 +111,6 @@ def _motion_support(p0: np.ndarray, p1: np.ndarray, ok: np.ndarray, tol: float, 
     return keep
 
 
-def _looks_again(gap: int) -> bool:
-    """Whether a point unseen for `gap` frames is looked for again in this frame (`RECOVER_DENSE`)."""
-    return gap <= RECOVER_DENSE or gap % RECOVER_DENSE == 0
-
-
 def _parabola(a: float, b: float, c: float) -> float:
     """Offset of the vertex of the parabola through (−1, a), (0, b), (1, c), clipped to ±0.5."""
     den = a - 2 * b + c
@@ -143,6 +133,7 @@ class LKTracker(TrackStore):
         max_gap: int = 16,
         recover_radius: float = 4.0,
         recover_ncc: float = 0.85,
+        recover_every: int = 1,
         iters: int = 30,
         normalize_sigma: float = 0.0,
         anchor_radius: int = 0,
@@ -159,6 +150,11 @@ class LKTracker(TrackStore):
         self.motion_tol = float(motion_tol)
         self.max_gap, self.recover_radius = int(max_gap), float(recover_radius)
         self.recover_ncc = float(recover_ncc)
+        # A point unseen since frame g is looked for in frame t when t − g ≤ recover_every, then when
+        # t − g is a multiple of it (1: every frame). Few come back late, and each look is a template
+        # match (kitchen hard 4: 39–43 % of the looks at t − g = 2 succeed, 4 % at 3, 0.2–2.3 % from 4
+        # on, where 80 % of the looks were).
+        self.recover_every = max(1, int(recover_every))
         # Optional (frame_a, frame_b, uv_a (N, 2)) -> predicted uv_b (N, 2), NaN where unknown: the
         # front-end sets it from poses and depth, so fast camera motion starts LK near the answer.
         self.motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = motion_prior
@@ -480,11 +476,15 @@ class LKTracker(TrackStore):
         self._alive[dead] = False
         ids, last = ids[t - last <= self.max_gap], last[t - last <= self.max_gap]
         for g in np.unique(last[last < t - 1]):  # the frame after a loss: the loss itself is fresh
-            if not _looks_again(t - g):
+            if not self._looks_again(t - g):
                 continue
             sel = ids[last == g]
             p1, ok = self._rematch(int(g), t, sel)
             self._accept(t, sel[ok], p1[ok])
+
+    def _looks_again(self, gap: int) -> bool:
+        """Whether a point unseen for `gap` frames is looked for in this frame (`recover_every`)."""
+        return gap <= self.recover_every or gap % self.recover_every == 0
 
     def _rematch(self, g: int, t: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Search frame t for points `ids` last seen in frame g: their (2r+1)² patch from frame g is
@@ -579,7 +579,7 @@ class LKTracker(TrackStore):
                 if g - t > self.max_gap or len(ids) == 0:
                     del lost[g]
                     continue
-                if g - t < 2 or not _looks_again(g - t):  # just lost: the attempt above failed
+                if g - t < 2 or not self._looks_again(g - t):  # just lost: the attempt above failed
                     continue
                 p1, ok = self._rematch(g, t, ids)
                 if np.any(ok):
