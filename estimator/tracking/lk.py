@@ -12,9 +12,9 @@ insensitive to exposure changes); its flow must be shared by one of its nearest 
 not land on the `occluder` mask (the hand). Occlusion, the image border or a patch that changes break
 these. A point that fails is not dropped at once: for up to `max_gap` frames it is searched for again
 from its last sighting, around where its neighbours' motion puts it (`_recover`: its last good
-patch matched by ZNCC), which bridges one-frame glitches and short occlusions; the frames in between
-are interpolated and marked not visible. Points unseen for longer are dropped; fresh queries on later
-keyframes replace them.
+patch matched by ZNCC; on every frame, or on a schedule: `recover_every`), which bridges one-frame
+glitches and short occlusions; the frames in between are interpolated and marked not visible. Points
+unseen for longer are dropped; fresh queries on later keyframes replace them.
 
 Chained frame-to-frame steps accumulate their errors, so every `anchor_every` frames each track is
 also re-aligned with the patch it was queried on, under an affine warp (`anchor.AffineAnchors`,
@@ -23,7 +23,7 @@ instead of growing with its age. With an exposure (`blur_exposure` > 0, the frac
 interval the shutter is open, or `estimate_exposure`: found online by `exposure.ExposureEstimate`) the
 two are compared at equal motion blur (each frame's blur: the camera's image motion over the last frame
 interval, from `motion_prior` or else the tracks' median step, times the exposure), and the points a
-step loses are looked for again by that re-alignment (`_rescue`). Without the blur compared, looking
+step loses are looked for again by that re-alignment (`_correct`). Without the blur compared, looking
 again made the hard sequences' doors worse.
 
 With `normalize_sigma` > 0, LK aligns locally contrast-normalised copies of the frames
