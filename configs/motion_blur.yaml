@@ -2,8 +2,8 @@
 #   artistream run SEQ --config configs/motion_blur.yaml
 # Each track is re-aligned with its query patch every second frame, the two compared at equal motion
 # blur, and the points a step loses looked for again; the shutter's exposure is estimated online.
-# Costs about 11 ms a frame more than the default at 640x480 (front-end median 20 ms against 9 on a
-# generated hard sequence, over issue 4's 15 ms; README, Measured).
+# Costs more than the default: front-end median 7.6-19.5 ms a frame on the generated 640x480 hard
+# sequences against 6.1-16.4 ms, over issue 4's 15 ms on 3 of 5 (README, Measured).
 tracking:
   lk_recover_every: 4         # lost points looked for on frames 2-4 after the last sighting, then every 4th
   lk_anchor_radius: 10        # px: (2r+1)^2 query patches, affine
