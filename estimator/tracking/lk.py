@@ -419,9 +419,8 @@ class LKTracker(TrackStore):
         image."""
         if lost is None:
             lost, pred = np.zeros(0, int), np.zeros((0, 2), np.float32)
-        found = np.zeros(len(lost), bool)
         if self.anchors is None or len(ids) + len(lost) == 0:
-            return uv, np.zeros((len(lost), 2), np.float32), found
+            return uv, np.zeros((len(lost), 2), np.float32), np.zeros(len(lost), bool)
         # Each track every `anchor_every` frames, staggered by id so that each frame costs the same;
         # between corrections a track drifts for that many chained steps only.
         sel = np.flatnonzero((ids + t) % self.anchor_every == 0)
