@@ -31,7 +31,8 @@ def similarity(scale, deg, centre, shift):
     return np.c_[M, c - M @ c + np.asarray(shift, float)]
 
 
-def test_alignment_recovers_an_affine_warp_under_a_gain_and_offset():
+@pytest.mark.parametrize("radius, sample_step", [(10, 1), (12, 2)])
+def test_alignment_recovers_an_affine_warp_under_a_gain_and_offset(radius, sample_step):
     rng = np.random.default_rng(0)
     img = texture()
     pts = np.stack([rng.uniform(60, 580, 200), rng.uniform(60, 420, 200)], 1).astype(np.float32)
@@ -40,7 +41,7 @@ def test_alignment_recovers_an_affine_warp_under_a_gain_and_offset():
     moved = np.clip(cv2.warpAffine(img.astype(np.float32), M, (640, 480)) * 0.7 + 25, 0, 255).astype(np.uint8)
     true = pts @ M[:, :2].T + M[:, 2]
     start = (true + rng.normal(0, 1.0, true.shape)).astype(np.float32)
-    an = AffineAnchors(radius=10, iters=20)
+    an = AffineAnchors(radius=radius, iters=20, sample_step=sample_step)
     an.add(np.arange(200), img, pts)
     uv, ok = an.refine(np.arange(200), moved, start)
     assert ok.mean() > 0.95
@@ -48,6 +49,15 @@ def test_alignment_recovers_an_affine_warp_under_a_gain_and_offset():
     assert np.median(err) < 0.05 and np.percentile(err, 95) < 0.2
     # The warp is kept for the next frame: the patch's linear map, near M's.
     assert np.median(np.abs(an._A[np.flatnonzero(ok)] - M[:, :2]).max(axis=(1, 2))) < 0.02
+
+
+def test_a_sparse_template_samples_a_centred_grid():
+    """Every 2nd pixel of a radius-12 patch: 13 × 13 samples, the centre among them, symmetric."""
+    full, sparse = AffineAnchors(radius=12), AffineAnchors(radius=12, sample_step=2)
+    assert len(full._w) == 25 * 25 and len(sparse._w) == 13 * 13
+    xy = sparse._xy1[:, :2]
+    assert np.any(np.all(xy == 0, axis=1))
+    assert {tuple(p) for p in xy} == {tuple(-p) for p in xy} and np.all(np.abs(xy) % 2 == 0)
 
 
 def test_alignment_refuses_a_patch_that_is_not_there():

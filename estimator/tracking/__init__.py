@@ -16,6 +16,7 @@ def make_tracker(cfg: TrackingConfig, device: str = "cpu") -> PointTracker:
                          win_size=cfg.lk_win_size, max_level=cfg.lk_max_level, iters=cfg.lk_iters,
                          normalize_sigma=cfg.lk_normalize_sigma, recover_every=cfg.lk_recover_every,
                          anchor_radius=cfg.lk_anchor_radius, anchor_every=cfg.lk_anchor_every,
+                         anchor_sample=cfg.lk_anchor_sample,
                          blur_exposure=cfg.lk_blur_exposure, estimate_exposure=cfg.lk_blur_estimate)
     if cfg.backend == "cotracker3":
         # Imported here: the adapter pulls in torch and the optional `cotracker` package.

@@ -11,7 +11,12 @@ the error by that of one alignment. A part turns and comes closer, so the templa
 track, and each iteration only samples the current image.
 
 All tracks are aligned together (one `cv2.remap` over every patch per iteration), so the cost does not
-grow with the number of keyframes the tracks were queried on.
+grow with the number of keyframes the tracks were queried on. The alignment samples the template's
+pixels every `sample_step` px in each direction (its gradient is still taken from every pixel): a
+patch seen through motion blur varies smoothly, so a sparse grid over a wider patch aligns as well as
+every pixel of a narrower one at a fraction of the samples (generated hard sequences, blur taps 2 px
+apart: r = 12 every 2nd pixel, 0.89 px median error; r = 10 every pixel, 0.92 px, at 2.6 times the
+samples).
 
 Motion blur changes a patch's appearance with the camera's speed: a template taken while the camera
 turned fast does not look like the same surface seen still, and the alignment between them is
@@ -57,9 +62,10 @@ TAP_STEP = 2.0
 class AffineAnchors:
     """Templates and affine warps, one per track id.
 
-    `radius` r: (2r+1)² template, Gaussian-weighted towards its centre; `iters` Gauss–Newton
-    iterations at most. An alignment is accepted when its last step is below `tol` px, it moves the
-    point at most `max_shift` px from where the tracker put it, the warp's scale stays within
+    `radius` r: (2r+1)² template, Gaussian-weighted towards its centre, sampled every `sample_step` px
+    in each direction (1: every pixel); `iters` Gauss–Newton iterations at most. An alignment is
+    accepted when its last step is below `tol` px, it moves the point at most `max_shift` px from
+    where the tracker put it, the warp's scale stays within
     [1/`max_scale`, `max_scale`] and the patch correlates with the template (ZNCC ≥ `min_ncc`);
     otherwise the tracker's position stands and the warp is kept.
 
@@ -70,7 +76,7 @@ class AffineAnchors:
     """
 
     def __init__(self, radius: int = 10, iters: int = 4, tol: float = 0.3, max_shift: float = 3.0,
-                 max_scale: float = 1.6, min_ncc: float = 0.5, max_blur: float = 0.0):
+                 max_scale: float = 1.6, min_ncc: float = 0.5, max_blur: float = 0.0, sample_step: int = 1):
         self.r, self.iters, self.tol = int(radius), int(iters), float(tol)
         self.max_shift, self.max_scale, self.min_ncc = float(max_shift), float(max_scale), float(min_ncc)
         self.max_blur = float(max_blur)
@@ -78,7 +84,11 @@ class AffineAnchors:
         self.m = int(np.ceil(self.max_blur / 2)) + 2 if self.max_blur > 0 else 0
         g = np.arange(-self.r, self.r + 1, dtype=np.float32)
         gy, gx = np.meshgrid(g, g, indexing="ij")
-        x = np.stack([gx.ravel(), gy.ravel()], 1)  # (P, 2) template coordinates about its centre
+        # The pixels sampled: every step-th row and column counted from the centre's, so the pattern
+        # is symmetric about the point tracked.
+        self.step = max(1, int(sample_step))
+        keep = (gx.ravel() % self.step == 0) & (gy.ravel() % self.step == 0)
+        x = np.stack([gx.ravel(), gy.ravel()], 1)[keep]  # (P, 2) template coordinates about its centre
         self._xy1 = np.concatenate([x, np.ones((len(x), 1), np.float32)], 1)  # (P, 3)
         self._xy1t = np.ascontiguousarray(self._xy1.T)
         # The centre is the point tracked; the rim is where an affine model of a surface near an edge
@@ -150,10 +160,16 @@ class AffineAnchors:
 
     def _prepare(self, patch: np.ndarray):
         """Inverse-compositional quantities of templates given as (Q, 2r+3, 2r+3) patches (one pixel of
-        margin for the central-difference gradient): the template less its mean, its norm, its weighted
-        gradient, the inverse Gauss–Newton Hessian, and whether that is well conditioned."""
-        gx = 0.5 * (patch[:, 1:-1, 2:] - patch[:, 1:-1, :-2]).reshape(len(patch), -1)
-        gy = 0.5 * (patch[:, 2:, 1:-1] - patch[:, :-2, 1:-1]).reshape(len(patch), -1)
+        margin for the central-difference gradient), at the pixels sampled: the template less its mean,
+        its norm, its weighted gradient, the inverse Gauss–Newton Hessian, and whether that is well
+        conditioned."""
+        Q, r, s = len(patch), self.r, self.step
+        o = r % s  # the first row and column sampled (the centre's, r, is one of them)
+
+        def at(dy: int, dx: int) -> np.ndarray:  # the patch at the sampled pixels, shifted by (dx, dy)
+            return patch[:, 1 + o + dy : 2 * r + 2 + dy : s, 1 + o + dx : 2 * r + 2 + dx : s].reshape(Q, -1)
+
+        gx, gy = 0.5 * (at(0, 1) - at(0, -1)), 0.5 * (at(1, 0) - at(-1, 0))
         x, y = self._xy1[:, 0], self._xy1[:, 1]
         # ∂W/∂p at the identity for p = (a11, a12, tx, a21, a22, ty): x' = (1 + a11) x + a12 y + tx, …
         sd = np.stack([gx * x, gx * y, gx, gy * x, gy * y, gy], axis=1)  # (Q, 6, P)
@@ -163,7 +179,7 @@ class AffineAnchors:
         ok = lam[:, -1] < 1e7 * lam[:, 0]
         Hinv = np.zeros_like(H)
         Hinv[ok] = np.linalg.inv(H[ok])
-        t0, tn = self._centre(np.ascontiguousarray(patch[:, 1:-1, 1:-1]).reshape(len(patch), -1))
+        t0, tn = self._centre(at(0, 0))
         return t0, np.maximum(tn, 1e-6), np.stack([gx, gy], 1) * self._w, Hinv, ok
 
     def refine(self, ids: np.ndarray, img: np.ndarray, uv: np.ndarray, warps: np.ndarray | None = None,

@@ -18,8 +18,8 @@ unseen for longer are dropped; fresh queries on later keyframes replace them.
 
 Chained frame-to-frame steps accumulate their errors, so every `anchor_every` frames each track is
 also re-aligned with the patch it was queried on, under an affine warp (`anchor.AffineAnchors`,
-`anchor_radius` > 0), starting from where the chain put it: its error stays that of one alignment
-instead of growing with its age. With an exposure (`blur_exposure` > 0, the fraction of the frame
+`anchor_radius` > 0, its pixels sampled every `anchor_sample` px), starting from where the chain put
+it: its error stays that of one alignment instead of growing with its age. With an exposure (`blur_exposure` > 0, the fraction of the frame
 interval the shutter is open, or `estimate_exposure`: found online by `exposure.ExposureEstimate`) the
 two are compared at equal motion blur (each frame's blur: the camera's image motion over the last frame
 interval, from `motion_prior` or else the tracks' median step, times the exposure), and the points a
@@ -138,6 +138,7 @@ class LKTracker(TrackStore):
         normalize_sigma: float = 0.0,
         anchor_radius: int = 0,
         anchor_every: int = 2,
+        anchor_sample: int = 2,
         blur_exposure: float = 0.0,
         estimate_exposure: bool = False,
         motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = None,
@@ -165,7 +166,8 @@ class LKTracker(TrackStore):
         self.exposure = float(blur_exposure) if anchor_radius > 0 else 0.0
         self.exposure_estimate = ExposureEstimate() if anchor_radius > 0 and estimate_exposure else None
         blur = bool(self.exposure > 0 or self.exposure_estimate is not None)
-        self.anchors = (AffineAnchors(radius=int(anchor_radius), max_blur=MAX_BLUR if blur else 0.0)
+        self.anchors = (AffineAnchors(radius=int(anchor_radius), max_blur=MAX_BLUR if blur else 0.0,
+                                      sample_step=int(anchor_sample))
                         if anchor_radius > 0 else None)
         self.anchor_every = max(1, int(anchor_every))
         self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(iters), 0.01)
