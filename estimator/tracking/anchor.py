@@ -54,9 +54,11 @@ def line_kernel(blur: np.ndarray, max_len: float) -> np.ndarray | None:
     return ker / ker.sum()
 
 
-# px between the taps that blur a frame's patch along a kernel: bilinear taps 2 px apart track as
-# well as 1 px apart on the generated hard sequences (0.85 px median error either way), at 80 % of the cost.
-TAP_STEP = 2.0
+# px between the taps that blur a frame's patch along a kernel. The frame's patch is itself blurred
+# along its own motion, so sparse bilinear taps lose little: on the generated hard sequences 2 px apart
+# tracked as well as 1 px apart (0.85 px median error either way, r = 10, every pixel), and 3 px apart
+# as well as 2 (0.91 against 0.89 px, r = 12, every 2nd pixel) for two thirds of the samples.
+TAP_STEP = 3.0
 
 
 class AffineAnchors:
