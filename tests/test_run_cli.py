@@ -181,7 +181,7 @@ def test_bench_quick_writes_every_figure(tmp_path, capsys):
     assert fig["frames"] == 150 and fig["decode"]["fps"] > 0 and fig["config"]["tracking"]["lk_anchor_radius"] == 10
     assert all(v > 0 for v in fig["realtime_factor"].values())
     fe = fig["frontend"]
-    assert fe["frames"] == 150 and fe["frames_in_segments"] > 0 and fe["tracks_median"] > 0
+    assert fe["frames"] == 150 and fe["frames_in_segments"] > 0 and fe["tracks_median"] > 0 and fe["repeats"] > 1
     assert 0 < fe["per_stage_ms"]["frontend"]["median"] < fe["per_stage_ms"]["frontend"]["p95"] * 1.0001
     assert fig["peak_rss_mb"] is None and fig["backend"]
     assert "front-end per frame in interactions, 300 tracks: median" in capsys.readouterr().out
