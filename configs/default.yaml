@@ -29,7 +29,7 @@ tracking:
   lk_recover_every: 1           # a lost point looked for on each of the first N frames, then every N-th
   lk_anchor_radius: 0           # px: re-align each track with its (2r+1)² query patch, affine (0: off; 10 measured)
   lk_anchor_every: 2            # frames between a track's re-alignments
-  lk_anchor_sample: 2           # px between the patch's pixels sampled, each direction (1: all)
+  lk_anchor_sample: 1           # px between the patch's pixels sampled, each direction (1: all; 2 measured)
   lk_blur_exposure: 0.0         # shutter open / frame interval: re-alignments at equal motion blur (0: off)
   lk_blur_estimate: false       # estimate that exposure online from the re-alignments
   checkpoint: ""

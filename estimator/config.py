@@ -58,7 +58,7 @@ class TrackingConfig:
     lk_anchor_radius: int = _f(0, min=0, help="px: re-align each track with its query patch ((2r+1)², "
                                "affine) against drift (0: off, chained LK alone)")
     lk_anchor_every: int = _f(2, min=1, help="frames between a track's re-alignments (staggered over tracks)")
-    lk_anchor_sample: int = _f(2, min=1, help="px between the query patch's pixels the re-alignment samples, "
+    lk_anchor_sample: int = _f(1, min=1, help="px between the query patch's pixels the re-alignment samples, "
                                "in each direction (1: every pixel)")
     lk_blur_exposure: float = _f(0.0, min=0.0, max=1.0, help="fraction of the frame interval the shutter is "
                                  "open: re-alignments compare at equal motion blur and look again for "

@@ -16,7 +16,8 @@ pixels every `sample_step` px in each direction (its gradient is still taken fro
 patch seen through motion blur varies smoothly, so a sparse grid over a wider patch aligns as well as
 every pixel of a narrower one at a fraction of the samples (generated hard sequences, blur taps 2 px
 apart: r = 12 every 2nd pixel, 0.89 px median error; r = 10 every pixel, 0.92 px, at 2.6 times the
-samples).
+samples). Sharper frames lose more by it (easy sequences, r = 12 every 2nd pixel with taps 3 px apart:
+0.35 px against 0.29 px), so every pixel is the default.
 
 Motion blur changes a patch's appearance with the camera's speed: a template taken while the camera
 turned fast does not look like the same surface seen still, and the alignment between them is
@@ -54,11 +55,10 @@ def line_kernel(blur: np.ndarray, max_len: float) -> np.ndarray | None:
     return ker / ker.sum()
 
 
-# px between the taps that blur a frame's patch along a kernel. The frame's patch is itself blurred
-# along its own motion, so sparse bilinear taps lose little: on the generated hard sequences 2 px apart
-# tracked as well as 1 px apart (0.85 px median error either way, r = 10, every pixel), and 3 px apart
-# as well as 2 (0.91 against 0.89 px, r = 12, every 2nd pixel) for two thirds of the samples.
-TAP_STEP = 3.0
+# px between the taps that blur a frame's patch along a kernel: bilinear taps 2 px apart track as
+# well as 1 px apart on the generated hard sequences (0.85 px median error either way), at 80 % of the
+# cost (3 px apart: 0.91 against 0.89 px, r = 12 sampled every 2nd pixel).
+TAP_STEP = 2.0
 
 
 class AffineAnchors:

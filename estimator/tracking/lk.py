@@ -138,7 +138,7 @@ class LKTracker(TrackStore):
         normalize_sigma: float = 0.0,
         anchor_radius: int = 0,
         anchor_every: int = 2,
-        anchor_sample: int = 2,
+        anchor_sample: int = 1,
         blur_exposure: float = 0.0,
         estimate_exposure: bool = False,
         motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = None,
