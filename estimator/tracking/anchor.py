@@ -84,13 +84,12 @@ class AffineAnchors:
         self.max_blur = float(max_blur)
         # The raw patch's margin: half the longest kernel, plus one pixel for the template's gradient.
         self.m = int(np.ceil(self.max_blur / 2)) + 2 if self.max_blur > 0 else 0
-        g = np.arange(-self.r, self.r + 1, dtype=np.float32)
-        gy, gx = np.meshgrid(g, g, indexing="ij")
         # The pixels sampled: every step-th row and column counted from the centre's, so the pattern
-        # is symmetric about the point tracked.
+        # is symmetric about the point tracked (`_prepare` slices the patch the same way).
         self.step = max(1, int(sample_step))
-        keep = (gx.ravel() % self.step == 0) & (gy.ravel() % self.step == 0)
-        x = np.stack([gx.ravel(), gy.ravel()], 1)[keep]  # (P, 2) template coordinates about its centre
+        g = np.arange(-self.r, self.r + 1, dtype=np.float32)[self.r % self.step :: self.step]
+        gy, gx = np.meshgrid(g, g, indexing="ij")
+        x = np.stack([gx.ravel(), gy.ravel()], 1)  # (P, 2) template coordinates about its centre
         self._xy1 = np.concatenate([x, np.ones((len(x), 1), np.float32)], 1)  # (P, 3)
         self._xy1t = np.ascontiguousarray(self._xy1.T)
         # The centre is the point tracked; the rim is where an affine model of a surface near an edge

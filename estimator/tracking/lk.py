@@ -19,12 +19,13 @@ unseen for longer are dropped; fresh queries on later keyframes replace them.
 Chained frame-to-frame steps accumulate their errors, so every `anchor_every` frames each track is
 also re-aligned with the patch it was queried on, under an affine warp (`anchor.AffineAnchors`,
 `anchor_radius` > 0, its pixels sampled every `anchor_sample` px), starting from where the chain put
-it: its error stays that of one alignment instead of growing with its age. With an exposure (`blur_exposure` > 0, the fraction of the frame
-interval the shutter is open, or `estimate_exposure`: found online by `exposure.ExposureEstimate`) the
-two are compared at equal motion blur (each frame's blur: the camera's image motion over the last frame
-interval, from `motion_prior` or else the tracks' median step, times the exposure), and the points a
-step loses are looked for again by that re-alignment (`_correct`). Without the blur compared, looking
-again made the hard sequences' doors worse.
+it: its error stays that of one alignment instead of growing with its age. With an exposure
+(`blur_exposure` > 0, the fraction of the frame interval the shutter is open, or `estimate_exposure`:
+found online by `exposure.ExposureEstimate`) the two are compared at equal motion blur (each frame's
+blur: the camera's image motion over the last frame interval, from `motion_prior` or else the tracks'
+median step, times the exposure), and the points a step loses are looked for again by that
+re-alignment (`_correct`). Without the blur compared, looking again made the hard sequences' doors
+worse.
 
 With `normalize_sigma` > 0, LK aligns locally contrast-normalised copies of the frames
 (`normalize_contrast`), robust to exposure and shading changes; the patch checks above still compare the

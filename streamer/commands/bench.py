@@ -13,7 +13,7 @@ import numpy as np
 from streamer.cli import add_config_arguments
 
 # The front-end's figure is each frame's fastest of this many runs: other processes on a shared machine
-# only ever add time (single runs of the same code differed by 15-30 % on 2026-12-22).
+# only ever add time (two single runs of the same code differed by 15 % on 2026-12-22).
 FRONTEND_REPEATS = 3
 
 
