@@ -281,9 +281,11 @@ if __name__ == "__main__":  # python -m streamer.bench_frontend bench|eval [opti
     import argparse
     import json
 
+    from streamer.allocator import keep_freed_memory
     from streamer.config import load_config, to_dict
     from streamer.sources.arti4d import Arti4DSequence
 
+    keep_freed_memory()  # as `artistream` does
     ap = argparse.ArgumentParser(prog="python -m streamer.bench_frontend")
     ap.add_argument("mode", choices=("bench", "eval"))
     ap.add_argument("args", nargs="*", metavar="SEQ|key=value",

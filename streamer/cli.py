@@ -44,10 +44,12 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     from estimator.tracking.cotracker import CoTrackerUnavailable  # light: torch is imported lazily
+    from streamer.allocator import keep_freed_memory
     from streamer.config import ConfigError
     from streamer.errors import InputError
 
     os.environ.setdefault("RERUN_ANALYTICS", "0")
+    keep_freed_memory()  # frame-sized buffers reused, not faulted in anew every frame
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     # `key=value` overrides may follow options too (`run SEQ --poses gt hands.window=12`), as Hydra users type them.

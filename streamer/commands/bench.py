@@ -72,10 +72,12 @@ def _run(seq: Path, cfg, sink=None, **kw):
 
 
 def _memory_run(seq: str, files: list[str], overrides: list[str]) -> dict:
-    """In a fresh process, so that peak RSS is this run's alone."""
+    """In a fresh process, so that peak RSS is this run's alone (its allocator tuned as `artistream`'s)."""
+    from streamer.allocator import keep_freed_memory
     from streamer.bench import peak_rss_mb
     from streamer.config import load_config
 
+    keep_freed_memory()
     sink = RecordingSink(rss_at=(1, 1000, 2000, 3000))
     results, wall = _run(Path(seq), load_config(files, overrides), sink=sink)
     return {"frames": results["frames"], "fps": results["frames"] / wall, "rss_mb": sink.rss,
