@@ -133,7 +133,7 @@ class DepthMasks:
         if box is None or len(prompts) == 0:
             return []
         x0, y0, x1, y1 = grow_box(box, self.roi_margin, self.roi_min_margin, W, H)
-        d = np.nan_to_num(frame.depth[y0 : y1 + 1, x0 : x1 + 1]).astype(np.float32)
+        d = np.nan_to_num(frame.depth[y0 : y1 + 1, x0 : x1 + 1]).astype(np.float32, copy=False)
         hand = hand_mask[y0 : y1 + 1, x0 : x1 + 1]
         valid = (d >= self.d_min) & (d <= self.d_max)
         hz = d[hand & valid]
@@ -155,13 +155,14 @@ class DepthMasks:
         n, lab, stats, _ = cv2.connectedComponentsWithStats(cand.astype(np.uint8), connectivity=4)
         if n <= 1:
             return []
-        # Regions hit by a prompt (snapped: prompts on a region's edge pixels still count).
+        # Regions hit by a prompt (snapped: a prompt off every region takes the largest label within
+        # `snap` px, so prompts on a region's edge pixels still count).
         hit = set()
-        lab_d = cv2.dilate(lab.astype(np.float32), np.ones((2 * self.snap + 1,) * 2, np.uint8)).astype(int)
+        r = self.snap
         for u, v in np.rint(prompts).astype(int):
             ul, vl = u - x0, v - y0
             if 0 <= ul < lab.shape[1] and 0 <= vl < lab.shape[0]:
-                k = lab[vl, ul] or lab_d[vl, ul]
+                k = lab[vl, ul] or lab[max(0, vl - r) : vl + r + 1, max(0, ul - r) : ul + r + 1].max()
                 if k > 0:
                     hit.add(int(k))
         # ... and touching the hand's neighbourhood: a region that a prompt hits but the hand does not
@@ -200,9 +201,12 @@ def depth_edges(depth: np.ndarray, radius: int, rel: float = 0.02, abs_m: float 
     return cv2.dilate(edge, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * radius + 1,) * 2)).astype(bool)
 
 
+GFTT_BLOCK = 5  # px: the corner detector's neighbourhood
+
+
 def gftt_in_mask(
     gray: np.ndarray, mask: np.ndarray, max_points: int, quality: float = 0.01, min_distance: float = 5.0,
-    block_size: int = 5,
+    block_size: int = GFTT_BLOCK,
 ) -> np.ndarray:
     """Shi–Tomasi corners (N, 2) inside `mask`, computed on the mask's bounding box only (speed)."""
     box = hand_bbox(mask)
@@ -242,6 +246,7 @@ class QuerySelector:
         self.d_min, self.d_max = float(d_min), float(d_max)
         k = max(1, int(dilate_kernel))
         self._dilate = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+        self._edge_margin = int(edge_margin)
         self._erode = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * edge_margin + 1,) * 2)
 
     def select(self, frame: Frame, gray: np.ndarray, hand_mask: np.ndarray, budget: int,
@@ -259,18 +264,30 @@ class QuerySelector:
         if len(prompts) == 0:
             return Queries(empty, prompts)
         masks = self.mask_source(frame, tip, prompts)
-        hand_d = cv2.dilate(hand_mask.astype(np.uint8), self._dilate).astype(bool)
+        boxes = [b for b in map(hand_bbox, masks) if b is not None]
+        if not boxes:
+            return Queries(empty, prompts, masks)
+        H, W = hand_mask.shape
+        # The work below on the masks' bounding box, grown by the farthest any step looks (depth_edges'
+        # radius + 1, the erosion's and the hand dilation's radii, GFTT's block): the same corners as on
+        # the whole image, at a fraction of its cost.
+        pad = max(self._patch_radius + 1, self._edge_margin, self._dilate.shape[0] // 2, GFTT_BLOCK) + 1
+        x0, y0 = max(0, min(b[0] for b in boxes) - pad), max(0, min(b[1] for b in boxes) - pad)
+        x1, y1 = min(W, max(b[2] for b in boxes) + pad + 1), min(H, max(b[3] for b in boxes) + pad + 1)
+        roi = (slice(y0, y1), slice(x0, x1))
+        hand_d = cv2.dilate(hand_mask[roi].astype(np.uint8), self._dilate).astype(bool)
         # Away from depth edges (inside the masks too: a drawer's top edge against the cabinet, a handle):
         # a patch straddling two surfaces holds no point of either — it changes as soon as they move
         # apart, and the corner detector likes it best. Depth is also unreliable there.
-        smooth = ~depth_edges(frame.depth, self._patch_radius)
+        smooth = ~depth_edges(frame.depth[roi], self._patch_radius)
         pts = []
         for m in masks:
             # Away from the mask's outline: it runs along depth edges, where corners are silhouettes
             # (they slide along the edge as the view changes) and depth is unreliable.
-            inner = cv2.erode(m.astype(np.uint8), self._erode).astype(bool)
-            c = gftt_in_mask(gray, inner & smooth & ~hand_d, self.cfg.max_feat_points,
+            inner = cv2.erode(m[roi].astype(np.uint8), self._erode).astype(bool)
+            c = gftt_in_mask(gray[roi], inner & smooth & ~hand_d, self.cfg.max_feat_points,
                              min_distance=self.min_distance)
+            c += np.array([x0, y0], dtype=np.float32)
             if len(c):
                 pts.append(c)
         if not pts:

@@ -1,5 +1,7 @@
 """Query selection: prompt grid, hand tip, depth masks near the hand, GFTT corners, caps and dedup."""
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ from estimator.config import QueriesConfig
 from estimator.queries import (
     DepthMasks,
     QuerySelector,
+    _thin,
     depth_edges,
     gftt_in_mask,
     hand_tip,
@@ -119,3 +122,27 @@ def test_selector_avoids_corners_on_depth_steps():
     edges = depth_edges(f.depth, 5)
     iu, iv = np.rint(q.points[:, 0]).astype(int), np.rint(q.points[:, 1]).astype(int)
     assert not edges[iv, iu].any()
+
+
+def test_selector_on_the_masks_box_is_the_whole_image_computation():
+    """The selector filters only the masks' bounding box (grown by what its filters reach): the corners
+    are those the same steps give on the whole image, for a mask inside the image and one cut by its
+    border."""
+    sc = Scene()
+    for k, shift in ((40, 0), (40, 150)):
+        f = sc.frame(k)
+        if shift:  # the scene moved left until the drawer's mask is cut by the image's left border
+            f = dataclasses.replace(f, rgb=np.roll(f.rgb, -shift, 1), depth=np.roll(f.depth, -shift, 1),
+                                    hand_mask=np.roll(f.hand_mask, -shift, 1))
+        gray = cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY)
+        cfg = QueriesConfig(max_feat_points=200)
+        sel = QuerySelector(cfg, dilate_kernel=5)
+        q = sel.select(f, gray, f.hand_mask, budget=1500)
+        assert len(q.masks) and len(q.points)
+        hand_d = cv2.dilate(f.hand_mask.astype(np.uint8), sel._dilate).astype(bool)
+        smooth = ~depth_edges(f.depth, 5)
+        ref = [gftt_in_mask(gray, cv2.erode(m.astype(np.uint8), sel._erode).astype(bool) & smooth & ~hand_d,
+                            200, min_distance=sel.min_distance) for m in q.masks]
+        assert np.array_equal(q.points, _thin(np.concatenate(ref), sel.min_distance))
+        if shift:
+            assert any(m[:, 0].any() for m in q.masks)
