@@ -503,6 +503,6 @@ def hand_signal(mask: np.ndarray, min_area: float, min_reach: float = 0.0) -> bo
     least `min_reach` (fraction of the shorter side) in from the image border. The second test tells a
     hand reaching into the scene from a forearm resting at the edge of the view between two
     interactions, which would otherwise join them into one (and usually over-long) segment."""
-    if not mask.size or mask.mean() < min_area:
+    if not mask.size or np.count_nonzero(mask) / mask.size < min_area:  # a bool mean costs 10 times more
         return False
     return min_reach <= 0 or float(border_distance(mask.shape)[mask].max()) >= min_reach
