@@ -125,13 +125,6 @@ class AffineAnchors:
         self._Hinv, self._A, self._valid = grow(self._Hinv), grow(self._A), grow(self._valid, False)
         self._raw, self._motion_q = grow(self._raw), grow(self._motion_q)
 
-    def _sample(self, img: np.ndarray, rx: np.ndarray, ry: np.ndarray) -> np.ndarray:
-        """(Q, P) float32 samples of img under the warps whose rows are rx = [a11 a12 cx] and
-        ry = [a21 a22 cy] (Q, 3), bilinear. An 8-bit frame is sampled as 8-bit: converting it to float
-        for a few thousand samples costs more than the alignment, and rounding to a grey level is far
-        below the noise of the contrast-stretched frames the tracker aligns."""
-        return _remap(img, rx @ self._xy1t, ry @ self._xy1t)
-
     def _centre(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each row less its weighted mean, and the weighted norm of that: (Q, P), (Q,)."""
         v = v - (v @ self._wn)[:, None]
@@ -233,8 +226,8 @@ class AffineAnchors:
             return None
         tid = ids[sel]
         store = self._A if warps is None else warps
-        rx = np.concatenate([store[tid, 0], uv[sel, :1]], 1).astype(np.float32)  # [a11 a12 cx]
-        ry = np.concatenate([store[tid, 1], uv[sel, 1:]], 1).astype(np.float32)  # [a21 a22 cy]
+        # Each track's warp [A | c] (Q, 2, 3), x ↦ A x + c from the template's coordinates to img's.
+        W = np.concatenate([store[tid], uv[sel, :, None]], 2).astype(np.float32)
         exposure = float(exposure)  # a Python float: it keeps the float32 arrays float32
         blurred = bool(self.m and motion is not None and exposure > 0)
         if not blurred:
@@ -257,71 +250,74 @@ class AffineAnchors:
                 patch = raw[:, c - e:S - (c - e), c - e:S - (c - e)]
             tmpl, tn, g, Hinv, ok = self._prepare(patch)
             # ... and this frame by the template's, as it appears here (the warp maps the template's
-            # frame into this one): a box of taps along it. Tracks are grouped by
-            # their number of taps: a sharp template costs one sample, not the longest kernel's count.
+            # frame into this one): a box of taps along it, as many as its length needs (a sharp template
+            # costs one sample, not the longest kernel's count).
             v = exposure * np.einsum("qij,qj->qi", store[tid], self._motion_q[tid])[ok]
             n = np.linalg.norm(v, axis=1)
             v *= np.minimum(1.0, self.max_blur / np.maximum(n, 1e-6))[:, None]
-            # k taps at the middles of k equal steps are n / k ≤ TAP_STEP px apart; k rounded up to a
-            # multiple of 3 keeps the groups few.
+            # k taps at the middles of k equal steps are n / k ≤ TAP_STEP px apart (k a multiple of 3:
+            # fewer blocks below).
             n_taps = np.where(n < 1.5, 1, 3 * np.ceil(np.minimum(n, self.max_blur) / (3 * TAP_STEP))).astype(int)
-            sel, tid, rx, ry = sel[ok], tid[ok], rx[ok], ry[ok]
+            sel, tid, W = sel[ok], tid[ok], W[ok]
             tmpl, tn, g, Hinv = tmpl[ok], tn[ok], g[ok], Hinv[ok]
             if len(sel) == 0:
                 return None
+            # Every track's taps in one table, ordered by their number and then by track (so that each
+            # number's rows form one block): each row's track (`trk`) and offset along v, as
+            # `line_kernel` places them.
+            by_k = np.argsort(n_taps, kind="stable")
+            trk = np.repeat(by_k, n_taps[by_k])
+            first = np.repeat(np.cumsum(n_taps[by_k]) - n_taps[by_k], n_taps[by_k])
+            s = ((np.arange(len(trk)) - first + 0.5) / n_taps[trk] - 0.5).astype(np.float32)
+            tap_dx, tap_dy = s[:, None] * v[trk, :1], s[:, None] * v[trk, 1:]
+            blocks, lo = [], 0
+            for k in np.unique(n_taps):
+                tracks = by_k[n_taps[by_k] == k]
+                blocks.append((int(k), lo, lo + k * len(tracks), tracks))
+                lo += k * len(tracks)
 
-        def sample(act):
+        def sample(W):
+            mx, my = np.ascontiguousarray(W[:, 0]) @ self._xy1t, np.ascontiguousarray(W[:, 1]) @ self._xy1t
             if not blurred:
-                return self._sample(img, rx[act], ry[act])
-            mx, my = rx[act] @ self._xy1t, ry[act] @ self._xy1t
+                return _remap(img, mx, my)
+            # Every track's taps in one remap, summed per track a block at a time: the alignment
+            # normalises each patch's gain, so a sum of taps compares as their mean.
+            taps = _remap(img, mx[trk] + tap_dx, my[trk] + tap_dy)
             out = np.empty_like(mx)
-            k_act = n_taps[act]
-            for k in np.unique(k_act):
-                rows = np.flatnonzero(k_act == k)
-                if k == 1:
-                    out[rows] = _remap(img, mx[rows], my[rows])
-                    continue
-                # A group's k taps in one remap, (rows, k, P), then summed: the alignment normalises
-                # each patch's gain, so a sum of taps compares as their mean.
-                s = ((np.arange(k) + 0.5) / k - 0.5).astype(np.float32)[None, :, None]  # as `line_kernel`
-                vx, vy = v[act[rows], None, :1], v[act[rows], None, 1:]
-                tx = (mx[rows, None, :] + s * vx).reshape(-1, mx.shape[1])
-                ty = (my[rows, None, :] + s * vy).reshape(-1, mx.shape[1])
-                out[rows] = _remap(img, tx, ty).reshape(len(rows), k, -1).sum(1)
+            for k, a, b, tracks in blocks:
+                out[tracks] = taps[a:b].reshape(len(tracks), k, -1).sum(1)
             return out
 
+        # Every track is sampled on every iteration, and one whose step fell below tol / 10 is done (its
+        # warp, step and correlation kept): a call aligns a few dozen tracks, and its cost is mostly per
+        # numpy operation, not per track.
         Q = len(sel)
-        act = np.arange(Q)  # the tracks still iterating: one whose step fell below tol / 10 is done
         step, ncc = np.full(Q, np.inf, np.float32), np.zeros(Q, np.float32)
+        done = np.zeros(Q, bool)
         for _ in range(self.iters):
             # Exposure and shading change a patch by a gain and an offset: the warped patch is brought
             # to the template's before the residual is taken.
-            cur, n = self._centre(sample(act))
+            cur, n = self._centre(sample(W))
             n = np.maximum(n, 1e-6)
-            t_a, tn_a = tmpl[act], tn[act]
-            ncc[act] = (cur * t_a) @ self._w / (n * tn_a)  # before the last step, which moved < tol if accepted
-            e = cur * (tn_a / n)[:, None] - t_a
+            # before the last step, which moved < tol if accepted
+            ncc = np.where(done, ncc, (cur * tmpl) @ self._w / (n * tn))
+            e = cur * (tn / n)[:, None] - tmpl
             # Σ w ∇T ∂W/∂p e without forming the steepest-descent images: ∂W/∂p is (x, y, 1) per axis.
-            b = ((g[act] * e[:, None, :]).reshape(2 * len(act), -1) @ self._xy1).reshape(len(act), 6)
-            dp = (Hinv[act] @ b[:, :, None])[:, :, 0]
+            b = ((g * e[:, None, :]).reshape(2 * Q, -1) @ self._xy1).reshape(Q, 6)
+            dp = (Hinv @ b[:, :, None])[:, :, 0]
             # Inverse composition W ← W ∘ W(Δp)⁻¹, W(Δp): x ↦ (I + D) x + d, (I + D)⁻¹ in closed form.
-            m11, m12, m21, m22 = 1 + dp[:, 0], dp[:, 1], dp[:, 3], 1 + dp[:, 4]
+            m11, m12, m21, m22 = (1 + dp[:, 0, None], dp[:, 1, None], dp[:, 3, None], 1 + dp[:, 4, None])
             det = m11 * m22 - m12 * m21
             det = np.where(np.abs(det) > 1e-6, det, 1e-6)
-            shift = []
-            for r in (rx, ry):
-                a1, a2 = r[act, 0], r[act, 1]
-                r[act, 0] = (a1 * m22 - a2 * m21) / det
-                r[act, 1] = (a2 * m11 - a1 * m12) / det
-                shift.append(r[act, 0] * dp[:, 2] + r[act, 1] * dp[:, 5])  # the new A times d
-                r[act, 2] -= shift[-1]
-            step[act] = np.hypot(*shift)
-            act = act[step[act] >= 0.1 * self.tol]
-            if len(act) == 0:
+            a1, a2 = W[:, :, 0], W[:, :, 1]  # both rows of A at once: (Q, 2) each
+            a1, a2 = (a1 * m22 - a2 * m21) / det, (a2 * m11 - a1 * m12) / det
+            shift = a1 * dp[:, 2, None] + a2 * dp[:, 5, None]  # the new A times d
+            W = np.where(done[:, None, None], W, np.stack([a1, a2, W[:, :, 2] - shift], 2))
+            step = np.where(done, step, np.hypot(shift[:, 0], shift[:, 1]))
+            done |= step < 0.1 * self.tol
+            if done.all():
                 break
-        A = np.stack([rx[:, :2], ry[:, :2]], 1)
-        c = np.stack([rx[:, 2], ry[:, 2]], 1)
-        return sel, tid, A, c, step, ncc
+        return sel, tid, W[:, :, :2], W[:, :, 2], step, ncc
 
 
 def _grid_patches(f: np.ndarray, c: np.ndarray, R: int) -> np.ndarray:
@@ -335,7 +331,9 @@ def _grid_patches(f: np.ndarray, c: np.ndarray, R: int) -> np.ndarray:
 
 
 def _remap(img: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
-    """img sampled bilinearly at (mx, my), as float32."""
+    """img sampled bilinearly at (mx, my), as float32. An 8-bit frame is sampled as 8-bit: converting it
+    to float for a few thousand samples costs more than the alignment, and rounding to a grey level is
+    far below the noise of the contrast-stretched frames the tracker aligns."""
     out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return out.astype(np.float32, copy=False)
 
