@@ -19,7 +19,18 @@ def rss_mb() -> float:
 
 
 def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    """This process's peak resident set size (MB): /proc's VmHWM, the high-water mark of its own memory
+    map. Not getrusage's ru_maxrss where /proc has it: Linux carries that across fork and exec, so a
+    process spawned by a large one (`artistream bench` holds a sequence's frames) reports its parent's
+    peak as its own."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024  # kB
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB on Linux (bytes on macOS)
 
 
 _STAMP = re.compile(r"_(\d+)$")
