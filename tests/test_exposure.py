@@ -47,17 +47,6 @@ def test_frames_that_tell_little_are_not_used_and_later_ones_refine_the_estimate
     assert 0.6 < est.value <= 0.8
 
 
-def test_no_frame_is_scored_after_max_frames():
-    est = ExposureEstimate(min_frames=2, every=1, min_tracks=10, max_frames=3)
-    peaked = np.tile(-np.abs(est.grid - 0.4)[:, None], (1, 20))
-    scored = 0
-    for _ in range(10):
-        if est.wants(np.array([10.0, 0.0]), 50):
-            est.add(peaked)
-            scored += 1
-    assert scored == 3 and est.frames_used == 3 and abs(est.value - 0.4) < 1e-9
-
-
 def test_the_tracker_finds_the_exposure_of_a_panning_camera():
     """A camera panning at 4–16 px a frame, each frame blurred over half of its motion, queried on its
     sharp first frame and on a blurred later one: the exposure the tracker estimates from its

@@ -30,16 +30,13 @@ class ExposureEstimate:
     `wants(motion, n)` says whether a frame whose image motion is `motion` (du, dv) px, with n tracks
     to compare, is to be scored (one alignment per exposure): not below `min_motion` px, where every
     kernel is short and the exposures look alike; once there is a value, every `every`-th such frame
-    only, which bounds the cost; none after `max_frames`. The exposure is the camera's, and the mean
-    over more frames hardly moves: on the generated 450-frame sequences the estimate after 24 frames
-    was within 0.04 of the one after all 27–47 they offered, while each frame scored costs ten
-    alignments (~40 ms at 640×480 with 300 tracks).
+    only, which bounds the cost.
     """
 
     def __init__(self, min_frames: int = 6, every: int = 4, min_tracks: int = 16, min_motion: float = 4.0,
-                 max_frames: int = 24, grid: tuple[float, ...] = GRID):
+                 grid: tuple[float, ...] = GRID):
         self.grid = np.asarray(grid, float)
-        self.min_frames, self.every, self.max_frames = int(min_frames), max(1, int(every)), int(max_frames)
+        self.min_frames, self.every = int(min_frames), max(1, int(every))
         self.min_tracks, self.min_motion = int(min_tracks), float(min_motion)
         self._sum = np.zeros(len(self.grid))
         self._n = 0
@@ -47,7 +44,7 @@ class ExposureEstimate:
         self.value: float | None = None
 
     def wants(self, motion: np.ndarray, n_tracks: int) -> bool:
-        if self._n >= self.max_frames or n_tracks < self.min_tracks or float(np.hypot(*motion)) < self.min_motion:
+        if n_tracks < self.min_tracks or float(np.hypot(*motion)) < self.min_motion:
             return False
         self._eligible += 1
         return self.value is None or self._eligible % self.every == 0
