@@ -246,8 +246,11 @@ class QuerySelector:
         self.d_min, self.d_max = float(d_min), float(d_max)
         k = max(1, int(dilate_kernel))
         self._dilate = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-        self._edge_margin = int(edge_margin)
         self._erode = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * edge_margin + 1,) * 2)
+        # `select` filters the masks' bounding box grown by the farthest any step looks (depth_edges'
+        # radius + 1, the erosion's and the hand dilation's radii, GFTT's block): the same corners as on
+        # the whole image, at a fraction of its cost.
+        self._roi_pad = max(self._patch_radius + 1, int(edge_margin), k // 2, GFTT_BLOCK) + 1
 
     def select(self, frame: Frame, gray: np.ndarray, hand_mask: np.ndarray, budget: int,
                existing_uv: np.ndarray | None = None) -> Queries:
@@ -268,10 +271,7 @@ class QuerySelector:
         if not boxes:
             return Queries(empty, prompts, masks)
         H, W = hand_mask.shape
-        # The work below on the masks' bounding box, grown by the farthest any step looks (depth_edges'
-        # radius + 1, the erosion's and the hand dilation's radii, GFTT's block): the same corners as on
-        # the whole image, at a fraction of its cost.
-        pad = max(self._patch_radius + 1, self._edge_margin, self._dilate.shape[0] // 2, GFTT_BLOCK) + 1
+        pad = self._roi_pad
         x0, y0 = max(0, min(b[0] for b in boxes) - pad), max(0, min(b[1] for b in boxes) - pad)
         x1, y1 = min(W, max(b[2] for b in boxes) + pad + 1), min(H, max(b[3] for b in boxes) + pad + 1)
         roi = (slice(y0, y1), slice(x0, x1))

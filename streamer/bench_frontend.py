@@ -34,7 +34,7 @@ def bench_frontend(source=None, cfg: EstimatorConfig | None = None, tracks: int 
     """Run the front-end over `source` (a `streamer.sources` Source) and time it.
 
     Returns {"frames", "frames_in_segments", "tracks_median", "size", "per_stage_ms": {stage: {median,
-    p95, mean}} over frames in segments, "per_stage_ms_all": the same over all frames, "fps"}.
+    p95, mean}} over frames in segments, "per_stage_ms_all": the same over all frames, "fps", "repeats"}.
     With `repeats` > 1 the sequence is run that many times and each frame's stage times are the minimum
     over the runs: on a shared machine this removes most of the other processes' interference.
     """
@@ -81,6 +81,7 @@ def bench_frontend(source=None, cfg: EstimatorConfig | None = None, tracks: int 
         "per_stage_ms": {s: _stats(v) for s, v in inside.items()},
         "per_stage_ms_all": {s: _stats(v) for s, v in every.items()},
         "fps": n / wall if wall > 0 else float("nan"),  # includes decoding the frames
+        "repeats": max(1, repeats),
     }
 
 

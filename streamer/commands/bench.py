@@ -109,7 +109,6 @@ def main(args) -> int:
 
     say(f"front-end per frame, 300 tracks, {FRONTEND_REPEATS} runs")
     fig["frontend"] = bench_frontend(Arti4DSequence(seq), cfg, tracks=300, repeats=FRONTEND_REPEATS)
-    fig["frontend"]["repeats"] = FRONTEND_REPEATS
 
     say("estimator, ground-truth poses, Rerun off")
     sink = RecordingSink()
