@@ -22,7 +22,7 @@ from estimator.config import GraphConfig
 from estimator.graph import GraphNoise, JointGraph, JointParams, chi2, residuals
 from estimator.joint import ModelFit, closed_form, fit_model, num_params, robust_chi2, select, to_estimate
 from estimator.metrics import axis_angle_error
-from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, JointEstimate, WorldTracks
+from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, Failure, JointEstimate, WorldTracks
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +30,6 @@ MIN_TRACKS = 4  # per frame, for a pose summary (3 is the bare minimum; 4 leaves
 MIN_ANCHOR_TRACKS = 6  # visible tracks for a row to serve as the anchor
 MIN_SPREAD = 0.01  # m: RMS extent of a row's tracks across their main direction (see `spread`)
 MIN_FRAMES = 5  # summarised frames before a first estimate
-TOO_FEW_FRAMES = "too few frames"  # the failure reason when fewer rows are well posed
 MIN_MOTION_M = 0.005  # RMS landmark displacement (m) before the joint is observable at all
 MOTION_NOISE_FACTOR = 3.0  # ... and this many σ of a frame's pose (point σ / √tracks) beyond noise
 OUTLIER_REL = 2.0  # a track is an outlier when its RMS residual exceeds this × the median track's
@@ -633,18 +632,19 @@ class SegmentEstimator:
         res = ArticulationResult(id=self.segment_id, segment=seg, joint=None,
                                  first_estimate_frame=self.first_estimate_frame)
         try:
-            joint, n_tracks, reason = _refine(tracks, self.cfg, self._online_init())
-            if joint is None and reason.startswith(TOO_FEW_FRAMES):
+            joint, n_tracks, failure, reason = _refine(tracks, self.cfg, self._online_init())
+            if joint is None and failure is Failure.TOO_FEW_FRAMES:
                 # The earliest usable anchor can see only a few of the tracks (6 of 59 on a door seen
                 # through Open3D poses): its landmarks then leave no later frame well posed. Retry with
                 # an anchor that sees at least half of the most, as the online pass chooses it.
-                joint, n_tracks, reason = _refine(tracks, self.cfg, self._online_init(), anchor_share=0.5)
+                joint, n_tracks, failure, reason = _refine(tracks, self.cfg, self._online_init(),
+                                                           anchor_share=0.5)
         except (np.linalg.LinAlgError, RuntimeError, ValueError) as e:  # numerical breakdown
             log.warning("segment %d: final refinement failed: %s", self.segment_id, e)
-            joint, n_tracks, reason = None, 0, f"numerical failure ({type(e).__name__})"
+            joint, n_tracks, failure, reason = None, 0, Failure.NUMERICAL, f"numerical failure ({type(e).__name__})"
         res.num_tracks = n_tracks
         if joint is None:
-            res.status = f"failed: {reason}"
+            res.status, res.failure = f"failed: {reason}", failure
             return res
         joint.frame = int(frames[-1])
         res.joint = joint
@@ -664,20 +664,23 @@ class SegmentEstimator:
 
 
 def _refine(tracks: WorldTracks, cfg: GraphConfig, online, anchor_share: float = 0.0):
-    """Batch refinement of a whole segment. Returns (JointEstimate | None, num_tracks, failure reason).
+    """Batch refinement of a whole segment. Returns (JointEstimate | None, num_tracks, Failure | None,
+    reason)
     The anchor is the first row with enough well-spread tracks and at least `anchor_share` × the most
     any row has."""
     T, N = tracks.visible.shape if np.ndim(tracks.visible) == 2 else (0, 0)
     dyn = np.asarray(tracks.dynamic, dtype=bool) if N else np.zeros(0, bool)
     if T == 0 or N == 0 or dyn.sum() < MIN_TRACKS:
-        return None, int(dyn.sum()), f"too few tracks ({int(dyn.sum())} dynamic, need {MIN_TRACKS})"
+        return (None, int(dyn.sum()), Failure.TOO_FEW_TRACKS,
+                f"too few tracks ({int(dyn.sum())} dynamic, need {MIN_TRACKS})")
     rows = list(range(T))
     masks = _visible_masks(tracks, rows)
     if not masks.any():
-        return None, int(dyn.sum()), "no depth (no visible 3-D point on a dynamic track)"
+        return None, int(dyn.sum()), Failure.NO_DEPTH, "no depth (no visible 3-D point on a dynamic track)"
     counts = masks.sum(1)
     if counts.max() < MIN_TRACKS:
-        return None, int(dyn.sum()), f"too few tracks (at most {int(counts.max())} visible in one frame)"
+        return (None, int(dyn.sum()), Failure.TOO_FEW_TRACKS,
+                f"too few tracks (at most {int(counts.max())} visible in one frame)")
     rig = _Rigid(huber_k=cfg.huber_k, point_sigma_max=cfg.point_sigma)
     rig.grow(N)
     if online is not None and len(online.get("outlier_ids", ())):
@@ -685,7 +688,7 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online, anchor_share: float =
         rig.outlier |= np.isin(np.asarray(tracks.track_ids), online["outlier_ids"])
     usable = masks & ~rig.outlier[None]
     if usable.sum(1).max() < MIN_TRACKS:
-        return None, int(dyn.sum()), "too few tracks besides the online pass's outliers"
+        return None, int(dyn.sum()), Failure.TOO_FEW_TRACKS, "too few tracks besides the online pass's outliers"
     a = _anchor_row(tracks.p_w, usable, min(MIN_ANCHOR_TRACKS, int(usable.sum(1).max())), share=anchor_share)
     rig.set_anchor(a, tracks.p_w[a], masks[a] & ~rig.outlier)
     rig.summarise(rows[a:], tracks.p_w[a:], masks[a:])
@@ -732,14 +735,15 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online, anchor_share: float =
             rig.flag_outliers()
     sel = rig.rows
     if len(sel) < MIN_FRAMES:
-        return None, int(dyn.sum()), f"{TOO_FEW_FRAMES} with ≥ {MIN_TRACKS} well-spread tracks ({len(sel)})"
+        return (None, int(dyn.sum()), Failure.TOO_FEW_FRAMES,
+                f"too few frames with ≥ {MIN_TRACKS} well-spread tracks ({len(sel)})")
     Z = np.array([rig.Z[r] for r in sel])
     W = rig.weights(sel)
     W[:, rig.outlier] = 0.0
     n_tracks = int(((W > 0).any(0)).sum())
     moved = float(_rms_motion(Z, rig.P, W).max())
     if moved < _motion_threshold(rig.sigma, n_tracks):
-        return None, n_tracks, f"no motion (part moved {moved * 1000:.1f} mm RMS)"
+        return None, n_tracks, Failure.NO_MOTION, f"no motion (part moved {moved * 1000:.1f} mm RMS)"
     Lam = point_information(rig.P, W, rig.sigma)
     a_idx = sel.index(rig.anchor_row) if rig.anchor_row in sel else 0
     noise = GraphNoise(twist_sigma=cfg.twist_sigma, theta_sigma=np.deg2rad(cfg.theta_prior_sigma_deg),
@@ -766,7 +770,7 @@ def _refine(tracks: WorldTracks, cfg: GraphConfig, online, anchor_share: float =
     fits[kind].params = fits[kind].graph.params(with_covariance=True, batch=True)
     th = np.interp(np.arange(T), fits[kind].params.frames, fits[kind].params.thetas)
     est = to_estimate(fits[kind], np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)
-    return est, n_tracks, ""
+    return est, n_tracks, None, ""
 
 
 def _shift_params(p: JointParams, dc: np.ndarray) -> JointParams:
@@ -815,7 +819,7 @@ class ObjectFusion:
 
     def add(self, result: ArticulationResult) -> int:
         j = result.joint
-        if j is None or not result.status.startswith("ok"):
+        if j is None or result.failure is not None:
             result.object_id = -1
             return -1
         s = j.axis_sigma_deg if np.isfinite(j.axis_sigma_deg) and j.axis_sigma_deg > 0 else 5.0

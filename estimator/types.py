@@ -3,10 +3,21 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
 REVOLUTE, PRISMATIC = "revolute", "prismatic"
+
+
+class Failure(StrEnum):
+    """Why a closed segment got no joint; the results JSON carries the value."""
+
+    TOO_FEW_TRACKS = "too_few_tracks"  # fewer than 4 dynamic tracks visible together
+    NO_DEPTH = "no_depth"  # the dynamic tracks never had valid depth
+    TOO_FEW_FRAMES = "too_few_frames"  # fewer than 5 frames with well-spread tracks
+    NO_MOTION = "no_motion"  # the part did not move beyond the noise
+    NUMERICAL = "numerical"  # the solver broke down
 
 
 @dataclass
@@ -63,7 +74,8 @@ class ArticulationResult:
     id: int
     segment: tuple[int, int]
     joint: JointEstimate | None
-    status: str = "ok"  # "ok" | "failed: <reason>"
+    status: str = "ok"  # "ok" | "failed: <reason>", the reason in words
+    failure: Failure | None = None  # set exactly when the joint is None
     object_id: int = -1
     num_tracks: int = 0
     first_estimate_frame: int = -1
@@ -84,6 +96,7 @@ class ArticulationResult:
             "axis_sigma_deg": float(j.axis_sigma_deg) if j else float("nan"),
             "first_estimate_frame": int(self.first_estimate_frame),
             "status": self.status,
+            "failure": None if self.failure is None else self.failure.value,
         }
 
 
