@@ -26,7 +26,7 @@ fi
 "$VENV/bin/python" -m pip install -q --upgrade pip
 # The CPU build of torch first: a bare `torch` requirement may pull a CUDA build of several GB.
 "$VENV/bin/python" -m pip install -q "torch==${TORCH_VERSION:-2.13.0}"
-"$VENV/bin/python" -m pip install -q -e ".[dev]"
+"$VENV/bin/python" -m pip install -q -e ".[dev,ray]"
 "$VENV/bin/rerun" analytics disable >/dev/null 2>&1 || true
 touch "$stamp"
 echo "setup: .venv ready ($("$VENV/bin/python" --version))"

@@ -31,7 +31,11 @@ def test_evaluate_scores_a_generated_sequence(root, tmp_path):
     assert m["detection"]["recall"] == 1.0 and m["detection"]["precision"] == 1.0
     rev = m["overall"]["revolute"]
     assert rev["n"] == 1 and rev["type_accuracy"] == 1.0 and rev["theta_err_deg"] < 3.0
-    assert (tmp_path / "gt" / "door.json").is_file()
+    record = json.loads((tmp_path / "gt" / "runs" / "kitchen" / "door.json").read_text())
+    assert record["results"]["articulations"] and record["convergence"]
+    for name in ("report.md", "sequences.csv", "plots/theta_err_cdf.png", "plots/scenes.png",
+                 "plots/sequences/kitchen__door.png"):
+        assert (tmp_path / "gt" / name).stat().st_size > 0, name
 
 
 def test_evaluate_runs_sequences_in_worker_processes(root, tmp_path):
@@ -57,24 +61,68 @@ def test_evaluate_registers_each_map_of_a_trajectory_on_its_own(root, tmp_path):
     write_tum(tmp_path / "traj.txt", t, np.where(maps[:, None, None] == 1, W @ T, T), maps)
     gt = _metrics(root, tmp_path / "gt")["overall"]["revolute"]["theta_err_deg"]
     m = _metrics(root, tmp_path / "file", "--poses", str(tmp_path / "traj.txt"))
-    (art,) = json.loads((tmp_path / "file" / "door.json").read_text())["articulations"]
+    (art,) = json.loads((tmp_path / "file" / "runs" / "kitchen" / "door.json").read_text())["results"]["articulations"]
     assert art["map"] == 0 and art["segment"][1] < 80
     assert m["overall"]["revolute"]["theta_err_deg"] == pytest.approx(gt, abs=0.05)
     # The trajectory's ATE, each map aligned on its own: both are the ground truth up to the file's
     # rounding, where one alignment over both maps would be off by the 34° turn.
-    odo = m["odometry"]["door"]
+    odo = m["odometry"]["kitchen/door"]
     assert odo["no_pose"] == 0 and [(r["map"], r["frames"]) for r in odo["maps"]] == [(0, 80), (1, len(T) - 80)]
     assert all(r["ate_m"] < 1e-4 and r["ate_rot_deg"] < 0.01 for r in odo["maps"])
     from streamer.formats import read_tum
-    back = read_tum(tmp_path / "file" / "door.tum").associate(t, 0.02)
+    back = read_tum(tmp_path / "file" / "runs" / "kitchen" / "door.tum").associate(t, 0.02)
     assert np.allclose(back[:80], T[:80], atol=1e-5)
 
 
 @pytest.mark.slow
 def test_evaluate_with_open3d_odometry(root, tmp_path):
     m = _metrics(root, tmp_path / "o3d", "--poses", "open3d")
-    assert m["poses"] == "open3d" and m["detection"]["recall"] == 1.0
-    (odo,) = m["odometry"]["door"]["maps"]
+    assert m["settings"]["poses"] == "open3d" and m["detection"]["recall"] == 1.0
+    (odo,) = m["odometry"]["kitchen/door"]["maps"]
     assert odo["ate_percent"] < 2.0, odo
     rev = m["overall"]["revolute"]
     assert rev["type_accuracy"] == 1.0 and rev["theta_err_deg"] < 5.0
+
+
+def test_evaluate_resumes_and_reports_a_broken_sequence(root, tmp_path, monkeypatch, capsys):
+    """Finished sequences are kept (not run again) unless --force; a sequence that cannot be read is
+    reported and the others are still scored; other settings in the same folder are refused."""
+    import shutil
+
+    import streamer.evaluation.task as task
+
+    both = tmp_path / "root"
+    shutil.copytree(root, both, symlinks=True)
+    broken = both / "lab" / "broken"
+    (broken / "rgb").mkdir(parents=True)
+    (broken / "depth").mkdir()
+    out = tmp_path / "out"
+    assert main(["--quiet", "evaluate", str(both), "--out", str(out)]) == 1
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["sequences"] == ["kitchen/door"] and list(m["broken"]) == ["lab/broken"]
+    assert "lab/broken" in (out / "report.md").read_text()
+    assert "could not be evaluated: lab/broken" in capsys.readouterr().out
+
+    ran = []
+    real = task.evaluate_sequence
+    monkeypatch.setattr(task, "evaluate_sequence", lambda job: ran.append(job.key) or real(job))
+    shutil.rmtree(broken)
+    assert main(["--quiet", "evaluate", str(both), "--out", str(out)]) == 0
+    assert ran == []  # kitchen/door was done
+    assert json.loads((out / "metrics.json").read_text())["overall"] == m["overall"]
+    assert main(["--quiet", "evaluate", str(both), "--out", str(out), "--force"]) == 0
+    assert ran == ["kitchen/door"]
+    assert main(["--quiet", "evaluate", str(both), "--out", str(out), "hands.window=12"]) == 2
+    assert "other settings" in capsys.readouterr().err
+
+
+def test_compare_prints_the_difference_of_two_folders(root, tmp_path, capsys):
+    a = _metrics(root, tmp_path / "a")
+    b = _metrics(root, tmp_path / "b", "queries.max_feat_points=10")  # fewer tracks: another estimate
+    capsys.readouterr()
+    assert main(["evaluate", "--compare", str(tmp_path / "a"), str(tmp_path / "b"), "--changed"]) == 0
+    text = capsys.readouterr().out
+    delta = b["overall"]["revolute"]["theta_err_deg"] - a["overall"]["revolute"]["theta_err_deg"]
+    line = next(ln for ln in text.splitlines() if ln.startswith("overall.revolute.theta_err_deg "))
+    assert float(line.split()[-1]) == pytest.approx(delta, rel=1e-3, abs=1e-4)
+    assert "overall.revolute.n " not in text  # unchanged figures left out

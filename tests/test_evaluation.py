@@ -1,4 +1,7 @@
-"""The Arti4D evaluation protocol: segment matching by IoU and the per-type summary."""
+"""The Arti4D evaluation protocol: segment matching by IoU, outcomes and their causes, the summary."""
+
+import json
+from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -7,7 +10,10 @@ from hypothesis import strategies as st
 
 from estimator.geometry import se3_exp
 from streamer.commands.evaluate import find_sequences
-from streamer.evaluation import align_maps, align_world, iou_1d, match_segments, score_sequence, summarize
+from streamer.evaluation import Interaction, Outcome, align_maps, align_world, iou_1d, match_segments, score_sequence
+from streamer.evaluation.protocol import BOUNDARIES, DISCARDED_LONG, MERGED, NO_SEGMENT
+from streamer.evaluation.report import compare, format_compare, summarize
+from streamer.results import _finite
 from streamer.sources.base import GroundTruth, GtAxis, GtSegment
 
 
@@ -27,8 +33,9 @@ def test_matching_is_one_to_one_above_half(pred, gt):
     assert all(iou > 0.5 and iou == iou_1d(pred[i], gt[j]) for i, j, iou in m)
 
 
-def _art(seg, kind, axis, origin, status="ok"):
-    return {"segment": list(seg), "type": kind, "axis": axis, "origin": origin, "status": status}
+def _art(seg, kind, axis, origin, status="ok", failure=None, id=0):
+    return {"id": id, "segment": list(seg), "type": kind, "axis": axis, "origin": origin, "status": status,
+            "failure": failure}
 
 
 def test_score_and_summary_against_hand_computed_errors():
@@ -38,20 +45,108 @@ def test_score_and_summary_against_hand_computed_errors():
         segments=[GtSegment(10, 50, "door"), GtSegment(100, 150, "drawer"), GtSegment(300, 340, "door")])
     tilt = np.radians(10)
     results = {"sequence": "s", "articulations": [
-        _art((12, 52), "revolute", [np.sin(tilt), 0, np.cos(tilt)], [1.0, 0.05, 0.0]),  # 10°, d = 5 cm
-        _art((100, 148), "revolute", [0, 1.0, 0], [0, 0, 0]),  # 90° and the wrong type
-        _art((200, 240), "prismatic", [1, 0, 0], [0, 0, 0]),  # matches nothing: a false positive
+        _art((12, 52), "revolute", [np.sin(tilt), 0, np.cos(tilt)], [1.0, 0.05, 0.0], id=0),  # 10°, d = 5 cm
+        _art((100, 148), "revolute", [0, 1.0, 0], [0, 0, 0], id=1),  # 90° and the wrong type
+        _art((200, 240), "prismatic", [1, 0, 0], [0, 0, 0], id=2),  # matches nothing: a false positive
     ]}
-    matches, counts = score_sequence(results, gt, scene="lab")
+    rows, counts = score_sequence(results, gt, scene="lab")
     assert counts == {"predicted": 3, "ground_truth": 3, "matched": 2}
-    door, drawer = matches
+    door, drawer, door_again, spurious = rows
+    assert door.outcome is Outcome.ESTIMATED and door.segment_id == 0
     assert door.theta_err_deg == pytest.approx(10.0) and door.d_m == pytest.approx(0.05)
+    assert drawer.outcome is Outcome.WRONG_TYPE and drawer.pred_type == "revolute"
     assert drawer.theta_err_deg == pytest.approx(90.0) and np.isnan(drawer.d_m)
-    s = summarize(matches, [counts])
-    assert s["overall"]["revolute"]["type_accuracy"] == 1.0
+    assert door_again.outcome is Outcome.MISSED and door_again.cause == NO_SEGMENT
+    assert spurious.outcome is Outcome.SPURIOUS and spurious.segment_id == 2
+    s = summarize(rows)
+    assert s["overall"]["revolute"]["type_accuracy"] == 1.0 and s["overall"]["revolute"]["n"] == 1
     assert s["overall"]["prismatic"]["type_accuracy"] == 0.0
     assert s["by_difficulty"]["EASY"]["revolute"]["n"] == 1 and s["by_scene"]["lab"]["prismatic"]["n"] == 1
     assert s["detection"]["precision"] == pytest.approx(2 / 3) and s["detection"]["recall"] == pytest.approx(2 / 3)
+    assert s["yield"] == {"interactions": 3, "estimated": 2, "yield": pytest.approx(2 / 3)}
+    assert s["failure_causes"]["difficulty"] == {"missed: no_segment": {"EASY": 1}, "wrong_type": {"HARD": 1}}
+
+
+def _one_door(*segments):
+    door = GtAxis("door", np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), "revolute", "EASY")
+    return GroundTruth(axes={"door": door}, segments=[GtSegment(a, b, "door") for a, b in segments])
+
+
+def test_parallel_and_flipped_axes_have_no_angle_error_and_their_distance():
+    """θ_err = arccos |â·a|: the axis with its sign flipped is the same line; d is the lines' distance."""
+    gt = _one_door((0, 40), (100, 140))
+    results = {"sequence": "s", "articulations": [
+        _art((0, 40), "revolute", [0, 0, 1.0], [1.0, 0.3, 5.0], id=0),  # parallel, 30 cm beside it
+        _art((100, 140), "revolute", [0, 0, -1.0], [1.0, 0.0, -2.0], id=1),  # flipped, on the line
+    ]}
+    (parallel, flipped), _ = score_sequence(results, gt)
+    assert parallel.theta_err_deg == pytest.approx(0.0, abs=1e-6) and parallel.d_m == pytest.approx(0.3)
+    assert flipped.theta_err_deg == pytest.approx(0.0, abs=1e-6) and flipped.d_m == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_prismatic_joint_typed_revolute_is_an_estimate_of_the_wrong_type():
+    gt = GroundTruth(axes={"drawer": GtAxis("drawer", np.zeros(3), np.array([0, 1.0, 0]), "prismatic", "EASY")},
+                     segments=[GtSegment(0, 30, "drawer")])
+    rows, _ = score_sequence({"sequence": "s", "articulations": [
+        _art((0, 30), "revolute", [0, np.sin(0.1), np.cos(0.1)], [0, 0, 0])]}, gt)
+    (row,) = rows
+    assert row.outcome is Outcome.WRONG_TYPE and row.has_estimate
+    assert row.theta_err_deg == pytest.approx(90 - np.degrees(0.1))
+    s = summarize(rows)
+    assert s["overall"]["prismatic"]["type_accuracy"] == 0.0 and s["yield"]["yield"] == 1.0
+
+
+def test_a_failed_estimate_counts_against_yield_and_type_accuracy_with_its_cause():
+    gt = _one_door((0, 40), (100, 140))
+    rows, counts = score_sequence({"sequence": "s", "articulations": [
+        _art((0, 40), "revolute", [0, 0, 1.0], [1.0, 0, 0], id=0),
+        _art((101, 139), None, [np.nan] * 3, [np.nan] * 3, status="failed: too few tracks",
+             failure="too_few_tracks", id=1)]}, gt, scene="kitchen")
+    ok, failed = rows
+    assert counts["matched"] == 2 and ok.outcome is Outcome.ESTIMATED
+    assert failed.outcome is Outcome.FAILED and failed.cause == "too_few_tracks" and not failed.has_estimate
+    s = summarize(rows)
+    assert s["yield"]["yield"] == 0.5 and s["detection"]["recall"] == 1.0
+    assert s["overall"]["revolute"]["type_accuracy"] == 0.5 and s["overall"]["revolute"]["n"] == 2
+    assert s["overall"]["revolute"]["theta_err_deg"] == pytest.approx(0.0, abs=1e-6)  # over the estimates
+    assert s["failure_causes"]["scene"] == {"failed: too_few_tracks": {"kitchen": 1}}
+
+
+def test_why_an_interaction_was_missed():
+    """Nothing overlapping; one segment spanning two interactions (the hand stayed in view); a segment
+    overlapping by IoU ≤ 0.5; a segment the segmenter discarded."""
+    gt = _one_door((0, 40), (50, 90), (200, 240), (300, 340))
+    results = {"sequence": "s", "articulations": [
+        _art((0, 90), "revolute", [0, 0, 1.0], [1.0, 0, 0], id=0),  # spans the first two
+        _art((230, 280), "revolute", [0, 0, 1.0], [1.0, 0, 0], id=1),  # IoU 11/81 with (200, 240)
+    ]}
+    rows, counts = score_sequence(results, gt, discarded=[(290, 345, "longer than T_max")])
+    causes = [(r.outcome, r.cause) for r in rows]
+    assert causes == [(Outcome.MISSED, MERGED), (Outcome.MISSED, MERGED), (Outcome.MISSED, BOUNDARIES),
+                      (Outcome.MISSED, DISCARDED_LONG), (Outcome.SPURIOUS, "spurious"),
+                      (Outcome.SPURIOUS, "spurious")]
+    assert counts == {"predicted": 2, "ground_truth": 4, "matched": 0}
+    rows, _ = score_sequence({"sequence": "s", "articulations": []}, _one_door((0, 40)))
+    assert rows[0].cause == NO_SEGMENT
+
+
+def test_rows_survive_json():
+    gt = _one_door((0, 40))
+    rows, _ = score_sequence({"sequence": "s", "articulations": [
+        _art((0, 40), "revolute", [0, 0, 1.0], [1.0, 0, 0])]}, gt)
+    back = Interaction.from_dict(json.loads(json.dumps(_finite(asdict(rows[0])))))
+    assert back.outcome is Outcome.ESTIMATED and back.theta_err_deg == pytest.approx(rows[0].theta_err_deg)
+    assert np.isnan(back.axis_sigma_deg)
+
+
+def test_compare_lists_every_figure_with_its_difference():
+    a = {"overall": {"revolute": {"theta_err_deg": 2.0, "n": 4}}, "yield": {"yield": 0.5}}
+    b = {"overall": {"revolute": {"theta_err_deg": 1.5, "n": 4}}, "yield": {"yield": 0.75}, "detection": {"recall": 1}}
+    diff = dict((k, (x, y)) for k, x, y in compare(a, b))
+    assert diff["overall.revolute.theta_err_deg"] == (2.0, 1.5)
+    assert diff["yield.yield"] == (0.5, 0.75) and diff["detection.recall"] == (None, 1.0)
+    text = format_compare(compare(a, b), "A", "B", changed_only=True)
+    assert "overall.revolute.n" not in text and "-0.5" in text and "+0.25" in text
 
 
 def test_world_alignment_recovers_the_frame_change():
@@ -112,10 +207,10 @@ def test_each_map_is_registered_on_its_own_frames_and_carries_its_results():
         Minv = np.linalg.inv(M[min(m, 1)])
         arts.append({**_art(seg, "revolute", list(Minv[:3, :3] @ door.axis),
                             list(Minv[:3, :3] @ door.position + Minv[:3, 3])), "map": m})
-    matches, _ = score_sequence({"sequence": "s", "articulations": arts}, gt, world_align=A)
-    assert [m.theta_err_deg for m in matches[:2]] == pytest.approx([0.0, 0.0], abs=1e-6)
-    assert [m.d_m for m in matches[:2]] == pytest.approx([0.0, 0.0], abs=1e-6)
-    assert matches[2].pred_type is None and np.isnan(matches[2].theta_err_deg)  # map 2: no alignment
+    rows, _ = score_sequence({"sequence": "s", "articulations": arts}, gt, world_align=A)
+    assert [m.theta_err_deg for m in rows[:2]] == pytest.approx([0.0, 0.0], abs=1e-6)
+    assert [m.d_m for m in rows[:2]] == pytest.approx([0.0, 0.0], abs=1e-6)
+    assert rows[2].outcome is Outcome.UNREGISTERED and np.isnan(rows[2].theta_err_deg)  # map 2: no alignment
 
 
 def test_find_sequences_follows_links_once_each(tmp_path):

@@ -29,7 +29,7 @@ def add_arguments(p) -> None:
 
 def main(args) -> int:
     from streamer.commands.run import config_from_args, run_sequence
-    from streamer.evaluation import format_summary, score_sequence, summarize
+    from streamer.evaluation import Outcome, format_summary, score_sequence, summarize
     from streamer.sources import open_source
     from streamer.synth import generate
 
@@ -51,20 +51,24 @@ def main(args) -> int:
           f"hands: {cfg.hands.detector})", flush=True)
     results = run_sequence(run_args, cfg).results
     source = open_source(seq)
-    matches, counts = score_sequence(results, source.gt, scene=args.scene)
+    rows, _ = score_sequence(results, source.gt, scene=args.scene)
     print(f"\n{results['frames']} frames at {results['timing']['fps']:.1f} fps "
           f"({results['timing']['fps'] / 15:.1f}x real time at 15 Hz)")
-    for m in matches:
-        if m.pred_type is None:
-            print(f"  {m.object:<14} true {m.gt_type:<9} estimate failed (segment IoU {m.iou:.2f})")
-            continue
-        d = f", d = {m.d_m * 100:.1f} cm" if m.d_m == m.d_m else ""
-        print(f"  {m.object:<14} true {m.gt_type:<9} estimated {m.pred_type:<9} "
-              f"θ_err = {m.theta_err_deg:.1f}°{d}  (segment IoU {m.iou:.2f})")
+    for r in rows:
+        if r.outcome is Outcome.SPURIOUS:
+            print(f"  segment [{r.pred_start}, {r.pred_end}] matches no interaction")
+        elif r.outcome is Outcome.MISSED:
+            print(f"  {r.object:<14} true {r.gt_type:<9} missed ({r.cause})")
+        elif not r.has_estimate:
+            print(f"  {r.object:<14} true {r.gt_type:<9} estimate {r.outcome} ({r.cause}; segment IoU {r.iou:.2f})")
+        else:
+            d = f", d = {r.d_m * 100:.1f} cm" if r.d_m == r.d_m else ""
+            print(f"  {r.object:<14} true {r.gt_type:<9} estimated {r.pred_type:<9} "
+                  f"θ_err = {r.theta_err_deg:.1f}°{d}  (segment IoU {r.iou:.2f})")
     for a in results["articulations"]:
         if a["status"] != "ok":
             print(f"  segment {a['segment']}: {a['status']}")
-    print(format_summary(summarize(matches, [counts])))
+    print(format_summary(summarize(rows)))
     print(f"\nresults: {out / 'results.json'}")
     if not args.no_rerun:
         rerun = Path(sys.executable).with_name("rerun")

@@ -1,7 +1,9 @@
-"""The Arti4D evaluation protocol (SPEC §7; paper supplementary S.1).
+"""The Arti4D evaluation protocol (the paper's supplementary S.1), one row per interaction.
 
 Predicted segments are matched one-to-one to ground-truth segments by 1-D IoU > 0.5; each match is
 scored by the axis angle θ_err, for revolute joints the axis-line distance d, and the joint type.
+Every ground-truth interaction gets an `Outcome` (estimated, wrong type, failed with the estimator's
+cause, or missed with the segmenter's), and every unmatched predicted segment a row of its own.
 Results whose poses came from odometry live in the estimated world frame: pass `world_align`, the
 transform from that frame to the ground-truth world (`align_world`, fitted over the whole trajectory
 from the full camera poses). Odometry that restarted after losing track has one world per map, each
@@ -11,7 +13,8 @@ the alignment of the map it says it is in."""
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
+from enum import StrEnum
 
 import numpy as np
 
@@ -77,103 +80,141 @@ def align_maps(T_est: np.ndarray, T_gt: np.ndarray, maps: np.ndarray) -> dict[in
     return out
 
 
+class Outcome(StrEnum):
+    ESTIMATED = "estimated"  # matched, estimated, the right type
+    WRONG_TYPE = "wrong_type"  # matched and estimated, the other type
+    FAILED = "failed"  # matched, but the estimator gave no joint (`cause`: its Failure)
+    UNREGISTERED = "unregistered"  # estimated in an odometry map with no alignment to the ground truth
+    MISSED = "missed"  # no predicted segment matches (`cause`: what the segmenter did instead)
+    SPURIOUS = "spurious"  # a predicted segment that matches no interaction
+
+
+# Why an interaction was missed, from the segments and discarded segments that overlap it.
+NO_SEGMENT = "no_segment"  # nothing overlaps it: the hand signal never opened a segment
+MERGED = "merged"  # a segment spans it and another interaction (the hand stayed in view)
+BOUNDARIES = "boundaries"  # a segment overlaps it, but by IoU ≤ 0.5
+DISCARDED_LONG = "discarded_long"  # the segment was dropped for exceeding T_max
+DISCARDED_SHORT = "discarded_short"  # ... or for being shorter than T_min
+
+ESTIMATE_OUTCOMES = (Outcome.ESTIMATED, Outcome.WRONG_TYPE)
+
+
 @dataclass
-class Match:
+class Interaction:
+    """One ground-truth interaction (or one spurious predicted segment) and how it was scored."""
+
     sequence: str
     scene: str
-    object: str | None
-    gt_type: str | None
-    pred_type: str | None
-    difficulty: str | None
-    iou: float
-    theta_err_deg: float
-    d_m: float  # revolute only, NaN otherwise
+    outcome: Outcome
+    cause: str = ""  # the Failure value (failed) or a missed cause; "" otherwise
+    object: str | None = None
+    gt_type: str | None = None
+    difficulty: str | None = None  # the object's EASY/HARD (the paper's tables)
+    material: str | None = None  # the part's front (generated sequences: matte, dark, metal, glass, flat)
+    gt_start: int = -1
+    gt_end: int = -1
+    segment_id: int = -1  # the predicted segment, when there is one
+    pred_start: int = -1
+    pred_end: int = -1
+    iou: float = float("nan")
+    pred_type: str | None = None  # None unless estimated
+    theta_err_deg: float = float("nan")
+    d_m: float = float("nan")  # revolute only
+    axis_sigma_deg: float = float("nan")
+    num_tracks: int = 0
+    first_estimate_frame: int = -1
+    map: int = 0
+
+    @property
+    def has_estimate(self) -> bool:
+        return self.outcome in ESTIMATE_OUTCOMES
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Interaction:
+        """Back from JSON, where unknown numbers are null."""
+        kw = {}
+        for f in fields(cls):
+            if f.name in d:
+                v = d[f.name]
+                kw[f.name] = float("nan") if v is None and f.type == "float" else v
+        kw["outcome"] = Outcome(kw["outcome"])
+        return cls(**kw)
+
+
+def _missed_cause(gt: tuple[int, int], others: list[tuple[int, int]], pred: list[tuple[int, int]],
+                  discarded: list[tuple[int, int, str]]) -> str:
+    overlapping = [p for p in pred if iou_1d(p, gt) > 0]
+    if any(any(iou_1d(p, o) > 0 for o in others) for p in overlapping):
+        return MERGED
+    if overlapping:
+        return BOUNDARIES
+    for start, end, reason in discarded:
+        if iou_1d((start, end), gt) > 0:
+            return DISCARDED_LONG if "T_max" in reason else DISCARDED_SHORT
+    return NO_SEGMENT
 
 
 def score_sequence(results: dict, gt: GroundTruth, scene: str = "",
-                   world_align: np.ndarray | dict[int, np.ndarray] | None = None) -> tuple[list[Match], dict]:
-    """Matches of one sequence's results (SPEC §6 dict) and its detection counts. world_align: one
-    transform for all results, or {map: transform} (`align_maps`); a result in a map without one
-    cannot be put in the ground-truth world and is scored as failed."""
+                   world_align: np.ndarray | dict[int, np.ndarray] | None = None,
+                   discarded: list[tuple[int, int, str]] = (),
+                   materials: dict[str, str] | None = None) -> tuple[list[Interaction], dict]:
+    """Rows of one sequence's results (the results JSON's dict) and its detection counts.
+
+    world_align: one transform for all results, or {map: transform} (`align_maps`); a result in a map
+    without one cannot be put in the ground-truth world and is `UNREGISTERED`. discarded: (start,
+    end, reason) of the segments the segmenter dropped, to tell why an interaction was missed.
+    materials: {object: front material}, where the sequence says."""
     arts = results["articulations"]
+    name = results["sequence"]
     pred = [tuple(a["segment"]) for a in arts]
     truth = [(s.start, s.end) for s in gt.segments]
-    matches = []
-    for i, j, iou in match_segments(pred, truth):
-        art, seg = arts[i], gt.segments[j]
-        only = next(iter(gt.axes.values())) if len(gt.axes) == 1 else None
+    matched = {j: (i, iou) for i, j, iou in match_segments(pred, truth)}
+    only = next(iter(gt.axes.values())) if len(gt.axes) == 1 else None
+    rows = []
+    for j, seg in enumerate(gt.segments):
         axis_gt = gt.axes.get(seg.object) if seg.object else only
         if axis_gt is None:
             log.warning("%s: ground-truth segment %s names no known object; scored for detection only",
-                        results["sequence"], (seg.start, seg.end))
+                        name, (seg.start, seg.end))
             continue
-        ok = art["status"] == "ok"
-        align = world_align.get(art.get("map", 0)) if isinstance(world_align, dict) else world_align
-        if ok and isinstance(world_align, dict) and align is None:
-            log.warning("%s: segment %s is in map %s, which has no alignment; scored as failed",
-                        results["sequence"], tuple(art["segment"]), art.get("map", 0))
-            ok = False
-        theta = d = float("nan")
-        if ok:
-            axis, origin = np.asarray(art["axis"], float), np.asarray(art["origin"], float)
-            if align is not None:
-                axis, origin = align[:3, :3] @ axis, align[:3, :3] @ origin + align[:3, 3]
-            theta = np.degrees(axis_angle_error(axis, axis_gt.axis))
-            if axis_gt.type == "revolute":
-                d = axis_distance(origin, axis, axis_gt.position, axis_gt.axis)
-        matches.append(Match(results["sequence"], scene, axis_gt.name, axis_gt.type, art["type"] if ok else None,
-                             axis_gt.difficulty, iou, float(theta), float(d)))
-    counts = {"predicted": len(pred), "ground_truth": len(truth),
-              "matched": len(match_segments(pred, truth))}
-    return matches, counts
-
-
-def _mean(values) -> float | None:
-    values = [v for v in values if np.isfinite(v)]
-    return float(np.mean(values)) if values else None
-
-
-def summarize(matches: list[Match], counts: list[dict]) -> dict:
-    """SPEC §7's table: mean θ_err per type, mean d (revolute), type accuracy per GT type, each also by
-    difficulty and scene; detection precision and recall. A failed segment counts as a wrong type."""
-
-    def table(ms: list[Match]) -> dict:
-        out = {}
-        for kind in ("prismatic", "revolute"):
-            of = [m for m in ms if m.gt_type == kind]
-            out[kind] = {
-                "n": len(of),
-                "theta_err_deg": _mean([m.theta_err_deg for m in of]),
-                "type_accuracy": (sum(m.pred_type == kind for m in of) / len(of)) if of else None,
-            }
-            if kind == "revolute":
-                out[kind]["d_m"] = _mean([m.d_m for m in of])
-        return out
-
-    n_pred = sum(c["predicted"] for c in counts)
-    n_gt = sum(c["ground_truth"] for c in counts)
-    n_match = sum(c["matched"] for c in counts)
-    return {
-        "overall": table(matches),
-        "by_difficulty": {d: table([m for m in matches if m.difficulty == d]) for d in ("EASY", "HARD")},
-        "by_scene": {s: table([m for m in matches if m.scene == s]) for s in sorted({m.scene for m in matches})},
-        "detection": {"precision": n_match / n_pred if n_pred else None,
-                      "recall": n_match / n_gt if n_gt else None,
-                      "predicted": n_pred, "ground_truth": n_gt, "matched": n_match},
-        "matches": [asdict(m) for m in matches],
-    }
-
-
-def format_summary(summary: dict) -> str:
-    o, det = summary["overall"], summary["detection"]
-    f = lambda x, spec: "–" if x is None else format(x, spec)  # noqa: E731
-    lines = [
-        "                 θ_err [deg]   d [m]   type acc.   n",
-        f"  prismatic      {f(o['prismatic']['theta_err_deg'], '9.2f')}      –     "
-        f"{f(o['prismatic']['type_accuracy'], '7.2f')}   {o['prismatic']['n']}",
-        f"  revolute       {f(o['revolute']['theta_err_deg'], '9.2f')}   {f(o['revolute']['d_m'], '6.3f')}  "
-        f"{f(o['revolute']['type_accuracy'], '7.2f')}   {o['revolute']['n']}",
-        f"  segments: precision {f(det['precision'], '.2f')}, recall {f(det['recall'], '.2f')} "
-        f"({det['matched']} matched of {det['predicted']} predicted, {det['ground_truth']} true)",
-    ]
-    return "\n".join(lines)
+        row = Interaction(name, scene, Outcome.MISSED, object=axis_gt.name, gt_type=axis_gt.type,
+                          difficulty=axis_gt.difficulty, gt_start=seg.start, gt_end=seg.end,
+                          material=(materials or {}).get(axis_gt.name))
+        rows.append(row)
+        if j not in matched:
+            others = [t for k, t in enumerate(truth) if k != j]
+            row.cause = _missed_cause(truth[j], others, pred, list(discarded))
+            continue
+        i, row.iou = matched[j]
+        art = arts[i]
+        row.segment_id, (row.pred_start, row.pred_end) = int(art.get("id", i)), art["segment"]
+        row.num_tracks, row.map = int(art.get("num_tracks") or 0), int(art.get("map") or 0)
+        row.first_estimate_frame = int(art.get("first_estimate_frame", -1) or -1)
+        if art["status"] != "ok":
+            row.outcome, row.cause = Outcome.FAILED, art.get("failure") or "unknown"
+            continue
+        align = world_align.get(row.map) if isinstance(world_align, dict) else world_align
+        if isinstance(world_align, dict) and align is None:
+            log.warning("%s: segment %s is in map %s, which has no alignment; scored as unregistered",
+                        name, tuple(art["segment"]), row.map)
+            row.outcome, row.cause = Outcome.UNREGISTERED, Outcome.UNREGISTERED.value
+            continue
+        axis, origin = np.asarray(art["axis"], float), np.asarray(art["origin"], float)
+        if align is not None:
+            axis, origin = align[:3, :3] @ axis, align[:3, :3] @ origin + align[:3, 3]
+        row.theta_err_deg = float(np.degrees(axis_angle_error(axis, axis_gt.axis)))
+        if axis_gt.type == "revolute":
+            row.d_m = float(axis_distance(origin, axis, axis_gt.position, axis_gt.axis))
+        row.pred_type = art["type"]
+        row.axis_sigma_deg = float(art["axis_sigma_deg"]) if art.get("axis_sigma_deg") is not None else np.nan
+        right = axis_gt.type is None or art["type"] == axis_gt.type
+        row.outcome = Outcome.ESTIMATED if right else Outcome.WRONG_TYPE
+        row.cause = "" if right else Outcome.WRONG_TYPE.value
+    hit = {i for i, _ in matched.values()}
+    for i, art in enumerate(arts):
+        if i not in hit:
+            rows.append(Interaction(name, scene, Outcome.SPURIOUS, cause=Outcome.SPURIOUS.value,
+                                    segment_id=int(art.get("id", i)), pred_start=int(art["segment"][0]),
+                                    pred_end=int(art["segment"][1]), pred_type=art.get("type")))
+    counts = {"predicted": len(pred), "ground_truth": len(truth), "matched": len(matched)}
+    return rows, counts
