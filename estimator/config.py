@@ -102,6 +102,20 @@ class GraphConfig:
                                    "within this distance of the tracked points (a hinge on the part; 0: none)")
     max_revolute_radius: float = _f(0.0, min=0.0, help="m: a revolute fit whose axis lies farther from the "
                                     "tracked points is typed prismatic (0: no bound)")
+    min_tracks: int = _f(4, min=3, help="tracks a frame needs for its pose summary (3 fix a rigid pose, "
+                         "4 leave a residual)")
+    min_frames: int = _f(5, min=3, help="frames with a pose summary before a first estimate, and for a final one")
+    min_motion: float = _f(0.005, min=0.0, help="m: RMS motion of the part's points before a joint is estimated "
+                           "(or more, if the noise says so)")
+
+
+@dataclass
+class FusionConfig:
+    max_angle_deg: float = _f(15.0, min=0.0, max=180.0, help="deg: a result joins an object of its type whose "
+                              "axis is this close in direction ...")
+    max_dist: float = _f(0.10, min=0.0, help="m: ... and whose axis line passes this close to its own (revolute)")
+    max_dist_prismatic: float = _f(0.30, min=0.0, help="m: the same for prismatic joints, whose line only the "
+                                   "part's points place")
 
 
 @dataclass
@@ -113,3 +127,4 @@ class EstimatorConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)

@@ -3,8 +3,8 @@
 Paper eq. 4 asks for one shared twist ξ and a θ_m per frame such that exp(ξθ_m) moves the part's points
 from the anchor frame A to frame m. Two design choices make that well-posed and cheap online:
 
-* **Gauge by construction.** ξθ has a free scale and sign, and an unconstrained 6-D ξ slides to ξ ≈ 0
-  (a probe of the naive graph did). Each joint type gets its own minimal parameterisation instead:
+* **Gauge by construction.** ξθ has a free scale and sign, and an unconstrained 6-D ξ slides to ξ ≈ 0.
+  Each joint type gets its own minimal parameterisation instead:
   revolute — a line frame L ∈ SE(3) whose z-axis is the joint axis, exp(ξθ) = L·Rz(θ)·L⁻¹ (‖ω‖ = 1
   holds exactly); prismatic — a direction d ∈ S² (Unit3), exp(ξθ) = Trans(θ d) (ω = 0, ‖v‖ = 1). L has
   two directions that move nothing (spin about and slide along its own z-axis); a tight prior pins

@@ -136,15 +136,10 @@ def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0, max_
            centre: np.ndarray | None = None, swing_radius: float = 0.0) -> str:
     """The joint type with the lower BIC; a revolute joint that swings less than `min_swing` rad over
     the segment yields to the prismatic fit, unless its axis lies within `swing_radius` of `centre`
-    (the tracked points' centroid). Over a small swing a wide arc is nearly a line (a door of 0.6 m
-    opened 10° leaves its chord by 9 mm), and a few degrees of spurious rotation — odometry error,
-    tracks drifting on the part — then make a drawer "revolute" about an axis metres away (a pull of
-    travel d read as a swing Δθ puts it d/Δθ away: 26 cm at 8.6° is 1.75 m). A hinge lies on the part's
-    edge, so a small swing about a near axis is a real one: the demo's flap, whose tracks die as it
-    turns edge-on, swings 8.4–11.6° about an axis 0.6 m from its points.
-    Measured on generated sequences (replays with ground-truth, jittered and Open3D poses): true
-    revolute swings 17–57° about axes 0.15–0.61 m from the points, and the flap; the drawers' false
-    revolute fits 1–10° (one at 19°), their axes 1.75 m and more away where BIC preferred them."""
+    (the tracked points' centroid). Over a small swing a wide arc is nearly a line, and a few degrees
+    of spurious rotation — odometry error, tracks drifting on the part — then make a drawer "revolute"
+    about an axis metres away (a pull of travel d read as a swing Δθ puts it d/Δθ away). A hinge lies on
+    the part's edge, so a small swing about a near axis is a real one."""
     kind = min(fits, key=lambda k: fits[k].bic(n_obs))
     if kind == REVOLUTE and PRISMATIC in fits and min_swing > 0:
         th = np.asarray(fits[kind].params.thetas, dtype=float)

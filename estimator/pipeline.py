@@ -27,7 +27,7 @@ class ArtiStream:
     def __init__(self, cfg: EstimatorConfig, frontend: FrontEnd):
         self.cfg = cfg
         self.frontend = frontend
-        self.fusion = ObjectFusion()
+        self.fusion = ObjectFusion(cfg.fusion)
         self.results: list[ArticulationResult] = []
         self._live: dict[int, SegmentEstimator] = {}
         self._last: StepOutput | None = None

@@ -4,11 +4,12 @@ degenerate segments, per-object fusion."""
 import numpy as np
 import pytest
 
-from estimator.backend import ObjectFusion, SegmentEstimator, point_information, robust_summaries
+from estimator.backend import ObjectFusion, SegmentEstimator
+from estimator.backend.rigid import point_information, robust_summaries
 from estimator.config import GraphConfig
 from estimator.geometry import make_T, se3_exp, so3_exp
 from estimator.metrics import axis_angle_error, axis_distance
-from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, JointEstimate, WorldTracks
+from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, Failure, JointEstimate, WorldTracks
 from streamer.bench_backend import make_problem, stream
 
 
@@ -133,22 +134,22 @@ def test_degenerate_segments_fail_without_exception():
     est = SegmentEstimator(GraphConfig(), 1)
     # too few tracks
     r = est.finalize(_tracks(rng.normal(size=(20, 2, 3)), np.ones((20, 2), bool)))
-    assert r.status.startswith("failed: too few tracks") and r.joint is None
+    assert r.failure is Failure.TOO_FEW_TRACKS and r.status.startswith("failed: too few tracks") and r.joint is None
     # no depth: nothing visible
     r = est.finalize(_tracks(np.full((20, 30, 3), np.nan), np.zeros((20, 30), bool)))
-    assert r.status.startswith("failed: no depth")
+    assert r.failure is Failure.NO_DEPTH and r.status.startswith("failed: no depth")
     # no motion
     P = rng.normal(size=(30, 3)) * 0.2 + 1.0
     p = np.tile(P, (20, 1, 1)) + rng.normal(0, 0.002, (20, 30, 3))
     r = est.finalize(_tracks(p, np.ones((20, 30), bool)))
-    assert r.status.startswith("failed: no motion")
+    assert r.failure is Failure.NO_MOTION and r.status.startswith("failed: no motion")
     # empty
     r = est.finalize(WorldTracks(0, np.zeros(0, int), np.zeros((0, 0, 3)), np.zeros((0, 0), bool),
                                  np.zeros(0, int), np.zeros(0, bool)))
-    assert r.status.startswith("failed")
+    assert r.failure is Failure.TOO_FEW_TRACKS and r.status.startswith("failed")
     # all tracks static/outlier per the front-end
     r = est.finalize(_tracks(p, np.ones((20, 30), bool), np.zeros(30, bool)))
-    assert r.status.startswith("failed: too few tracks")
+    assert r.failure is Failure.TOO_FEW_TRACKS and r.status.startswith("failed: too few tracks")
     # update on empty input
     assert SegmentEstimator(GraphConfig(), 2).update(_tracks(p[:0], np.ones((0, 30), bool)), 0) is None
 
@@ -190,11 +191,27 @@ def test_object_fusion():
     d = f.add(_result(3, PRISMATIC, [0, 0, 1], [1, 0, 0]))  # a drawer there: another type
     e = f.add(_result(4, REVOLUTE, [0, 0, -1], [1, 0, 0.3]))  # the first hinge, axis sign flipped
     failed = _result(5, REVOLUTE, [0, 0, 1], [1, 0, 0])
-    failed.status = "failed: no motion"
+    failed.status, failed.failure = "failed: no motion", Failure.NO_MOTION
     assert a == b == e and len({a, c, d}) == 3
     assert f.add(failed) == -1 and failed.object_id == -1
     assert f.objects[a].members == [0, 1, 4]
     assert abs(f.objects[a].axis[2]) > 0.999
+
+
+def test_fusion_and_track_thresholds_come_from_the_config():
+    from streamer.config import ConfigError, load_config
+
+    cfg = load_config(overrides=["fusion.max_dist=0.2", "graph.min_tracks=6"])
+
+    def objects(fusion):  # two hinges 15 cm apart
+        return {fusion.add(_result(i, REVOLUTE, [0, 0, 1], [1.0 + 0.15 * i, 0, 0])) for i in range(2)}
+
+    assert len(objects(ObjectFusion())) == 2 and len(objects(ObjectFusion(cfg.fusion))) == 1
+    rng = np.random.default_rng(8)
+    r = SegmentEstimator(cfg.graph, 0).finalize(_tracks(rng.normal(size=(20, 5, 3)), np.ones((20, 5), bool)))
+    assert r.failure is Failure.TOO_FEW_TRACKS and "need 6" in r.status
+    with pytest.raises(ConfigError, match="did you mean 'fusion.max_dist'"):
+        load_config(overrides=["fusion.max_dst=0.2"])
 
 
 def test_numerical_failure_in_update_is_not_raised(monkeypatch):
@@ -229,7 +246,7 @@ def test_final_refinement_escapes_a_bad_online_basin():
     """The online solution found on the first centimetres of a swing can sit in a basin the whole swing
     does not fit; the final refinement also starts from the closed form, so a door swinging 80° stays
     revolute with its axis even when the warm start points the axis the wrong way."""
-    from estimator.backend import _refine
+    from estimator.backend.refine import refine_segment
     from estimator.graph import JointParams
 
     rng = np.random.default_rng(3)
@@ -244,7 +261,7 @@ def test_final_refinement_escapes_a_bad_online_basin():
     bad = {REVOLUTE: JointParams(REVOLUTE, L, None, np.eye(4), frames, np.full(T, 0.01)),
            PRISMATIC: JointParams(PRISMATIC, None, np.array([1.0, 0, 0]), np.eye(4), frames, np.zeros(T))}
     online = {"c": np.zeros(3), "params": bad, "rows": list(frames), "outlier_ids": np.zeros(0, int)}
-    est, n, reason = _refine(_tracks(p, np.ones((T, N), bool)), GraphConfig(), online)
+    est, n, failure, reason = refine_segment(_tracks(p, np.ones((T, N), bool)), GraphConfig(), online)
     assert est is not None, reason
     assert est.type == REVOLUTE
     assert np.degrees(axis_angle_error(est.axis, axis)) < 1.0
@@ -252,7 +269,7 @@ def test_final_refinement_escapes_a_bad_online_basin():
 
 
 def test_spread_and_well_posed_rows():
-    from estimator.backend import MIN_SPREAD, spread, well_posed
+    from estimator.backend.rigid import MIN_SPREAD, spread, well_posed
 
     rng = np.random.default_rng(4)
     line = np.c_[np.linspace(-0.2, 0.2, 10), rng.normal(0, 0.001, 10), np.zeros(10)]
@@ -264,7 +281,7 @@ def test_spread_and_well_posed_rows():
     M[2, 10:12] = True  # two points
     sp = spread(P, M)
     assert sp[0] < 0.002 and sp[1] > 0.03 and sp[2] == 0.0
-    assert well_posed(P, M.astype(float)).tolist() == [False, True, False]
+    assert well_posed(P, M.astype(float), GraphConfig().min_tracks).tolist() == [False, True, False]
     assert sp[1] == pytest.approx(np.linalg.svd(plane - plane.mean(0), compute_uv=False)[1] / np.sqrt(10))
     assert MIN_SPREAD > sp[0]
 
@@ -273,7 +290,7 @@ def test_collinear_early_rows_do_not_turn_a_drawer_revolute():
     """At a segment's start the hand hides most of a drawer front: the first rows see six tracks along
     its edge, which leave the rotation about that line to the noise. The anchor comes from a later row
     whose tracks fix all three rotations, and the drawer stays prismatic with its axis."""
-    from estimator.backend import _refine
+    from estimator.backend.refine import refine_segment
 
     rng = np.random.default_rng(5)
     T, N = 40, 60
@@ -286,7 +303,7 @@ def test_collinear_early_rows_do_not_turn_a_drawer_revolute():
         p[t] = P + s * axis + rng.normal(0, 0.003, (N, 3))
     vis = np.ones((T, N), bool)
     vis[:6, 6:] = False  # the first frames: the edge only
-    est, n, reason = _refine(_tracks(p, vis), GraphConfig(), None)
+    est, n, failure, reason = refine_segment(_tracks(p, vis), GraphConfig(), None)
     assert est is not None, reason
     assert est.type == PRISMATIC
     assert np.degrees(axis_angle_error(est.axis, axis)) < 1.0

@@ -1,0 +1,155 @@
+"""The batch refinement of a closed segment, from its final (filtered, smoothed) tracks.
+
+A rigid bundle adjustment by alternation (landmarks ↔ per-frame poses, outlier tracks rejected), then
+Levenberg–Marquardt on both joint models, each from its closed form and warm from the online solution,
+and the type chosen by BIC (estimator.joint).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from estimator.backend.rigid import (
+    ANCHOR_MARGIN,
+    RigidPart,
+    align_to_gauge,
+    choose_anchor,
+    motion_threshold,
+    point_information,
+    rms_motion,
+    robust_summaries,
+    to_anchor,
+    visible_masks,
+    well_posed,
+)
+from estimator.config import GraphConfig
+from estimator.graph import GraphNoise, JointParams
+from estimator.joint import fit_model, select, to_estimate
+from estimator.types import PRISMATIC, REVOLUTE, Failure, JointEstimate, WorldTracks
+
+# Huber kernel (whitened units) on the per-frame pose factors. A frame seen by a few tracks near the
+# hand can be off by several times what its Λ says, and a revolute joint absorbs a tilted frame that a
+# prismatic one cannot; a consistent frame's whitened 6-D residual has norm ≈ √6 ≈ 2.4, so 3 leaves
+# those quadratic.
+FRAME_HUBER = 3.0
+ALTERNATIONS = 4  # landmark ↔ pose passes of the bundle adjustment; outliers are flagged in all but the last
+
+
+def refine_segment(
+    tracks: WorldTracks, cfg: GraphConfig, online: dict | None, anchor_share: float = 0.0
+) -> tuple[JointEstimate | None, int, Failure | None, str]:
+    """Batch refinement of a whole segment: (joint or None, num_tracks, failure or None, reason).
+
+    `online` is the online solution to warm-start from (SegmentEstimator._online_init). The anchor is the
+    first row with enough well-spread tracks and at least `anchor_share` × the most any row has."""
+    T, N = tracks.visible.shape if np.ndim(tracks.visible) == 2 else (0, 0)
+    dyn = np.asarray(tracks.dynamic, dtype=bool) if N else np.zeros(0, bool)
+    min_tracks = cfg.min_tracks
+    if T == 0 or N == 0 or dyn.sum() < min_tracks:
+        return (None, int(dyn.sum()), Failure.TOO_FEW_TRACKS,
+                f"too few tracks ({int(dyn.sum())} dynamic, need {min_tracks})")
+    rows = list(range(T))
+    masks = visible_masks(tracks, rows)
+    if not masks.any():
+        return None, int(dyn.sum()), Failure.NO_DEPTH, "no depth (no visible 3-D point on a dynamic track)"
+    counts = masks.sum(1)
+    if counts.max() < min_tracks:
+        return (None, int(dyn.sum()), Failure.TOO_FEW_TRACKS,
+                f"too few tracks (at most {int(counts.max())} visible in one frame)")
+    rig = RigidPart.from_config(cfg)
+    rig.grow(N)
+    if online is not None and len(online.get("outlier_ids", ())):
+        # Tracks the online pass already found inconsistent stay out (matched by track id).
+        rig.outlier |= np.isin(np.asarray(tracks.track_ids), online["outlier_ids"])
+    usable = masks & ~rig.outlier[None]
+    if usable.sum(1).max() < min_tracks:
+        return None, int(dyn.sum()), Failure.TOO_FEW_TRACKS, "too few tracks besides the online pass's outliers"
+    a = choose_anchor(tracks.p_w, usable, min(min_tracks + ANCHOR_MARGIN, int(usable.sum(1).max())),
+                      share=anchor_share)
+    rig.set_anchor(a, tracks.p_w[a], masks[a] & ~rig.outlier)
+    rig.summarise(rows[a:], tracks.p_w[a:], masks[a:])
+    # First outlier pass against the anchor landmarks, before averaging lets a wrong track's landmark
+    # drift to where it fits best (a static point on a slightly opened door hides that way).
+    rig.sigma = rig.estimate_sigma()
+    rig.flag_outliers()
+    _bundle_adjust(rig, tracks.p_w - rig.c, masks, cfg)
+    sel = rig.rows
+    if len(sel) < cfg.min_frames:
+        return (None, int(dyn.sum()), Failure.TOO_FEW_FRAMES,
+                f"too few frames with ≥ {min_tracks} well-spread tracks ({len(sel)})")
+    Z, W = rig.stacked(sel)
+    n_tracks = int(((W > 0).any(0)).sum())
+    moved = float(rms_motion(Z, rig.P, W).max())
+    if moved < motion_threshold(rig.sigma, n_tracks, cfg.min_motion):
+        return None, n_tracks, Failure.NO_MOTION, f"no motion (part moved {moved * 1000:.1f} mm RMS)"
+    Lam = point_information(rig.P, W, rig.sigma)
+    a_idx = sel.index(rig.anchor_row) if rig.anchor_row in sel else 0
+    noise = GraphNoise(twist_sigma=cfg.twist_sigma, theta_sigma=np.deg2rad(cfg.theta_prior_sigma_deg),
+                       huber_k=FRAME_HUBER)
+    fits = {}
+    for kind in (REVOLUTE, PRISMATIC):
+        # From the closed form on the whole segment, and warm from the online solution (a few LM steps
+        # converge; 1e-5 relative change in χ² is far below what moves the axis by a hundredth of a
+        # degree). Both: an online solution found on the first centimetres of a door's swing can sit in
+        # a basin the whole swing no longer fits, while on short segments the warm start is the better.
+        fresh = fit_model(kind, np.array(sel), Z, Lam, a_idx, np.zeros(3), noise, max_iterations=20,
+                          rel_tol=1e-5, with_covariance=False)
+        fits[kind] = fresh
+        if online is not None and kind in online["params"]:
+            init = _shift_params(online["params"][kind], online["c"] - rig.c)
+            warm = fit_model(kind, np.array(sel), Z, Lam, a_idx, np.zeros(3), noise, init=init,
+                             max_iterations=10, rel_tol=1e-5, with_covariance=False)
+            if warm.rho2 < fresh.rho2:
+                fits[kind] = warm
+    n_obs = 3.0 * float((W > 0).sum())
+    kind = select(fits, n_obs, np.radians(cfg.min_revolute_swing_deg), cfg.max_revolute_radius, np.zeros(3),
+                  cfg.swing_prior_radius)
+    fits[kind].params = fits[kind].graph.params(with_covariance=True, batch=True)
+    th = np.interp(np.arange(T), fits[kind].params.frames, fits[kind].params.thetas)
+    est = to_estimate(fits[kind], np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)
+    return est, n_tracks, None, ""
+
+
+def _bundle_adjust(rig: RigidPart, p_a: np.ndarray, masks: np.ndarray, cfg: GraphConfig) -> None:
+    """Rigid bundle adjustment by alternation on all rows (p_a (T,N,3) in A, masks (T,N)): landmarks ←
+    their weighted mean in A under the current poses, kept in the anchor's gauge; poses ← robust Kabsch
+    on the landmarks, the per-track residual statistics and σ's samples afresh; tracks that fit no
+    rigid motion are dropped. Leaves `rig.rows` the well-posed rows of the last pass."""
+    T, N = masks.shape
+    for it in range(ALTERNATIONS):
+        if len(rig.rows) < cfg.min_frames:  # no well-posed rows left to alternate on
+            break
+        rig.sigma = rig.estimate_sigma()
+        sel = rig.rows
+        Zs = np.array([rig.Z[r] for r in sel])
+        m = masks[sel] & ~rig.outlier[None]
+        q = to_anchor(Zs, p_a[sel])
+        w = rig.weights(sel) * m
+        wsum = w.sum(0)
+        ok = wsum > 0
+        Pbar = np.full((N, 3), np.nan)
+        Pbar[ok] = np.einsum("kn,kni->ni", w[:, ok], q[:, ok]) / wsum[ok, None]
+        align_to_gauge(Pbar, ok, rig.P0, rig.outlier)  # ok has no outlier track: w is 0 there
+        rig.P = Pbar
+        m = masks & np.isfinite(rig.P[:, 0])[None] & ~rig.outlier[None]
+        keep = [r for r in range(T) if m[r].sum() >= cfg.min_tracks]
+        if not keep:
+            break
+        Z, W, r, s_frame = robust_summaries(rig.P, p_a[keep], m[keep], cfg.huber_k, rig.sigma)
+        good = well_posed(rig.P, W, cfg.min_tracks)
+        rig.set_summaries([k for k, g in zip(keep, good, strict=True) if g], Z[good], W[good])
+        rig.sig_samples = list(s_frame)
+        rig.res2 = np.nansum(np.where(m[keep], r, np.nan) ** 2, axis=0)
+        rig.nres = m[keep].sum(0).astype(float)
+        if it < ALTERNATIONS - 1:
+            rig.flag_outliers()
+
+
+def _shift_params(p: JointParams, dc: np.ndarray) -> JointParams:
+    """Express a joint fitted in an anchor frame with origin c_old in one with origin c_new
+    (dc = c_old − c_new): a pure translation of the frame, so B and L translate and d is unchanged."""
+    Sh = np.eye(4)
+    Sh[:3, 3] = dc
+    L = Sh @ p.L if p.L is not None else None
+    B = Sh @ p.B @ np.linalg.inv(Sh) if p.B is not None else None
+    return JointParams(p.kind, L, p.d, B, p.frames, p.thetas)
