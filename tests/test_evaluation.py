@@ -224,3 +224,17 @@ def test_find_sequences_follows_links_once_each(tmp_path):
         (root / name).symlink_to(target, target_is_directory=True)
     # c has rgb/ but no depth/; a's nested folder is inside a sequence; loop leads back to eval/
     assert find_sequences(root) == [root / "a", root / "b"]
+
+
+def test_odometry_summary_quotes_each_sequence_by_its_largest_map():
+    from streamer.evaluation.report import odometry_summary
+
+    def m(frames, pct, rot):
+        return {"map": 0, "frames": frames, "ate_m": pct / 100, "ate_percent": pct, "ate_rot_deg": rot}
+
+    odo = {"a": {"frames": 100, "no_pose": 3, "maps": [m(80, 1.0, 0.5), m(17, 9.0, 4.0)]},
+           "b": {"frames": 100, "no_pose": 0, "maps": [m(100, 3.0, 1.5)]},
+           "c": {"frames": 100, "no_pose": 100, "maps": None}}  # no ground truth
+    s = odometry_summary(odo)
+    assert s["ate_percent"] == {"median": 2.0, "mean": 2.0} and s["ate_rot_deg"]["median"] == 1.0
+    assert (s["sequences"], s["with_ate"], s["frames_without_pose"], s["restarts"]) == (3, 2, 103, 1)

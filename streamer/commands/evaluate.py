@@ -146,7 +146,7 @@ def write_report(out: Path, records: list[dict], settings: dict, root: Path, bro
     """metrics.json, sequences.csv, report.md and the plots, from the sequences' records."""
     from streamer.evaluation import plots
     from streamer.evaluation.protocol import Interaction
-    from streamer.evaluation.report import report_markdown, summarize, write_csv
+    from streamer.evaluation.report import odometry_summary, report_markdown, summarize, write_csv
 
     rows_of = {r["key"]: [Interaction.from_dict(d) for d in r["rows"]] for r in records}
     rows = [row for r in records for row in rows_of[r["key"]]]
@@ -156,6 +156,7 @@ def write_report(out: Path, records: list[dict], settings: dict, root: Path, bro
     odometry = {r["key"]: r["odometry"] for r in records if r.get("odometry")}
     if odometry:
         summary["odometry"] = odometry
+        summary["odometry_summary"] = odometry_summary(odometry)
     out.mkdir(parents=True, exist_ok=True)
     write_csv(out / "sequences.csv", rows)
     figs = out / "plots"

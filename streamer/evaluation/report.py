@@ -96,6 +96,23 @@ def summarize(rows: list[Interaction]) -> dict:
     return out
 
 
+def largest_map(odometry: dict) -> dict | None:
+    """The map with the most frames that has an ATE: the one a sequence's odometry figure is quoted for."""
+    maps = [m for m in (odometry.get("maps") or []) if m.get("ate_m") is not None]
+    return max(maps, key=lambda m: m["frames"]) if maps else None
+
+
+def odometry_summary(odometry: dict[str, dict]) -> dict:
+    """Median and mean ATE (% of path, and rotation) over the sequences' largest maps."""
+    best = [m for m in (largest_map(o) for o in odometry.values()) if m is not None]
+    pct, rot = [m["ate_percent"] for m in best], [m["ate_rot_deg"] for m in best]
+    return {"sequences": len(odometry), "with_ate": len(best),
+            "ate_percent": {"median": _median(pct), "mean": _mean(pct)},
+            "ate_rot_deg": {"median": _median(rot), "mean": _mean(rot)},
+            "frames_without_pose": sum(o["no_pose"] for o in odometry.values()),
+            "restarts": sum(max(len(o.get("maps") or []) - 1, 0) for o in odometry.values())}
+
+
 def _f(x, spec: str) -> str:
     """x formatted, or a dash as wide as the spec asks for when x is unknown."""
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
@@ -213,14 +230,16 @@ def report_markdown(summary: dict, settings: dict, broken: dict[str, str], plots
         lines += ["", "## Odometry", "", "| sequence | frames | without pose | maps | ATE [% of path] | ATE [cm] | "
                   "ATE rot [°] |", "|---|---|---|---|---|---|---|"]
         for name, o in s["odometry"].items():
-            maps = o.get("maps") or []
-            ate = [m for m in maps if m.get("ate_m") is not None]
-            big = max(ate, key=lambda m: m["frames"]) if ate else None
+            maps, big = o.get("maps") or [], largest_map(o)
             lines.append(f"| {name} | {o['frames']} | {o['no_pose']} | {len(maps)} | "
                          + (f"{big['ate_percent']:.2f} | {big['ate_m'] * 100:.1f} | {big['ate_rot_deg']:.2f} |"
                             if big else "– | – | – |"))
-        lines.append("")
-        lines.append("ATE of each sequence's largest map, aligned on its own frames.")
+        o = s["odometry_summary"]
+        lines += ["", f"ATE of each sequence's largest map, aligned on its own frames: median "
+                  f"{_f(o['ate_percent']['median'], '.2f')} % of the path "
+                  f"(mean {_f(o['ate_percent']['mean'], '.2f')} %), "
+                  f"rotation median {_f(o['ate_rot_deg']['median'], '.2f')}°; {o['frames_without_pose']} frames "
+                  f"without a pose, {o['restarts']} restarts in a new map."]
     if broken:
         lines += ["", "## Sequences that could not be evaluated", ""]
         lines += [f"- `{name}`: {msg}" for name, msg in broken.items()]
