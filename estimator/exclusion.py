@@ -1,21 +1,17 @@
 """The pixels odometry must not trust in the next frame: the hand and the moving part.
 
 The moving part is first the hull of the open segment's tracked points. Those are queries around the
-hand, so on a large part the hull covers only what the hand reaches: on kitchen easy (seed 4) a door
-filled 47 % of the view and the hull 20–60 % of it; the rest dragged Open3D by 0.5–0.9° a frame, then
-14 cm in one step (over the first 200 frames 6.1 % ATE, against 0.15 % with the true part mask).
-So the hull is grown to the surface its points lie on: doors, drawer fronts, lids and panels are
+hand, so on a large part the hull covers only what the hand reaches, and the rest of a moving door
+drags the odometry with it. So the hull is grown to the surface its points lie on: doors, drawer fronts, lids and panels are
 planar, and the part is the region of the image, connected to the tracked points, whose depth lies on
 one of their two dominant planes (RANSAC; `part_region` says why two). A static surface coplanar with
 the part (the neighbouring doors of a closed cabinet) joins it while the part is still nearly closed,
 which costs odometry some static scene. A region of more than MAX_REGION_SHARE of the valid depth is
 left out: it is a part barely opened together with what is coplanar with it, which has hardly moved
-yet, and excluding it left Open3D too little to align on (kitchen hard seed 5: 79–88 % of the view
-excluded, track lost at frame 31, where the hull alone never lost it); at 60 % the door above no
-longer drags it (ATE 3.5 % → 2.0 %; 2.2 % with the region allowed up to 95 %). Open3D puts the static
-pixels the region took back into a frame it keeps as a reference (`Open3dPoses._reference`), and
+yet, and excluding it would leave odometry too little to align on. Open3D puts the static pixels the
+region took back into a frame it keeps as a reference (`Open3dPoses._reference`), and
 aligns on the core alone when the region leaves too little (`exclude_core`).
-`odometry.exclude_part_plane=false` excludes the hull alone (README, Poses and odometry)."""
+`odometry.exclude_part_plane=false` excludes the hull alone (docs/odometry.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Track filters (paper §3.3, SPEC §2.6): reliability, static tracks, DBSCAN outliers.
+"""Track filters (paper §3.3): reliability, static tracks, DBSCAN outliers.
 
 Applied in that order, each on the survivors of the previous one:
 1. reliability: a track occluded (not visible in 3-D) in more than σ_reliable of its frames, or seen in

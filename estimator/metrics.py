@@ -1,4 +1,4 @@
-"""Articulation error metrics of the Arti4D protocol (SPEC §7, paper supplementary S.1)."""
+"""Articulation error metrics of the Arti4D protocol (paper supplementary S.1; docs/evaluation.md)."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ def axis_angle_error(a_hat: np.ndarray, a: np.ndarray) -> float:
 def axis_distance(p_hat: np.ndarray, a_hat: np.ndarray, p: np.ndarray, a: np.ndarray) -> float:
     """Line-to-line distance d (m) between the predicted axis (p̂, â) and the true one (p, a).
 
-    d = |(p̂ − p)·(â×a)| / ‖â×a‖, or ‖(p̂ − p)×a‖ when ‖â×a‖ ≤ 1e-4 (nearly parallel axes), as SPEC §7.
+    d = |(p̂ − p)·(â×a)| / ‖â×a‖, or ‖(p̂ − p)×a‖ when ‖â×a‖ ≤ 1e-4 (nearly parallel axes).
     """
     a_hat, a = _unit(a_hat), _unit(a)
     dp = np.asarray(p_hat, dtype=float) - np.asarray(p, dtype=float)

@@ -1,4 +1,4 @@
-"""Query points on keyframes (paper §3.2, SPEC §2.3).
+"""Query points on keyframes (paper §3.2).
 
 1. A prompt grid around the hand: √P × √P points spread uniformly over the bounding box of the hand's
    tip (`hand_tip`: the far end of hand + forearm, the part that touches the object) grown by a margin,

@@ -1,4 +1,4 @@
-"""Trajectory smoothing (paper eq. 1, SPEC §2.6).
+"""Trajectory smoothing (paper eq. 1).
 
     E(p) = Σ_t v_t ‖p_t − p̂_t‖² + λ_vel ‖p_t − p_{t−1}‖² + λ_jerk ‖p_t − 3p_{t−1} + 3p_{t−2} − p_{t−3}‖²
 

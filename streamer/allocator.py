@@ -1,13 +1,9 @@
 """The process's memory allocator, tuned for a streaming loop.
 
-Every frame allocates and frees the same frame-sized buffers: a 640×480 float image is 1.2 MB,
-above glibc's default mmap threshold (128 KiB, raised to the largest freed block as it goes), and
-glibc hands freed memory back to the kernel (unmapped, or trimmed off the heap's top). The next
-frame's buffers are then fresh pages, and each first touch of a page is a fault: 214–247 faults a
-frame of the front-end with `configs/motion_blur.yaml` on the bench's hard sequence, 30 with freed
-memory kept in the process, where the next frame reuses it (front-end median ~1 ms lower; README,
-Measured). Peak memory is unchanged; the resident size no longer shrinks after an interaction's
-buffers are freed.
+Every frame allocates and frees the same frame-sized buffers (a 640×480 float image is 1.2 MB, above
+glibc's default mmap threshold), and glibc hands freed memory back to the kernel, so each frame's
+buffers would be fresh pages, faulted in on first touch. Keeping freed memory in the process lets the
+next frame reuse it; peak memory is unchanged, the resident size just no longer shrinks.
 
 Called by the command line (`artistream …`), not on import: a library should not retune the
 allocator of the program that imports it.

@@ -1,4 +1,4 @@
-"""`artistream` command line (SPEC §4). Each command lives in `streamer/commands/<name>.py` and
+"""`artistream` command line. Each command lives in `streamer/commands/<name>.py` and
 exposes `add_arguments(parser)` and `main(args) -> int`; imports are lazy so `--help` is instant."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Errors the CLI turns into exit status 2: bad input files or configuration (SPEC §9)."""
+"""Errors the CLI turns into exit status 2: bad input files or configuration."""
 
 
 class InputError(ValueError):

@@ -1,4 +1,4 @@
-"""Trajectory and calibration file formats (SPEC §5): TUM, Arti4D odometry CSV, DROID-SLAM CSV,
+"""Trajectory and calibration file formats (docs/formats.md): TUM, Arti4D odometry CSV, DROID-SLAM CSV,
 ROS CameraInfo dumps and the Azure calibration JSON. Poses are 4x4 homogeneous matrices."""
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from streamer.sources.base import Source
 
 @dataclass
 class Skipped:
-    """A frame that could not be decoded (SPEC §9: skipped with a warning and counted)."""
+    """A frame that could not be decoded (skipped with a warning and counted)."""
 
     index: int
     error: FrameError

@@ -1,4 +1,4 @@
-"""The results file of `artistream run --results PATH` (SPEC §6), written atomically."""
+"""The results file of `artistream run --results PATH` (docs/formats.md), written atomically."""
 
 from __future__ import annotations
 

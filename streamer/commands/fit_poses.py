@@ -1,5 +1,5 @@
 """`artistream fit-poses PATH [--format sturm|tum]`: the articulation back-end alone on a part-pose
-trajectory (SPEC §4/§6); prints the joint as JSON.
+trajectory; prints the joint as JSON.
 
 Formats: `sturm` — `x y z qx qy qz qw [width height]` per line (the TUM articulation stack's logs, e.g.
 shared/data/sturm-articulation/door.txt); `tum` — `timestamp x y z qx qy qz qw`.

@@ -1,6 +1,6 @@
 """`artistream synth OUT`: write a synthetic RGB-D articulation sequence in the Arti4D raw layout
-(SPEC §5) with ground truth; `--preview DIR` also saves small RGB / depth / hand-mask PNGs of a frame
-in which the hand operates a part (the README's images)."""
+(docs/formats.md) with ground truth; `--preview DIR` also saves small RGB / depth / hand-mask PNGs of a frame
+in which the hand operates a part (the documentation's images)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The Arti4D raw layout (SPEC §5), as the authors' release and loader define it; synthetic sequences
+"""The Arti4D raw layout (docs/formats.md), as the authors' release and loader define it; synthetic sequences
 (`artistream synth`) use the same layout and this same code path."""
 
 from __future__ import annotations

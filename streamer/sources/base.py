@@ -12,7 +12,7 @@ from estimator.frame import Frame
 
 @dataclass
 class GtAxis:
-    """A ground-truth articulation axis in the world frame (SPEC §5 `<SEQUENCE>.json`)."""
+    """A ground-truth articulation axis in the world frame (`<SEQUENCE>.json`)."""
 
     name: str
     position: np.ndarray  # (3,)

@@ -1,11 +1,11 @@
 """Synthetic RGB-D articulation sequences with ground truth (`artistream synth`), the project's test
 bench: a procedural room with articulated furniture, a hand that operates it, a handheld camera and a
-Kinect-like sensor model, written in the Arti4D raw layout (SPEC §5) so one reader serves both.
+Kinect-like sensor model, written in the Arti4D raw layout so one reader serves both.
 
     from streamer.synth import generate
     seq_dir = generate("out/kitchen_0", scene="kitchen", preset="easy", seed=0, frames=600)
 
-Besides SPEC §5 (with the synthetic additions) a sequence carries `labels/NAME_<ts>.png` (0 static,
+Besides the Arti4D layout a sequence carries `labels/NAME_<ts>.png` (0 static,
 k = 1..K the k-th object of NAME.json, 255 hand and arm) and `joint_states.csv` (`frame,object,theta`);
 `streamer.synth.truth` loads them and predicts the exact motion of any pixel.
 

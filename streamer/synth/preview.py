@@ -1,4 +1,4 @@
-"""Small PNGs of one generated frame (RGB, colour-mapped depth, hand mask) for the README."""
+"""Small PNGs of one generated frame (RGB, colour-mapped depth, hand mask) for the documentation."""
 
 from __future__ import annotations
 

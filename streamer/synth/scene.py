@@ -5,7 +5,7 @@ layout and materials.
 World frame: z up, floor at z = 0, the room spans [0, Lx] × [0, Ly]. Furniture is built in its own
 frame F (x to the viewer's right along the front, y into the furniture, z up; the front face at
 y = 0) and placed against a wall. An articulated part's pieces are stored at rest (θ = 0, closed);
-`Part.T(θ)` = exp(ξ θ) moves them (SPEC §2 step 7), θ in rad (revolute) or m (prismatic).
+`Part.T(θ)` = exp(ξ θ) moves them, θ in rad (revolute) or m (prismatic).
 """
 
 from __future__ import annotations

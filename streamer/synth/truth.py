@@ -1,4 +1,4 @@
-"""Ground truth beyond SPEC §5 that synthetic sequences carry, and the exact 2-D motion it implies.
+"""Ground truth beyond the Arti4D layout that synthetic sequences carry, and the exact 2-D motion it implies.
 
 - labels/NAME_<ts>.png: uint8 per pixel, 0 static scene, k = 1..K the k-th object of NAME.json, 255 the
   hand and arm;

@@ -1,4 +1,4 @@
-"""SPEC §5 layout writer (Arti4D raw, with the synthetic additions).
+"""The Arti4D raw layout writer, with the synthetic additions (docs/formats.md).
 
 OUT/ (sequence NAME = OUT's name):
   rgb/NAME_<ts>.jpg, depth/NAME_<ts>.png (uint16 mm), hand_masks/NAME_<ts>.png (0/255),
