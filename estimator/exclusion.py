@@ -2,15 +2,16 @@
 
 The moving part is first the hull of the open segment's tracked points. Those are queries around the
 hand, so on a large part the hull covers only what the hand reaches, and the rest of a moving door
-drags the odometry with it. So the hull is grown to the surface its points lie on: doors, drawer fronts, lids and panels are
-planar, and the part is the region of the image, connected to the tracked points, whose depth lies on
-one of their two dominant planes (RANSAC; `part_region` says why two). A static surface coplanar with
-the part (the neighbouring doors of a closed cabinet) joins it while the part is still nearly closed,
-which costs odometry some static scene. A region of more than MAX_REGION_SHARE of the valid depth is
-left out: it is a part barely opened together with what is coplanar with it, which has hardly moved
-yet, and excluding it would leave odometry too little to align on. Open3D puts the static pixels the
-region took back into a frame it keeps as a reference (`Open3dPoses._reference`), and
-aligns on the core alone when the region leaves too little (`exclude_core`).
+drags the odometry with it. So the hull is grown to the surface its points lie on: doors, drawer
+fronts, lids and panels are planar, and the part is the region of the image, connected to the tracked
+points, whose depth lies on one of their two dominant planes (RANSAC; `part_region` says why two). A
+static surface coplanar with the part (the neighbouring doors of a closed cabinet) joins it while the
+part is still nearly closed, which costs odometry some static scene. A region of more than
+MAX_REGION_SHARE of the valid depth is left out: it is a part barely opened together with what is
+coplanar with it, which has hardly moved yet, and excluding it would leave odometry too little to align
+on. Open3D puts the static pixels the region took back into a frame it keeps as a reference
+(`Open3dPoses._reference`), and aligns on the core alone when the region leaves too little
+(`exclude_core`).
 `odometry.exclude_part_plane=false` excludes the hull alone (docs/odometry.md)."""
 
 from __future__ import annotations
