@@ -132,8 +132,8 @@ def revolute_radius(p: JointParams, centre: np.ndarray) -> float:
     return float(np.linalg.norm(r - np.dot(r, w) * w))
 
 
-def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0, max_radius: float = 0.0,
-           centre: np.ndarray | None = None, swing_radius: float = 0.0) -> str:
+def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0, *, centre: np.ndarray | None = None,
+           swing_radius: float = 0.0) -> str:
     """The joint type with the lower BIC; a revolute joint that swings less than `min_swing` rad over
     the segment yields to the prismatic fit, unless its axis lies within `swing_radius` of `centre`
     (the tracked points' centroid). Over a small swing a wide arc is nearly a line, and a few degrees
@@ -146,9 +146,6 @@ def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0, max_
         if len(th) and np.ptp(th) < min_swing and not (
                 swing_radius > 0 and centre is not None
                 and revolute_radius(fits[kind].params, centre) <= swing_radius):
-            return PRISMATIC
-    if kind == REVOLUTE and PRISMATIC in fits and max_radius > 0 and centre is not None:
-        if revolute_radius(fits[kind].params, centre) > max_radius:
             return PRISMATIC
     return kind
 
@@ -261,6 +258,5 @@ def fit_poses(T_wp: np.ndarray, cfg: GraphConfig | None = None) -> JointEstimate
     dof = max(n - num_params(REVOLUTE, M), 1) / n
     for f in fits.values():
         f.rho2 *= dof
-    kind = select(fits, n, np.radians(cfg.min_revolute_swing_deg), cfg.max_revolute_radius, anchor,
-                  cfg.swing_prior_radius)
+    kind = select(fits, n, np.radians(cfg.min_revolute_swing_deg), centre=anchor, swing_radius=cfg.swing_prior_radius)
     return to_estimate(fits[kind], anchor)

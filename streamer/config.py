@@ -1,5 +1,8 @@
 """Configuration loading: `configs/default.yaml`, `--config FILE` overlays and dotted `key=value`
-overrides (as Hydra users expect), validated against the typed schema before any data is read."""
+overrides (as Hydra users expect), validated against the typed schema before any data is read.
+
+The repository's `configs/` folder is shipped as the package data `streamer.configs` (pyproject.toml
+maps the package onto the folder), so the defaults are found in an installed wheel as in a checkout."""
 
 from __future__ import annotations
 
@@ -7,6 +10,8 @@ import dataclasses
 import difflib
 import typing
 from dataclasses import dataclass, field
+from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +19,18 @@ import yaml
 
 from estimator.config import EstimatorConfig, _f
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.yaml"
+
+def shipped_configs() -> Traversable:
+    """The folder of the shipped YAML configs: the package data `streamer.configs` when installed from
+    a wheel; the repository's `configs/` in a source checkout or an editable install (the editable
+    finder maps the package onto the folder but cannot import a folder without `__init__.py`)."""
+    try:
+        return resources.files("streamer.configs")
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parent.parent / "configs"
+
+
+DEFAULT_CONFIG = shipped_configs() / "default.yaml"
 
 
 @dataclass
@@ -143,15 +159,33 @@ def _check(cfg: Config) -> None:
         raise ConfigError("depth.max must be > depth.min")
 
 
+def _config_file(name: str | Path) -> Path | Traversable:
+    """A `--config` value: a path, or the bare name of a shipped config (`motion_blur`,
+    `motion_blur.yaml`) when no such file exists where the command runs."""
+    path = Path(name)
+    if path.exists() or path.parent != Path("."):
+        return path
+    shipped = shipped_configs() / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
+    return shipped if shipped.is_file() else path
+
+
+def _shipped_hint(path: Path | Traversable) -> str:
+    """For a bare name that is neither a file nor a shipped config: the names that would do."""
+    if not isinstance(path, Path) or path.parent != Path("."):
+        return ""
+    names = sorted(f.name.removesuffix(".yaml") for f in shipped_configs().iterdir() if f.name.endswith(".yaml"))
+    return f"; shipped configs: {', '.join(names)}" if names else ""
+
+
 def load_config(files: list[str | Path] = (), overrides: list[str] = ()) -> Config:
-    """Defaults, then each YAML file in order, then `key=value` overrides; raises ConfigError."""
+    """Defaults, then each YAML file (or shipped config's name) in order, then `key=value` overrides;
+    raises ConfigError."""
     cfg = Config()
-    for path in [DEFAULT_CONFIG, *files]:
-        path = Path(path)
+    for path in [DEFAULT_CONFIG, *map(_config_file, files)]:
         try:
             tree = yaml.safe_load(path.read_text()) or {}
         except OSError as e:
-            raise ConfigError(f"{path}: cannot read config file ({e.strerror})") from None
+            raise ConfigError(f"{path}: cannot read config file ({e.strerror}){_shipped_hint(path)}") from None
         except yaml.YAMLError as e:
             raise ConfigError(f"{path}: not valid YAML ({e})") from None
         if not isinstance(tree, dict):
@@ -169,21 +203,3 @@ def load_config(files: list[str | Path] = (), overrides: list[str] = ()) -> Conf
 
 def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
-
-
-def describe() -> str:
-    """Every key with its default, rules and help: the reference `artistream run --help-config` prints."""
-    lines = []
-
-    def walk(node, prefix):
-        for name, f in _sections(node).items():
-            value = getattr(node, name)
-            if dataclasses.is_dataclass(value):
-                walk(value, f"{prefix}{name}.")
-                continue
-            rules = {k: v for k, v in f.metadata.items() if k != "help"}
-            extra = f" {rules}" if rules else ""
-            lines.append(f"{prefix}{name} = {value!r}{extra}  # {f.metadata.get('help', '')}")
-
-    walk(Config(), "")
-    return "\n".join(lines)

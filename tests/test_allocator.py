@@ -35,7 +35,10 @@ def faults_per_round(mode: str) -> float:
 
 
 def test_freed_buffers_are_reused_without_page_faults():
-    tuned = faults_per_round("tuned")
-    assert tuned < 5  # 3 MiB a round: 768 pages if each were fresh
-    assert faults_per_round("default") >= tuned
+    # 3 MiB a round: 768 pages if each were fresh. Untuned, glibc hands the freed buffers back and most
+    # pages are faulted in anew each round (736 here); tuned, none are. Without the first figure the
+    # loop would not exercise what the tuning is for, and "tuned < 5" would prove nothing.
+    default, tuned = faults_per_round("default"), faults_per_round("tuned")
+    assert default > 256, f"untuned: {default} faults a round; the loop no longer frees memory to the kernel"
+    assert tuned < 5, f"tuned: {tuned} faults a round"
 

@@ -6,7 +6,7 @@ import pytest
 import yaml
 
 from streamer.cli import main
-from streamer.config import DEFAULT_CONFIG, Config, ConfigError, all_keys, load_config
+from streamer.config import DEFAULT_CONFIG, Config, ConfigError, all_keys, load_config, to_dict
 
 
 def test_default_yaml_has_every_key_with_the_schema_default():
@@ -67,6 +67,17 @@ def test_bad_config_file_names_the_file(tmp_path):
         load_config([tmp_path / "missing.yaml"])
 
 
+def test_a_shipped_config_by_name_from_any_folder(tmp_path, monkeypatch):
+    repo_file = DEFAULT_CONFIG.parent / "motion_blur.yaml"
+    monkeypatch.chdir(tmp_path)
+    by_path = load_config([repo_file])
+    assert by_path != load_config() and load_config(["motion_blur"]) == by_path == load_config(["motion_blur.yaml"])
+    (tmp_path / "motion_blur.yaml").write_text("hands:\n  window: 9\n")  # a file where it runs wins
+    assert load_config(["motion_blur.yaml"]).hands.window == 9 and load_config(["motion_blur"]) == by_path
+    with pytest.raises(ConfigError, match="cannot read config file .*; shipped configs: default, motion_blur"):
+        load_config(["motion_blurr"])
+
+
 def test_cli_exits_2_on_bad_config_before_reading_data(tmp_path, capsys):
     code = main(["run", str(tmp_path / "does-not-exist"), "hands.windoww=3"])
     err = capsys.readouterr().err
@@ -75,9 +86,40 @@ def test_cli_exits_2_on_bad_config_before_reading_data(tmp_path, capsys):
     assert err.count("\n") == 1
 
 
-def test_every_section_is_a_dataclass():
-    for f in dataclasses.fields(Config):
-        assert dataclasses.is_dataclass(getattr(Config(), f.name))
+def _another_valid_value(value, meta):
+    """A value other than `value` that the field's rules accept."""
+    if isinstance(value, bool):
+        return not value
+    if "choices" in meta:
+        return next(c for c in meta["choices"] if c != value)
+    if isinstance(value, str):
+        return "elsewhere"
+    lo, hi = meta.get("min"), meta.get("max")
+    if hi is None or value + 1 <= hi:
+        return value + 1
+    return value - 1 if isinstance(value, int) else (value + (hi if value < hi else lo)) / 2
+
+
+def _leaf_fields(cfg):
+    for section in dataclasses.fields(cfg):
+        for f in dataclasses.fields(getattr(cfg, section.name)):
+            yield f"{section.name}.{f.name}", f
+
+
+def test_every_key_is_a_typed_leaf_that_an_override_sets_alone():
+    """The config is sections of typed scalars: each key `all_keys()` lists is `section.name`, takes a
+    changed value from the command line, and changes that field and no other."""
+    default = to_dict(Config())
+    leaves = dict(_leaf_fields(Config()))
+    assert sorted(leaves) == sorted(all_keys()) and len(leaves) > 50
+    for key, f in leaves.items():
+        section, name = key.split(".")
+        new = _another_valid_value(default[section][name], f.metadata)
+        assert new != default[section][name], key
+        got = to_dict(load_config(overrides=[f"{key}={str(new).lower() if isinstance(new, bool) else new}"]))
+        assert type(got[section][name]) is type(default[section][name]) and got[section][name] == new, key
+        got[section][name] = default[section][name]
+        assert got == default, f"{key}=... changed another key"
 
 
 def test_overrides_may_follow_options(tmp_path, capsys):

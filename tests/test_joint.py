@@ -201,33 +201,21 @@ def test_a_small_swing_about_a_near_axis_stays_revolute():
                 PRISMATIC: ModelFit(PRISMATIC, pri, 130.0, num_params(PRISMATIC, M))}
 
     n, centre, min_swing = 3000.0, np.zeros(3), np.radians(8.0)
-    assert select(fits(0.6), n, min_swing, 0.0, centre, 1.0) == REVOLUTE  # the flap
-    assert select(fits(2.5), n, min_swing, 0.0, centre, 1.0) == PRISMATIC  # the drawer
-    assert select(fits(0.6), n, min_swing, 0.0, centre, 0.0) == PRISMATIC  # no exemption
-    assert select(fits(0.6), n, min_swing, 0.0, None, 1.0) == PRISMATIC  # no centre to measure from
-    assert select(fits(2.5, swing_deg=30.0), n, min_swing, 0.0, centre, 1.0) == REVOLUTE  # a real swing
+    assert select(fits(0.6), n, min_swing, centre=centre, swing_radius=1.0) == REVOLUTE  # the flap
+    assert select(fits(2.5), n, min_swing, centre=centre, swing_radius=1.0) == PRISMATIC  # the drawer
+    assert select(fits(0.6), n, min_swing, centre=centre, swing_radius=0.0) == PRISMATIC  # no exemption
+    assert select(fits(0.6), n, min_swing, centre=None, swing_radius=1.0) == PRISMATIC  # no centre to measure from
+    assert select(fits(2.5, swing_deg=30.0), n, min_swing, centre=centre, swing_radius=1.0) == REVOLUTE  # a real swing
 
 
-def test_a_revolute_axis_far_from_the_tracked_points_yields_to_the_prismatic_fit():
-    """Furniture hinges lie on the part's edge. A revolute axis 1.75 m from the points (how a drawer's
-    8.6° of spurious rotation over a 26 cm pull read on a hard sequence) is typed prismatic under
-    `max_radius` 1.2 m; a door hinged 0.5 m from its points stays revolute."""
+def test_revolute_radius_is_the_distance_from_the_axis_line():
+    """The near-axis exemption measures the centre's distance from the axis line (not from the
+    line's reference point): 1.75 m off a vertical axis, 0 anywhere along it."""
     from estimator.graph import JointParams
-    from estimator.joint import ModelFit, num_params, revolute_radius, select
+    from estimator.joint import revolute_radius
 
     M = 30
-    frames = np.arange(M)
-
-    def fits(radius):
-        L = line_frame(np.array([0.0, 0.0, 1.0]), np.array([radius, 0.0, 0.7]))  # vertical axis
-        rev = JointParams(REVOLUTE, L, None, np.eye(4), frames, np.radians(np.linspace(0, 30.0, M)))
-        pri = JointParams(PRISMATIC, None, np.array([1.0, 0, 0]), np.eye(4), frames, np.linspace(0, 0.2, M))
-        return {REVOLUTE: ModelFit(REVOLUTE, rev, 100.0, num_params(REVOLUTE, M)),
-                PRISMATIC: ModelFit(PRISMATIC, pri, 130.0, num_params(PRISMATIC, M))}
-
-    assert revolute_radius(fits(1.75)[REVOLUTE].params, np.zeros(3)) == pytest.approx(1.75)
-    assert revolute_radius(fits(1.75)[REVOLUTE].params, np.array([1.75, 0.0, -3.0])) == pytest.approx(0.0)
-    n, centre = 3000.0, np.zeros(3)
-    assert select(fits(1.75), n, 0.0, 1.2, centre) == PRISMATIC
-    assert select(fits(0.5), n, 0.0, 1.2, centre) == REVOLUTE
-    assert select(fits(1.75), n, 0.0, 0.0, centre) == REVOLUTE  # no bound: BIC alone
+    L = line_frame(np.array([0.0, 0.0, 1.0]), np.array([1.75, 0.0, 0.7]))  # vertical axis
+    rev = JointParams(REVOLUTE, L, None, np.eye(4), np.arange(M), np.radians(np.linspace(0, 30.0, M)))
+    assert revolute_radius(rev, np.zeros(3)) == pytest.approx(1.75)
+    assert revolute_radius(rev, np.array([1.75, 0.0, -3.0])) == pytest.approx(0.0)

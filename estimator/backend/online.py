@@ -278,8 +278,8 @@ class SegmentEstimator:
     def _estimate(self, frame: int, T: int) -> JointEstimate:
         if self._full_check or self.last_kind is None:
             fits = self._fits()
-            kind = select(fits, self._n_obs, np.radians(self.cfg.min_revolute_swing_deg),
-                          self.cfg.max_revolute_radius, np.zeros(3), self.cfg.swing_prior_radius)
+            kind = select(fits, self._n_obs, np.radians(self.cfg.min_revolute_swing_deg), centre=np.zeros(3),
+                          swing_radius=self.cfg.swing_prior_radius)
             bic = {k: f.bic(self._n_obs) for k, f in fits.items()}
             self._losing = {k for k in bic if bic[k] - bic[kind] > HOLD_MARGIN}
             self.last_kind = kind

@@ -102,8 +102,8 @@ def refine_segment(
             if warm.rho2 < fresh.rho2:
                 fits[kind] = warm
     n_obs = 3.0 * float((W > 0).sum())
-    kind = select(fits, n_obs, np.radians(cfg.min_revolute_swing_deg), cfg.max_revolute_radius, np.zeros(3),
-                  cfg.swing_prior_radius)
+    kind = select(fits, n_obs, np.radians(cfg.min_revolute_swing_deg), centre=np.zeros(3),
+                  swing_radius=cfg.swing_prior_radius)
     fits[kind].params = fits[kind].graph.params(with_covariance=True, batch=True)
     th = np.interp(np.arange(T), fits[kind].params.frames, fits[kind].params.thetas)
     est = to_estimate(fits[kind], np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)

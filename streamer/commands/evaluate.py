@@ -100,7 +100,7 @@ def main(args) -> int:
         raise InputError(f"{root}: no sequence found (expected rgb/ and depth/ folders, or rgb.txt)")
     # Paths absolute: a task may run in another working directory (a Ray worker on another node).
     poses = str(Path(args.poses).resolve()) if Path(args.poses).is_file() else args.poses
-    configs = tuple(str(Path(c).resolve()) for c in args.config)
+    configs = tuple(str(Path(c).resolve()) if Path(c).exists() else c for c in args.config)  # or shipped names
     settings = Settings(poses, args.hands, args.tracker, configs, tuple(args.overrides))
     runs = out / "runs"
     jobs = [Job(str(s.resolve()), _key(s, root), s.parent.name, settings) for s in seqs]
