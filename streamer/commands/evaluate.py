@@ -157,6 +157,10 @@ def write_report(out: Path, records: list[dict], settings: dict, root: Path, bro
     if odometry:
         summary["odometry"] = odometry
         summary["odometry_summary"] = odometry_summary(odometry)
+        presets = {r["key"]: r.get("preset") for r in records}
+        for preset in sorted({p for p in presets.values() if p}):
+            summary["odometry_summary"][preset] = odometry_summary(
+                {k: o for k, o in odometry.items() if presets[k] == preset})
     out.mkdir(parents=True, exist_ok=True)
     write_csv(out / "sequences.csv", rows)
     figs = out / "plots"

@@ -240,6 +240,11 @@ def report_markdown(summary: dict, settings: dict, broken: dict[str, str], plots
                   f"(mean {_f(o['ate_percent']['mean'], '.2f')} %), "
                   f"rotation median {_f(o['ate_rot_deg']['median'], '.2f')}°; {o['frames_without_pose']} frames "
                   f"without a pose, {o['restarts']} restarts in a new map."]
+        for preset in ("easy", "hard"):
+            if preset in o:
+                lines.append(f"{preset.capitalize()} sequences: median {_f(o[preset]['ate_percent']['median'], '.2f')} "
+                             f"% (mean {_f(o[preset]['ate_percent']['mean'], '.2f')} %) over "
+                             f"{o[preset]['with_ate']}.")
     if broken:
         lines += ["", "## Sequences that could not be evaluated", ""]
         lines += [f"- `{name}`: {msg}" for name, msg in broken.items()]

@@ -63,13 +63,15 @@ class LiveRecorder(NullSink):
                               "axis_sigma_deg": float(j.axis_sigma_deg)})
 
 
-def _materials(seq: Path) -> dict[str, str]:
-    """{object: front material} from a generated sequence's metadata.yaml; {} for other data."""
+def _synthetic_meta(seq: Path) -> tuple[str | None, dict[str, str]]:
+    """(preset, {object: front material}) from a generated sequence's metadata.yaml; (None, {}) for
+    other data."""
     try:
         meta = yaml.safe_load((seq / "metadata.yaml").read_text())
-        return {str(k): str(v["appearance"]) for k, v in meta.get("objects", {}).items() if "appearance" in v}
+        materials = {str(k): str(v["appearance"]) for k, v in meta.get("objects", {}).items() if "appearance" in v}
+        return meta.get("preset"), materials
     except (OSError, yaml.YAMLError, AttributeError, TypeError):
-        return {}
+        return None, {}
 
 
 def _convergence(rows, live: list[dict], opened: dict[int, int], gt, align) -> list[dict]:
@@ -111,6 +113,7 @@ class Record:
     key: str
     scene: str
     settings: dict
+    preset: str | None = None  # generated sequences: easy | hard
     frames: int = 0
     results: dict = field(default_factory=dict)
     rows: list[dict] = field(default_factory=list)
@@ -146,10 +149,11 @@ def evaluate_sequence(job: Job) -> dict:
             T_gt = np.asarray(gt.T_wc)[run.frames]
             align = align_maps(run.T_wc, T_gt, run.maps)
             odometry["maps"] = per_map(run.T_wc, T_gt, run.maps)
+    preset, materials = _synthetic_meta(Path(job.seq))
     rows, counts = score_sequence(run.results, gt, scene=job.scene, world_align=align,
-                                  discarded=recorder.discarded, materials=_materials(Path(job.seq)))
+                                  discarded=recorder.discarded, materials=materials)
     record = Record(
-        RECORD_VERSION, source.name, job.key, job.scene, s.as_dict(), frames=len(source), results=run.results,
+        RECORD_VERSION, source.name, job.key, job.scene, s.as_dict(), preset, frames=len(source), results=run.results,
         rows=[{**asdict(r), "outcome": r.outcome.value} for r in rows], counts=counts,
         ground_truth=[{"start": g.start, "end": g.end, "object": g.object} for g in gt.segments],
         discarded=[list(d) for d in recorder.discarded],
