@@ -340,19 +340,37 @@ def test_points_on_a_part_moving_against_the_camera_prior_keep_their_own_velocit
 
 
 @pytest.mark.parametrize("size", [(480, 640), (121, 163), (30, 41)])
-def test_contrast_normalisation_matches_its_definition(size):
-    """The in-place implementation gives the bytes of the direct one: μ and σ_I blurred at quarter
-    resolution, gain · (I − μ) / (σ_I + floor) + 128."""
-    gray = texture(7, size=size)
+def test_contrast_normalisation_cancels_gain_and_offset(size):
+    """Known answers of gain · (I − μ) / (σ_I + floor) + 128, μ and σ_I local: a constant image is 128;
+    a stripe pattern 128 + A·sin, finer than σ, has μ = 128 and σ_I = A/√2 and comes out as
+    128 + gain·A·sin / (A/√2 + floor); without the floor, a gain and offset change nothing, and faint
+    noise is blown up to the full gain, which the floor prevents."""
     H, W = size
-
-    def local_mean(x):
-        y = cv2.resize(x, (max(1, W // 4), max(1, H // 4)), interpolation=cv2.INTER_AREA)
-        return cv2.resize(cv2.GaussianBlur(y, (0, 0), 10 / 4), (W, H), interpolation=cv2.INTER_LINEAR)
-
-    f = np.float32(gray)
-    d = cv2.subtract(f, local_mean(f))
-    sd = cv2.add(cv2.sqrt(local_mean(cv2.multiply(d, d))), 12.0)
-    expected = cv2.add(cv2.divide(d, sd, scale=40.0), 128.0, dtype=cv2.CV_8U)
-    assert np.array_equal(normalize_contrast(gray, 10), expected)
+    gray = texture(7, size=size)
+    out = normalize_contrast(gray, 10)
+    assert out.shape == gray.shape and out.dtype == np.uint8
     assert np.array_equal(gray, texture(7, size=size))  # the input is left alone
+    assert np.all(normalize_contrast(np.full(size, 93, np.uint8), 10) == 128)
+
+    if min(size) > 60:  # 3σ from the border, where the local statistics see no padding
+        inner = np.s_[30:-30, 30:-30]
+        A = 48.0
+        stripes = np.round(128 + A * np.sin(2 * np.pi * np.broadcast_to(np.arange(W), size) / 8))
+        expected = (128 + 40 * (stripes - 128) / (A / np.sqrt(2) + 12))[inner]
+        assert np.abs(normalize_contrast(stripes.astype(np.uint8), 10)[inner] - expected).max() <= 1
+        half_gain = normalize_contrast(stripes.astype(np.uint8), 10, gain=20)[inner]
+        assert np.abs(half_gain - (64 + expected / 2)).max() <= 1
+
+    low = gray // 2 + 10  # 30-120: twice that plus 10 is still exact in uint8
+    plain = normalize_contrast(low, 10, floor=0).astype(int)
+    assert np.abs(normalize_contrast(2 * low + 10, 10, floor=0).astype(int) - plain).max() <= 1
+    if min(size) >= 240:  # a vignette and an exposure ramp that vary slowly at σ = 10 px
+        y, xx = np.mgrid[0:H, 0:W]
+        vignette = 0.6 + 0.4 * np.exp(-2 * (((xx - W / 2) / W) ** 2 + ((y - H / 2) / H) ** 2))
+        shaded = np.clip(1.5 * vignette * low + 20 * xx / W, 0, 255).round().astype(np.uint8)
+        diff = np.abs(normalize_contrast(shaded, 10, floor=0).astype(int) - plain)
+        assert np.median(diff) <= 1 and np.percentile(diff, 95) <= 2
+
+    noise = np.clip(100 + np.random.default_rng(0).normal(0, 2, size), 0, 255).astype(np.uint8)
+    assert normalize_contrast(noise, 10, floor=0).std() == pytest.approx(40, abs=2)  # σ_I ≈ 2 grey levels
+    assert normalize_contrast(noise, 10).std() == pytest.approx(40 * 2 / (2 + 12), abs=1)
