@@ -6,6 +6,14 @@ hands → segments → queries → tracking → lifting → filtering → factor
 from estimator.config import EstimatorConfig
 from estimator.frame import Frame
 from estimator.joint import fit_poses
-from estimator.types import ArticulationResult, JointEstimate, StepOutput, WorldTracks
+from estimator.types import (
+    ArticulationResult,
+    BackEndOutput,
+    FrontEndOutput,
+    JointEstimate,
+    StepOutput,
+    WorldTracks,
+)
 
-__all__ = ["ArticulationResult", "EstimatorConfig", "Frame", "JointEstimate", "fit_poses", "StepOutput", "WorldTracks"]
+__all__ = ["ArticulationResult", "BackEndOutput", "EstimatorConfig", "Frame", "FrontEndOutput", "JointEstimate",
+           "fit_poses", "StepOutput", "WorldTracks"]

@@ -1,8 +1,8 @@
-"""The online front-end: SPEC §2 steps 2–6 for one frame at a time.
+"""The online front-end: ArtiPoint's hands-to-tracks stages for one frame at a time.
 
     frame → hand mask → d_t, d̄_t → segment events → (inside a segment) tracking, keyframe queries
-          → on chunk updates: lifting to the world, filters, smoothing → `StepOutput.world`
-          → on segment close: the final filtered and smoothed tracks → `StepOutput.closed_tracks`
+          → on chunk updates: lifting to the world, filters, smoothing → `FrontEndOutput.world`
+          → on segment close: the final filtered and smoothed tracks → `FrontEndOutput.closed_tracks`
 
 Memory is bounded by the interaction, not the stream: a pre-roll ring buffer of w_h frames (a segment's
 start is moved back by w_h − 1 frames, so those frames must still be at hand when it opens), and while a
@@ -31,7 +31,7 @@ from estimator.queries import MaskSource, QuerySelector
 from estimator.segments import Segmenter
 from estimator.smoothing import smooth_tracks
 from estimator.tracking.base import PointTracker
-from estimator.types import StepOutput, WorldTracks
+from estimator.types import FrontEndOutput, WorldTracks
 
 STAGES = ("hands", "segments", "tracking", "queries", "lifting", "filtering", "frontend")
 
@@ -92,11 +92,10 @@ class FrontEnd:
         self._ring: deque[_Pre] = deque(maxlen=max(1, cfg.hands.window))
         self._seg: _Segment | None = None
         self._timing: dict[str, float] = {}
-        if hasattr(tracker, "motion_prior"):
-            tracker.motion_prior = self._camera_flow
+        tracker.set_motion_prior(self._camera_flow)  # where static points go: poses and depth of the segment
 
     # -- per frame --------------------------------------------------------------------------------
-    def step(self, frame: Frame) -> StepOutput:
+    def step(self, frame: Frame) -> FrontEndOutput:
         t0 = time.perf_counter()
         self._timing = dict.fromkeys(STAGES, 0.0)
         mask = np.asarray(self.hands(frame), dtype=bool)
@@ -109,50 +108,52 @@ class FrontEnd:
         gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
         pre = _Pre(frame, gray, mask)
         self._ring.append(pre)
-        out = StepOutput(frame=frame.index, timestamp=frame.timestamp, hand_mask=mask, hand_raw=float(d_t),
-                         hand_avg=float(st.avg), hand_threshold=self.cfg.hands.threshold,
-                         segment_id=st.segment_id, events=list(st.events),
-                         used_for_estimation=frame.T_wc is not None)
+        world = closed = None
         handled = False
         for ev in st.events:
             if ev.kind == "opened":
-                self._open(ev.segment_id, ev.start, out)
+                world = self._open(ev.segment_id, ev.start) or world
                 handled = True
             elif ev.kind == "closed":
-                out.closed_tracks = self._close()
+                closed = self._close()
             elif ev.kind == "discarded":
                 self._drop()
         if self._seg is not None and not handled:
-            self._advance(pre, out)
-        if self._seg is not None:
-            self._fill_current(frame.index, out)
+            world = self._advance(pre) or world
+        tracks = self._current(frame.index) if self._seg is not None else {}
         self._timing["frontend"] = (time.perf_counter() - t0) * 1e3
-        out.timings_ms = dict(self._timing)
-        return out
+        return FrontEndOutput(frame=frame.index, timestamp=frame.timestamp, hand_mask=mask, hand_raw=float(d_t),
+                              hand_avg=float(st.avg), hand_threshold=self.cfg.hands.threshold,
+                              segment_id=st.segment_id, events=tuple(st.events), **tracks, world=world,
+                              closed_tracks=closed, timings_ms=dict(self._timing),
+                              used_for_estimation=frame.T_wc is not None)
 
-    def finish(self) -> list[StepOutput]:
+    def finish(self) -> list[FrontEndOutput]:
         """End of stream: close a segment still open (same duration filter as a close). Returns the
         outputs this produces (none when no segment was open)."""
         events = self.segmenter.finish()
         if not events:
             return []
         last = self._ring[-1].frame if self._ring else None
-        out = StepOutput(frame=last.index if last else -1, timestamp=last.timestamp if last else 0.0,
-                         events=events)
+        closed = None
         for ev in events:
             if ev.kind == "closed":
-                out.closed_tracks = self._close()
+                closed = self._close()
             else:
                 self._drop()
-        return [out]
+        return [FrontEndOutput(frame=last.index if last else -1, timestamp=last.timestamp if last else 0.0,
+                               events=tuple(events), closed_tracks=closed)]
 
     # -- segment life -----------------------------------------------------------------------------
-    def _open(self, seg_id: int, start: int, out: StepOutput) -> None:
+    def _open(self, seg_id: int, start: int) -> WorldTracks | None:
+        """Start segment `seg_id`; the world tracks of the last chunk its pre-roll completed, if any."""
         self.tracker.start()
         self._seg = _Segment(seg_id, start)
+        world = None
         # Replay the pre-roll from the corrected start: tracking really begins at t_start.
         for pre in [p for p in self._ring if p.frame.index >= start]:
-            self._advance(pre, out)
+            world = self._advance(pre) or world
+        return world
 
     def _drop(self) -> None:
         self._seg = None
@@ -170,7 +171,8 @@ class FrontEnd:
         self.tracker.start()
         return world
 
-    def _advance(self, pre: _Pre, out: StepOutput) -> None:
+    def _advance(self, pre: _Pre) -> WorldTracks | None:
+        """Feed one frame to the open segment; its world tracks when the frame completed a chunk."""
         seg = self._seg
         f = pre.frame
         seg.recs.append(_Rec(f.index, _depth_mm(f.depth), np.asarray(f.K, dtype=float),
@@ -193,8 +195,7 @@ class FrontEnd:
             if len(q.points):
                 self.tracker.add_queries(f.index, q.points)
             self._timing["tracking"] += (time.perf_counter() - tq2) * 1e3
-        if chunk is not None:
-            out.world = self._update_world(final=False)
+        return self._update_world(final=False) if chunk is not None else None
 
     def _camera_flow(self, frame_a: int, frame_b: int, uv: np.ndarray) -> np.ndarray:
         """Where pixels uv of segment frame a would be in frame b if the scene were static: lifted with
@@ -267,15 +268,15 @@ class FrontEnd:
                                 np.arange(N), keep.copy())
         return seg.world
 
-    def _fill_current(self, index: int, out: StepOutput) -> None:
+    def _current(self, index: int) -> dict[str, np.ndarray]:
+        """The open segment's tracks in frame `index` (the `tracks_*` fields of the output), copied."""
         latest = self.tracker.latest()
         if latest is None or latest[0] != index:
-            return
+            return {}
         _, uv, vis = latest
         N = len(uv)
         dyn = np.zeros(N, dtype=bool)
         dyn[: len(self._seg.dynamic)] = self._seg.dynamic[:N]
-        out.tracks_uv = np.asarray(uv, dtype=np.float32).copy()
-        out.tracks_visible = np.asarray(vis, dtype=bool).copy()
-        out.tracks_dynamic = dyn
-        out.track_ids = np.arange(N)
+        return {"tracks_uv": np.asarray(uv, dtype=np.float32).copy(),
+                "tracks_visible": np.asarray(vis, dtype=bool).copy(),
+                "tracks_dynamic": dyn, "track_ids": np.arange(N)}

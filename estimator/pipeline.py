@@ -18,7 +18,7 @@ from estimator.frame import Frame
 from estimator.frontend import FrontEnd
 from estimator.hands import make_hand_detector
 from estimator.tracking import make_tracker
-from estimator.types import ArticulationResult, StepOutput
+from estimator.types import ArticulationResult, BackEndOutput, FrontEndOutput, StepOutput
 
 REGION_MEMORY = 3  # frames
 
@@ -30,7 +30,7 @@ class ArtiStream:
         self.fusion = ObjectFusion(cfg.fusion)
         self.results: list[ArticulationResult] = []
         self._live: dict[int, SegmentEstimator] = {}
-        self._last: StepOutput | None = None
+        self._last: FrontEndOutput | None = None
         self._last_frame: Frame | None = None
         self._region: tuple[int | None, int, np.ndarray] | None = None  # (segment, frame, part region)
 
@@ -40,17 +40,13 @@ class ArtiStream:
         return cls(cfg, FrontEnd(cfg, hands, make_tracker(cfg.tracking)))
 
     def step(self, frame: Frame) -> StepOutput:
-        out = self.frontend.step(frame)
-        self._update_backend(out)
-        self._last, self._last_frame = out, frame
-        return out
+        front = self.frontend.step(frame)
+        self._last, self._last_frame = front, frame
+        return StepOutput(front, self._backend(front))
 
     def finish(self) -> list[StepOutput]:
         """End of stream: a segment still open is closed (and kept if it is long enough)."""
-        outs = self.frontend.finish()
-        for out in outs:
-            self._update_backend(out)
-        return outs
+        return [StepOutput(front, self._backend(front)) for front in self.frontend.finish()]
 
     def exclusion_mask(self, grow: bool = False) -> np.ndarray | None:
         """The first of `exclusion_masks`: all the pixels odometry should ignore."""
@@ -60,16 +56,17 @@ class ArtiStream:
     def exclusion_masks(self, grow: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
         """Pixels odometry must not trust in the next frame: the hand and the moving part, as seen in
         the last frame (`estimator.exclusion`; `grow`: the part's plane region, not only the hull of its
-        tracked points). Computed on demand: only odometry asks for it.
+        tracked points). Computed on demand: only odometry asks for it (with `grow`, the answer depends
+        on which earlier frames asked: the region memory below).
 
         The hull is of all the open segment's tracked points (the queries on the objects the hand
         touches), not only those the filter has found dynamic: the filter needs the part to have moved
-        for a while, and the part drags the odometry from its first moving frame (kitchen easy, Open3D:
-        0.54 % ATE and 1.0° rotation error with the dynamic hull, 0.15 % and 0.17° with all points).
+        for a while, and the part drags the odometry from its first moving frame (on the easy kitchen
+        sequence, Open3D's errors with the dynamic hull alone were 3–6 times those with all points).
         A frame whose few tracks give no plane (tracks lost on a turning door, new queries not yet
         placed) keeps the last region found in the same segment for up to REGION_MEMORY frames.
         Returns (mask, core): the core is the hand and the hull alone, which odometry ignores even
-        when the region leaves it too little to align on (`PoseProvider`'s `exclude_core`)."""
+        when the region leaves it too little to align on (`streamer.poses.Exclusion.core`)."""
         out, frame = self._last, self._last_frame
         if out is None or out.hand_mask is None:
             return None
@@ -85,23 +82,25 @@ class ArtiStream:
         core = exclusion_mask(out.hand_mask, out.tracks_uv)
         return (core if region is None else core | dilate(region)), core
 
-    def _update_backend(self, out: StepOutput) -> None:
+    def _backend(self, front: FrontEndOutput) -> BackEndOutput:
+        """The back-end's step on one front-end output: the live estimate on a chunk update, the
+        result of a segment closed now."""
         t0 = time.perf_counter()
-        for event in out.events:
+        estimate, results = None, ()
+        for event in front.events:
             if event.kind == "discarded":
                 self._live.pop(event.segment_id, None)
-        if out.world is not None:
-            sid = out.world.segment_id
+        if front.world is not None:
+            sid = front.world.segment_id
             if sid not in self._live:
                 self._live[sid] = SegmentEstimator(self.cfg.graph, sid)
-            estimator = self._live[sid]
-            out.estimate = estimator.update(out.world, out.frame)
-        if out.closed_tracks is not None:
-            sid = out.closed_tracks.segment_id
+            estimate = self._live[sid].update(front.world, front.frame)
+        if front.closed_tracks is not None:
+            sid = front.closed_tracks.segment_id
             estimator = self._live.pop(sid, None) or SegmentEstimator(self.cfg.graph, sid)
-            result = estimator.finalize(out.closed_tracks)
+            result = estimator.finalize(front.closed_tracks)
             if result.status == "ok":
                 self.fusion.add(result)
             self.results.append(result)
-            out.results.append(result)
-        out.timings_ms["backend"] = (time.perf_counter() - t0) * 1e3
+            results = (result,)
+        return BackEndOutput(estimate, results, (time.perf_counter() - t0) * 1e3)

@@ -100,9 +100,12 @@ class ArticulationResult:
         }
 
 
-@dataclass
-class StepOutput:
-    """Everything the estimator knows after one frame; what a sink shows."""
+@dataclass(frozen=True)
+class FrontEndOutput:
+    """What the front-end found in one frame: the hand, the segment, the tracks.
+
+    Frozen: a sink or a bench may keep it, and nothing downstream changes it. The arrays are the
+    front-end's own copies; they are not written to after the output is made."""
 
     frame: int
     timestamp: float
@@ -111,14 +114,69 @@ class StepOutput:
     hand_avg: float = 0.0  # moving average over w_h
     hand_threshold: float = 0.5
     segment_id: int | None = None  # the open segment, if any
-    events: list[SegmentEvent] = field(default_factory=list)
+    events: tuple[SegmentEvent, ...] = ()
     tracks_uv: np.ndarray | None = None  # (N, 2) pixels in this frame, for the open segment
     tracks_visible: np.ndarray | None = None  # (N,) bool
     tracks_dynamic: np.ndarray | None = None  # (N,) bool
     track_ids: np.ndarray | None = None  # (N,)
     world: WorldTracks | None = None  # set on chunk updates
     closed_tracks: WorldTracks | None = None  # final filtered + smoothed tracks of a segment closed now
-    estimate: JointEstimate | None = None  # live estimate of the open segment, set when it changes
-    results: list[ArticulationResult] = field(default_factory=list)  # segments finished this frame
-    timings_ms: dict[str, float] = field(default_factory=dict)
+    timings_ms: dict[str, float] = field(default_factory=dict)  # per front-end stage
     used_for_estimation: bool = True  # False when the frame had no pose
+
+
+@dataclass(frozen=True)
+class BackEndOutput:
+    """What the back-end made of a front-end output: the live estimate and the segments finished."""
+
+    estimate: JointEstimate | None = None  # live estimate of the open segment, set on chunk updates
+    results: tuple[ArticulationResult, ...] = ()  # segments finished this frame
+    ms: float = 0.0  # the back-end's time on this output
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """Everything the estimator knows after one frame; what a sink shows.
+
+    The two halves come from different stages (`front` from `FrontEnd`, `back` from the back-end), so
+    each consumer reads the half it needs. The names every sink uses are also readable here."""
+
+    front: FrontEndOutput
+    back: BackEndOutput = BackEndOutput()
+
+    @property
+    def frame(self) -> int:
+        return self.front.frame
+
+    @property
+    def timestamp(self) -> float:
+        return self.front.timestamp
+
+    @property
+    def segment_id(self) -> int | None:
+        return self.front.segment_id
+
+    @property
+    def events(self) -> tuple[SegmentEvent, ...]:
+        return self.front.events
+
+    @property
+    def world(self) -> WorldTracks | None:
+        return self.front.world
+
+    @property
+    def closed_tracks(self) -> WorldTracks | None:
+        return self.front.closed_tracks
+
+    @property
+    def estimate(self) -> JointEstimate | None:
+        return self.back.estimate
+
+    @property
+    def results(self) -> tuple[ArticulationResult, ...]:
+        return self.back.results
+
+    @property
+    def timings_ms(self) -> dict[str, float]:
+        """The front-end's stages, then "backend"."""
+        return {**self.front.timings_ms, "backend": self.back.ms}

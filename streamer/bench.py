@@ -1,4 +1,4 @@
-"""Benchmarks behind `artistream bench` (SPEC §8): throughput, latency, memory, incremental vs batch.
+"""Benchmarks behind `artistream bench`: throughput, latency, memory, incremental vs batch.
 
 Every figure comes from one run on this machine; speed is never asserted in tests."""
 

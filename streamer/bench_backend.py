@@ -1,4 +1,4 @@
-"""Back-end benchmark (SPEC §8 `backend`): iSAM2 per chunk vs. re-solving the batch problem per chunk.
+"""Back-end benchmark (`backend` figures): iSAM2 per chunk vs. re-solving the batch problem per chunk.
 
 Also holds the synthetic world-track generator the back-end's tests and this benchmark share: a door
 or drawer with rigid points on it, point noise, outlier tracks, partial visibility and late tracks, in

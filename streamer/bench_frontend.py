@@ -1,4 +1,4 @@
-"""Front-end latency benchmark (issue 4): per-stage {median, p95, mean} ms per frame.
+"""Front-end latency benchmark: per-stage {median, p95, mean} ms per frame.
 
 `artistream bench` calls `bench_frontend(source)`; without a source it renders a short synthetic
 sequence first (`streamer.synth.generate`). The query budget is set to `tracks` so that the tracker
@@ -87,7 +87,7 @@ def bench_frontend(source=None, cfg: EstimatorConfig | None = None, tracks: int 
 
 
 
-# -- accuracy against the generator's ground truth (issue 4 acceptance) --------------------------------
+# -- accuracy against the generator's ground truth -------------------------------------------------
 # Ground-truth visibility of a query point in another frame: it projects into the image onto its own part
 # (label image), at the depth the sensor measured there (within DEPTH_TOL: m + fraction of depth), and
 # its surface faces the camera at less than GRAZING_DEG from the viewing ray.

@@ -11,7 +11,7 @@ from estimator.config import EstimatorConfig
 from estimator.exclusion import dominant_plane, exclusion_mask, part_region, plane_region
 from estimator.frame import Frame
 from estimator.pipeline import ArtiStream
-from estimator.types import StepOutput
+from estimator.types import FrontEndOutput
 
 K = np.array([[100.0, 0.0, 80.0], [0.0, 100.0, 60.0], [0.0, 0.0, 1.0]])
 H, W = 120, 160
@@ -127,8 +127,8 @@ def test_the_pipeline_grows_the_mask_and_keeps_the_region_a_few_frames():
     s = ArtiStream(EstimatorConfig(), frontend=None)  # exclusion_mask reads only the last output and frame
 
     def after(frame, uv, segment=0):
-        s._last = StepOutput(frame=frame, timestamp=0.0, hand_mask=hand, tracks_uv=uv, segment_id=segment,
-                             tracks_dynamic=np.zeros(len(uv), bool))
+        s._last = FrontEndOutput(frame=frame, timestamp=0.0, hand_mask=hand, tracks_uv=uv, segment_id=segment,
+                                 tracks_dynamic=np.zeros(len(uv), bool))
         s._last_frame = Frame(frame, 0.0, np.zeros((H, W, 3), np.uint8), depth, K, None, hand)
         return s
 

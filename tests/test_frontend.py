@@ -160,3 +160,17 @@ def test_detection_through_the_cli(tmp_path_factory, scene, preset, seed, hands)
     precision = np.mean([any(iou(p, g) > 0.5 for g in gt) for p in pred]) if pred else 0.0
     print(scene, preset, hands, "recall", recall, "precision", precision, gt, pred)
     assert recall >= 0.95 and precision >= 0.9
+
+
+def test_the_tracker_is_handed_the_camera_motion_and_outputs_are_frozen(oracle_run):
+    """The front-end gives its tracker the motion prior explicitly (`set_motion_prior`), and what it
+    hands on cannot be changed by a consumer: the back-end's part comes in its own output."""
+    from estimator.types import BackEndOutput, StepOutput
+
+    sc, (fe, outs) = oracle_run
+    assert fe.tracker.motion_prior == fe._camera_flow
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        outs[50].world = None
+    step = StepOutput(outs[50], BackEndOutput(ms=1.5))
+    assert step.world is outs[50].world and step.estimate is None and step.results == ()
+    assert list(step.timings_ms) == [*STAGES, "backend"] and step.timings_ms["backend"] == 1.5

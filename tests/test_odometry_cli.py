@@ -71,9 +71,9 @@ def test_odometry_reports_each_map_on_its_own(seq, tmp_path, capsys, monkeypatch
     W = se3_exp(np.r_[0.2, 0.4, 0.0, 0.5, 0.0, -0.3])
 
     class Restarted:
-        name, uses_exclude = "restarted", False
+        name = "restarted"
 
-        def __call__(self, frame, exclude=None, exclude_core=None):
+        def __call__(self, frame, exclusion):
             T = source.gt.T_wc[frame.index]
             return PoseEstimate(T, map=0) if frame.index < 10 else PoseEstimate(W @ T, map=1)
 

@@ -380,3 +380,18 @@ def test_path_length():
     T = np.tile(np.eye(4), (3, 1, 1))
     T[:, :3, 3] = [[0, 0, 0], [3, 4, 0], [3, 4, 1]]
     assert path_length(T) == pytest.approx(6.0)
+
+
+def test_an_exclusion_computes_its_masks_once_and_only_when_read():
+    from streamer.poses.base import NO_EXCLUSION, Exclusion
+
+    calls = []
+    mask, core = np.ones((2, 3), bool), np.zeros((2, 3), bool)
+    lazy = Exclusion.lazy(lambda: calls.append(1) or (mask, core))
+    assert calls == []
+    assert lazy.mask is mask and lazy.core is core and lazy.mask is mask and calls == [1]
+    assert Exclusion.lazy(lambda: None).mask is None  # nothing to exclude yet
+    assert Exclusion(mask).core is None and NO_EXCLUSION.mask is None
+    p = GroundTruthPoses()  # a provider that ignores the pixels never reads them
+    p(frame(0, np.eye(4)), Exclusion.lazy(lambda: calls.append(2)))
+    assert calls == [1]

@@ -10,6 +10,7 @@ import pytest
 from estimator.frame import Frame
 from estimator.geometry import se3_exp
 from streamer.config import OdometryConfig
+from streamer.poses.base import Exclusion
 from streamer.poses.kiss_icp import KissIcpPoses, depth_to_points
 from streamer.poses.metrics import ate
 from streamer.poses.open3d_odom import Open3dPoses
@@ -31,7 +32,7 @@ def run(provider, seq, exclude=None):
     T = []
     for i in range(len(seq)):
         f = seq[i]
-        est = provider(f, f.hand_mask if exclude is None else exclude)
+        est = provider(f, Exclusion(f.hand_mask if exclude is None else exclude))
         T.append(est.T_wc if est.T_wc is not None else np.full((4, 4), np.nan))
     return np.array(T)
 
@@ -94,7 +95,7 @@ def test_masking_everything_but_a_sliver_degrades_gracefully(seq):
     for make in (KissIcpPoses, Open3dPoses):
         p = make()
         p(seq[0])
-        est = p(seq[1], exclude)
+        est = p(seq[1], Exclusion(exclude))
         assert est.T_wc is None or np.isfinite(est.T_wc).all()
 
 
@@ -108,7 +109,7 @@ def test_open3d_falls_back_to_the_core_of_an_exclusion_that_leaves_too_little(se
         p(seq[0])
         for i in range(1, 6):
             f = seq[i]
-            est = p(f, tight, np.zeros_like(tight) if with_core else None)
+            est = p(f, Exclusion(tight, np.zeros_like(tight) if with_core else None))
             if with_core:
                 assert est.T_wc is not None, i
                 assert np.linalg.norm(est.T_wc[:3, 3] - f.T_wc[:3, 3]) < 0.02, i
@@ -145,7 +146,7 @@ def test_open3d_revisits_kept_keyframes_when_the_camera_comes_back(seq):
     counts, E = {}, {}
     for kept in (100, 0):
         p = Open3dPoses(OdometryConfig(), kf_translation=0.02, kf_rotation_deg=2.0, max_keyframes=kept)
-        T = [p(seq[i], seq[i].hand_mask).T_wc for i in order]
+        T = [p(seq[i], Exclusion(seq[i].hand_mask)).T_wc for i in order]
         counts[kept] = (p.revisits, p.keyframes)
         # Rigid poses: Open3D's float32 rotations, chained, drifted 3 % off orthonormal on this path.
         R = np.array(T)[:, :3, :3]
@@ -164,14 +165,14 @@ def test_open3d_after_a_blind_gap_a_weak_alignment_is_not_a_pose(seq):
 
     p = Open3dPoses(OdometryConfig())
     for i in range(5):
-        assert p(seq[i], seq[i].hand_mask).T_wc is not None
+        assert p(seq[i], Exclusion(seq[i].hand_mask)).T_wc is not None
     blind = dataclasses.replace(seq[5], depth=np.zeros_like(seq[5].depth))
     assert p(blind).T_wc is None and "valid depth" in p(blind).reason
     f = seq[6]
     mirrored = dataclasses.replace(f, rgb=np.ascontiguousarray(f.rgb[:, ::-1]),
                                    depth=np.ascontiguousarray(f.depth[:, ::-1]), hand_mask=None)
     assert p(mirrored).T_wc is None
-    assert p(seq[7], seq[7].hand_mask).T_wc is not None
+    assert p(seq[7], Exclusion(seq[7].hand_mask)).T_wc is not None
 
 
 class _Kitchen:
@@ -241,7 +242,7 @@ def test_open3d_drops_what_disagrees_with_the_static_scene_while_a_part_moves():
         p = Open3dPoses(OdometryConfig(), moving_threshold=threshold)
         errors = []
         for f in frames:
-            est = p(f, rest)
+            est = p(f, Exclusion(rest))
             assert est.T_wc is not None, est.reason
             errors.append(np.linalg.norm(est.T_wc[:3, 3] - T_wc[:3, 3]))
         drift[threshold] = max(errors)
@@ -266,7 +267,7 @@ def test_open3d_references_put_back_what_the_exclusion_added_where_nothing_moved
     p = Open3dPoses(OdometryConfig())
     p(frames[0])  # the clean keyframe: nothing excluded
     for f in frames[1:]:
-        est = p(f, exclude, core)
+        est = p(f, Exclusion(exclude, core))
         assert est.T_wc is not None and np.linalg.norm(est.T_wc[:3, 3] - T_wc[:3, 3]) < 0.01
     ref = p._prev[0]
     s = p.downscale
@@ -287,10 +288,10 @@ def test_open3d_after_a_long_covered_view_the_same_place_resumes_the_first_map(s
 
     p = Open3dPoses(OdometryConfig(), reset_after=3)
     for i in range(4):
-        p(seq[i], seq[i].hand_mask)
+        p(seq[i], Exclusion(seq[i].hand_mask))
     for i in range(4, 12):
         assert p(dataclasses.replace(seq[i], depth=np.zeros_like(seq[i].depth))).T_wc is None
-    est = p(seq[12], seq[12].hand_mask)
+    est = p(seq[12], Exclusion(seq[12].hand_mask))
     assert est.T_wc is not None and est.map == 0 and p.resets == 0
     assert np.linalg.norm(est.T_wc[:3, 3] - seq.gt.T_wc[12][:3, 3]) < 0.02
 

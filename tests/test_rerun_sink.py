@@ -28,6 +28,8 @@ from estimator.geometry import so3_exp  # noqa: E402
 from estimator.types import (  # noqa: E402
     REVOLUTE,
     ArticulationResult,
+    BackEndOutput,
+    FrontEndOutput,
     JointEstimate,
     SegmentEvent,
     StepOutput,
@@ -126,7 +128,7 @@ def fake_sequence(n: int = 80, size: tuple[int, int] = (160, 120), n_tracks: int
         rgb = _image(rng, W, H)
         depth = np.full((H, W), 1.5, np.float32)
         depth[: H // 8] = np.nan  # invalid depth must not break the cloud
-        T = None if f == 70 else T_all[f]  # one frame without a pose (SPEC §9)
+        T = None if f == 70 else T_all[f]  # one frame without a pose
         hand = np.zeros((H, W), bool)
         d_t = SEG_START <= f < SEG_CLOSE - 5
         if d_t:
@@ -134,7 +136,7 @@ def fake_sequence(n: int = 80, size: tuple[int, int] = (160, 120), n_tracks: int
         hand_hist.append(float(d_t))
         avg = float(np.mean(hand_hist[-window:]))
         frame = Frame(f, 1_700_000_000.0 + f / 15.0, rgb, depth, K, T, hand)
-        out = StepOutput(
+        front = dict(  # the front-end's fields, then the back-end's
             frame=f,
             timestamp=frame.timestamp,
             hand_mask=hand,
@@ -142,22 +144,22 @@ def fake_sequence(n: int = 80, size: tuple[int, int] = (160, 120), n_tracks: int
             hand_avg=avg,
             hand_threshold=0.5,
             used_for_estimation=T is not None,
-            timings_ms={"hands": 1.0 + 0.1 * (f % 3), "tracking": 4.0, "backend": 2.0},
+            timings_ms={"hands": 1.0 + 0.1 * (f % 3), "tracking": 4.0},
         )
+        events, back = [], dict(ms=2.0)
         if f == SEG_OPEN:
             seg_open = True
-            out.events.append(SegmentEvent("opened", 0, SEG_START))
+            events.append(SegmentEvent("opened", 0, SEG_START))
         if seg_open:
-            out.segment_id = 0
+            front["segment_id"] = 0
             p = points(f)
             uv, z = _project(K, T_all[f], p)
             vis = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
-            out.tracks_uv, out.tracks_visible = uv, vis
-            out.tracks_dynamic, out.track_ids = dynamic, np.arange(n_tracks)
+            front.update(tracks_uv=uv, tracks_visible=vis, tracks_dynamic=dynamic, track_ids=np.arange(n_tracks))
             p_hist.append(p + rng.normal(0, 0.003, p.shape))
             f_hist.append(f)
             if (f - SEG_OPEN) % 8 == 7 and f != SEG_CLOSE:  # a chunk: world tracks and a new estimate
-                out.world = WorldTracks(
+                front["world"] = WorldTracks(
                     0,
                     np.array(f_hist),
                     np.stack(p_hist),
@@ -170,7 +172,7 @@ def fake_sequence(n: int = 80, size: tuple[int, int] = (160, 120), n_tracks: int
                 axis = DOOR_A + err * np.array([1.0, 0.5, 0.0])
                 axis /= np.linalg.norm(axis)
                 origin = DOOR_O + err * np.array([0.2, -0.1, 0.0])
-                out.estimate = JointEstimate(
+                back["estimate"] = JointEstimate(
                     REVOLUTE,
                     axis,
                     origin,
@@ -182,7 +184,7 @@ def fake_sequence(n: int = 80, size: tuple[int, int] = (160, 120), n_tracks: int
                 )
         if f == SEG_CLOSE:
             seg_open = False
-            out.events.append(SegmentEvent("closed", 0, SEG_START, SEG_CLOSE - 1))
+            events.append(SegmentEvent("closed", 0, SEG_START, SEG_CLOSE - 1))
             closed = WorldTracks(
                 0,
                 np.array(f_hist),
@@ -201,16 +203,14 @@ def fake_sequence(n: int = 80, size: tuple[int, int] = (160, 120), n_tracks: int
                 num_tracks=half,
                 frame=f,
             )
-            out.results.append(
-                ArticulationResult(0, (SEG_START, SEG_CLOSE - 1), j, "ok", 0, half, SEG_OPEN + 7)
-            )
-            out.closed_tracks = closed
+            back["results"] = (ArticulationResult(0, (SEG_START, SEG_CLOSE - 1), j, "ok", 0, half, SEG_OPEN + 7),)
+            front["closed_tracks"] = closed
         if f == 66:
-            out.events.append(SegmentEvent("opened", 1, 62))
+            events.append(SegmentEvent("opened", 1, 62))
         if f == 72:
-            out.events.append(SegmentEvent("discarded", 1, 62, 71, "shorter than T_min"))
+            events.append(SegmentEvent("discarded", 1, 62, 71, "shorter than T_min"))
         frames.append(frame)
-        outs.append(out)
+        outs.append(StepOutput(FrontEndOutput(**front, events=tuple(events)), BackEndOutput(**back)))
     return FakeSource(frames, gt), list(zip(frames, outs, strict=True))
 
 
@@ -394,7 +394,7 @@ def test_discarded_segment_is_cleared(recording):
 
 def test_tracks_coloured_dynamic_vs_static(recording):
     _, rows, pairs = recording
-    f, out = next((f, o) for f, o in pairs if o.tracks_uv is not None and o.tracks_visible.all())
+    f, out = next((f, o.front) for f, o in pairs if o.front.tracks_uv is not None and o.front.tracks_visible.all())
     row = next(r for r in rows[bp.TRACKS_2D] if r.get("frame") == f.index and r.get("Points2D:colors"))
     colours = np.array(row["Points2D:colors"], dtype=np.uint32)
     assert len(set(colours[out.tracks_dynamic].tolist())) == 1
@@ -546,11 +546,68 @@ def test_serve_binds_to_localhost_by_default():
     assert sink.server.poll() is not None  # the server process is gone after close
 
 
-def test_measure_log_cost_reports_a_fraction(tmp_path):
+def test_measure_log_cost_saves_every_pair_to_the_file_it_names(tmp_path):
     source, pairs = fake_sequence(n=20, size=(64, 48))
-    cost = measure_log_cost(pairs, tmp_path / "cost.rrd", VizConfig(), fps=15.0, source=source)
-    assert cost.frames == 20 and cost.file_mb > 0
-    assert cost.fraction == pytest.approx(max(cost.log_ms_mean, cost.cpu_ms_per_frame) / (1000 / 15))
+    path = tmp_path / "cost.rrd"
+    cost = measure_log_cost(pairs, path, VizConfig(), fps=15.0, source=source)
+    assert cost.frames == 20 and cost.frame_period_ms == pytest.approx(1000 / 15)
+    assert cost.file_mb * 2**20 == path.stat().st_size > 0
+    assert 0 < cost.log_ms_median <= cost.log_ms_p95 and cost.fraction > 0
+    rgb = read_rrd(path)[bp.RGB]
+    assert sorted(r["frame"] for r in rgb if r.get("frame") is not None) == [f.index for f, _ in pairs]
+
+
+class _TimedSink:
+    """A sink whose work is a known CPU time on a fake clock: `log_ms` wall per frame, `cpu_ms` per
+    frame in background threads, `close_ms` for the final flush, and a file of `mb` MiB."""
+
+    def __init__(self, path, clock, log_ms, cpu_ms, close_ms, mb):
+        self.path, self.clock, self.cpu_ms, self.close_ms, self.mb = path, clock, cpu_ms, close_ms, mb
+        self.log_ms, self._wall, self.started, self.logged = [], list(log_ms), None, 0
+
+    def start(self, source):
+        self.started = source
+
+    def log(self, frame, out):
+        self.log_ms.append(self._wall[self.logged])
+        self.clock[0] += self.cpu_ms / 1e3
+        self.logged += 1
+
+    def close(self):
+        self.clock[0] += self.close_ms / 1e3
+        Path(self.path).write_bytes(b"\0" * int(self.mb * 2**20))
+
+
+@pytest.mark.parametrize("log_ms, cpu_ms, close_ms, wall, fraction", [
+    # CPU per frame (20 + 40/4 = 30 ms, the final flush included) of the 66.7 ms frame period
+    ([10.0, 10.0, 10.0, 30.0], 20.0, 40.0, (15.0, 10.0, 27.0), 0.45),
+    # the wall time inside log() (mean 60 ms) is the larger
+    ([50.0, 50.0, 50.0, 90.0], 5.0, 0.0, (60.0, 50.0, 84.0), 0.9),
+])
+def test_measure_log_cost_holds_the_larger_of_wall_and_cpu_against_the_frame_period(
+        tmp_path, monkeypatch, log_ms, cpu_ms, close_ms, wall, fraction):
+    import types
+
+    import streamer.sinks
+    import streamer.sinks.rerun_sink as rs
+
+    clock = [100.0]
+    sinks = []
+
+    def fake_open_sink(spec, cfg, **kw):
+        assert spec == f"save:{tmp_path / 'cost.rrd'}"
+        sinks.append(_TimedSink(spec.removeprefix("save:"), clock, log_ms, cpu_ms, close_ms, mb=1.5))
+        return sinks[-1]
+
+    monkeypatch.setattr(streamer.sinks, "open_sink", fake_open_sink)
+    monkeypatch.setattr(rs, "time", types.SimpleNamespace(process_time=lambda: clock[0]))
+    source, pairs = fake_sequence(n=4, size=(32, 24))
+    cost = measure_log_cost(iter(pairs), tmp_path / "cost.rrd", VizConfig(), fps=15.0, source=source)
+    assert sinks[0].started is source and sinks[0].logged == 4
+    assert cost.frames == 4 and cost.file_mb == pytest.approx(1.5)
+    assert (cost.log_ms_mean, cost.log_ms_median, cost.log_ms_p95) == pytest.approx(wall)
+    assert cost.cpu_ms_per_frame == pytest.approx(cpu_ms + close_ms / 4)
+    assert cost.fraction == pytest.approx(fraction)
 
 
 # -- the real pipeline through the CLI --------------------------------------------------------------

@@ -138,16 +138,16 @@ def test_recorded_exclusion_replays_the_odometry_inputs_of_a_run(small_seq, tmp_
     spies = []
 
     class Spy:
-        name, uses_exclude = "spy", True
+        name = "spy"
 
         def __init__(self):
             self.seen, self.cores = {}, {}
             spies.append(self)
 
-        def __call__(self, frame, exclude=None, exclude_core=None):
-            used = untrusted(frame, exclude)  # what a provider works with
+        def __call__(self, frame, exclusion):
+            used = untrusted(frame, exclusion.mask)  # what a provider works with
             self.seen[frame.index] = None if used is None else used.copy()
-            self.cores[frame.index] = exclude_core
+            self.cores[frame.index] = exclusion.core
             return PoseEstimate(source.gt.T_wc[frame.index])
 
     monkeypatch.setattr(streamer.poses, "make_pose_provider", lambda *a, **k: Spy())
@@ -168,6 +168,33 @@ def test_recorded_exclusion_replays_the_odometry_inputs_of_a_run(small_seq, tmp_
         assert c is None or not (c & ~m).any(), i  # the core lies inside the mask
     assert main(["odometry", str(small_seq), "--exclude", str(tmp_path / "nope.npz"), "--out", str(out)]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_the_exclusion_masks_are_computed_only_for_a_provider_that_reads_them(small_seq, monkeypatch):
+    """Every provider is called alike; the masks (a few ms a frame) are computed once a frame for
+    odometry, which reads them, and never for ground truth, which does not."""
+    import streamer.poses
+    from estimator.pipeline import ArtiStream
+    from streamer.poses.base import PoseEstimate
+    from streamer.sources import open_source
+
+    calls = []
+    masks = ArtiStream.exclusion_masks
+    monkeypatch.setattr(ArtiStream, "exclusion_masks", lambda self, grow=False: calls.append(1) or masks(self, grow))
+    assert main(["--quiet", "run", str(small_seq), "--frames", "12"]) == 0
+    assert calls == []
+    source = open_source(small_seq)
+
+    class Reads:
+        name = "reads"
+
+        def __call__(self, frame, exclusion):
+            exclusion.mask, exclusion.core  # noqa: B018
+            return PoseEstimate(source.gt.T_wc[frame.index])
+
+    monkeypatch.setattr(streamer.poses, "make_pose_provider", lambda *a, **k: Reads())
+    assert main(["--quiet", "run", str(small_seq), "--frames", "12"]) == 0
+    assert len(calls) == 12
 
 
 @pytest.mark.slow

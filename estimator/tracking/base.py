@@ -1,4 +1,4 @@
-"""The point-tracker protocol: online chunks over one interaction segment (SPEC §2.4).
+"""The point-tracker protocol: online chunks over one interaction segment.
 
 A tracker lives for one segment at a time. The front-end `start`s it at the segment's (corrected) start,
 `feed`s the segment's frames in order and `add_queries` on keyframes; every `step` frames the tracker
@@ -6,6 +6,8 @@ completes a chunk and returns the tracks of the last `window` frames (CoTracker3
 16, step 8). Queries added after the segment start are tracked backwards to it over the segment's frame
 buffer when `backward` is set, so every track covers the whole segment where its point was visible.
 `tracks()` returns the whole segment so far; `flush()` completes a last, partial chunk at segment close.
+The front-end hands every tracker the camera's motion (`set_motion_prior`) once, at construction; a
+tracker that does not need it ignores it.
 
 Conventions: pixels (u, v); uv is NaN where a point has no position; `visible` is the tracker's own
 verdict (found and not occluded). Track ids are the column indices, stable within the segment.
@@ -18,6 +20,10 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+
+# (frame_a, frame_b, uv_a (N, 2)) -> predicted uv_b (N, 2), NaN where unknown: where static points of
+# frame a would be in frame b under the camera's motion (from the segment's poses and depth).
+MotionPrior = Callable[[int, int, np.ndarray], np.ndarray]
 
 
 @dataclass
@@ -95,9 +101,11 @@ class TrackStore:
 class PointTracker(Protocol):
     window: int
     step: int
-    # Optional hint set by the front-end: (frame_a, frame_b, uv_a (N, 2)) -> predicted uv_b (N, 2), NaN
-    # where unknown — where static points go under the camera's motion. A tracker may ignore it.
-    motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None
+
+    def set_motion_prior(self, prior: MotionPrior | None) -> None:
+        """Where static points go under the camera's motion, for trackers that can start from it
+        (LK: fast camera motion starts it near the answer); a tracker may ignore it."""
+        ...
 
     def start(self) -> None:
         """Forget the previous segment; the next `feed` is the new segment's first frame."""

@@ -46,12 +46,11 @@ from __future__ import annotations
 
 import copy
 import pickle
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from estimator.tracking.base import TrackStore, TrackWindow
+from estimator.tracking.base import MotionPrior, TrackStore, TrackWindow
 
 INSTALL_HINT = "pip install 'cotracker @ git+https://github.com/facebookresearch/co-tracker'"
 
@@ -128,8 +127,6 @@ class CoTrackerTracker(TrackStore):
                              f"got window={window}, step={step}")
         self.window, self.step, self.backward = int(window), int(step), bool(backward)
         self.device, self.vis_thresh, self.iters = device, float(vis_thresh), int(iters)
-        # CoTracker needs no camera-motion hint; kept for the protocol (the front-end sets it).
-        self.motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = None
         if model is None:
             self._torch, Predictor = _import_cotracker()
             if not checkpoint and not random_weights:
@@ -147,6 +144,9 @@ class CoTrackerTracker(TrackStore):
         self.model = model.to(device).eval()
         self.interp_shape = tuple(interp_shape or getattr(model, "model_resolution", (384, 512)))
         self.start()
+
+    def set_motion_prior(self, prior: MotionPrior | None) -> None:
+        """Ignored: CoTracker tracks the whole window at once and needs no camera-motion hint."""
 
     # -- state -----------------------------------------------------------------------------------
     def start(self) -> None:

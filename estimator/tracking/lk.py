@@ -34,14 +34,12 @@ frames themselves (ZNCC is already invariant to gain and offset, and normalisati
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
 from estimator.tracking.anchor import AffineAnchors
-from estimator.tracking.base import TrackStore, TrackWindow
+from estimator.tracking.base import MotionPrior, TrackStore, TrackWindow
 from estimator.tracking.exposure import ExposureEstimate
 
 OWN_MOTION_MIN = 1.0  # px: a point's step beyond the camera's motion below this is the prior's own error
@@ -142,7 +140,7 @@ class LKTracker(TrackStore):
         anchor_sample: int = 1,
         blur_exposure: float = 0.0,
         estimate_exposure: bool = False,
-        motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = None,
+        motion_prior: MotionPrior | None = None,
     ):
         self.window, self.step, self.backward = int(window), int(step), bool(backward)
         self.win = (int(win_size), int(win_size))
@@ -157,9 +155,9 @@ class LKTracker(TrackStore):
         # match (kitchen hard 4: 39–43 % of the looks at t − g = 2 succeed, 4 % at 3, 0.2–2.3 % from 4
         # on, where 80 % of the looks were).
         self.recover_every = max(1, int(recover_every))
-        # Optional (frame_a, frame_b, uv_a (N, 2)) -> predicted uv_b (N, 2), NaN where unknown: the
-        # front-end sets it from poses and depth, so fast camera motion starts LK near the answer.
-        self.motion_prior: Callable[[int, int, np.ndarray], np.ndarray] | None = motion_prior
+        # `MotionPrior`: the front-end gives it (`set_motion_prior`) from poses and depth, so fast
+        # camera motion starts LK near the answer.
+        self.motion_prior: MotionPrior | None = motion_prior
         self.normalize_sigma = float(normalize_sigma)
         # Drift correction against each track's query patch (`AffineAnchors`); 0: chained LK alone.
         # The exposure in use (0: the blur is not compared): the one given, else the estimate once
@@ -173,6 +171,9 @@ class LKTracker(TrackStore):
         self.anchor_every = max(1, int(anchor_every))
         self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(iters), 0.01)
         self.start()
+
+    def set_motion_prior(self, prior: MotionPrior | None) -> None:
+        self.motion_prior = prior
 
     # -- state -----------------------------------------------------------------------------------
     def start(self) -> None:

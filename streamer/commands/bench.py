@@ -1,4 +1,5 @@
-"""`artistream bench`: SPEC §8's figures, measured in one run on this machine, written as JSON."""
+"""`artistream bench`: the speed, latency and memory figures, measured in one run on this machine, written as
+JSON."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import numpy as np
 from streamer.cli import add_config_arguments
 
 # The front-end's figure is each frame's fastest of this many runs: other processes on a shared machine
-# only ever add time (two single runs of the same code differed by 15 % on 2026-12-22).
+# only ever add time (two single runs of the same code can differ by more than the changes measured).
 FRONTEND_REPEATS = 3
 
 
@@ -29,6 +30,8 @@ def add_arguments(p) -> None:
 
 class RecordingSink:
     """A sink that keeps what the latency figures need and, optionally, the RSS along the stream."""
+
+    wait_on_close = False
 
     def __init__(self, rss_at=()):
         self.opened, self.first_estimate, self.close_ms = {}, {}, []

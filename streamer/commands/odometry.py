@@ -31,6 +31,7 @@ import numpy as np
 from tqdm import tqdm
 
 from streamer.cli import add_config_arguments
+from streamer.poses.base import Exclusion
 
 log = logging.getLogger("artistream.odometry")
 
@@ -54,8 +55,8 @@ class RecordedExclusion:
     had inside `run`, in a fraction of the time (no tracking, no back-end). A frame the recording does
     not have gets the frame's own hand mask, as in `run`. The provider gets exactly the masks it had;
     whether it then gives exactly the trajectory it gave depends on the provider: Open3D usually does
-    (to 1e-10–1e-12 here), but its multi-threaded sums are not always deterministic, and one test run
-    parted from the run it replayed at a basin choice (frame 52 of 150, 27 cm)."""
+    (to rounding), but its multi-threaded sums are not always deterministic, so a replay can part from
+    the run at a frame where two alignments are almost equally good."""
 
     def __init__(self, path: Path):
         from streamer.errors import InputError
@@ -67,19 +68,17 @@ class RecordedExclusion:
         self.masks = read_masks(path)
         self.cores = read_masks(path, core=True)
 
-    def __call__(self, frame) -> np.ndarray | None:
+    def __call__(self, frame) -> Exclusion:
         mask = self.masks.get(frame.index)
         if mask is not None and mask.shape != frame.depth.shape:
             from streamer.errors import InputError
 
             raise InputError(f"--exclude: the recording's masks are {mask.shape}, the frames {frame.depth.shape}")
         # As in `run`, the provider adds the frame's own hand mask; an empty recorded mask must not drop it.
-        return frame.hand_mask if mask is None or not mask.any() else mask
-
-    def core(self, frame) -> np.ndarray | None:
-        """The recorded mask's core (`PoseProvider`'s `exclude_core`), None where the frame has none."""
+        # The core is None where the frame has none.
         core = self.cores.get(frame.index)
-        return None if core is None or not core.any() else core
+        return Exclusion(frame.hand_mask if mask is None or not mask.any() else mask,
+                         None if core is None or not core.any() else core)
 
 
 class OracleExclusion:
@@ -108,25 +107,25 @@ class OracleExclusion:
                     for i in range(int(row["CUE_START"]), int(row["CUE_END"]) + 1):
                         self.active[i] = names.index(row["OBJECT"]) + 1
 
-    def __call__(self, frame) -> np.ndarray | None:
+    def __call__(self, frame) -> Exclusion:
         import cv2
 
         path = self.paths[frame.index] if frame.index < len(self.paths) else None
         if path is None:
-            return frame.hand_mask
+            return Exclusion(frame.hand_mask)
         lab = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         mask = lab == 255
         if frame.index in self.active:
             mask |= lab == self.active[frame.index]
-        return mask
+        return Exclusion(mask)
 
 
 def estimate_trajectory(source, provider, start: int = 0, stop: int | None = None, quiet: bool = True,
                         exclude=None):
     """Run `provider` over source[start:stop]. Returns (indices, T_wc (N,4,4) NaN where unknown,
     per-frame wall and CPU milliseconds (N, 2), the map of each pose (N,), -1 where unknown). A frame
-    that cannot be decoded is skipped with a warning. exclude: frame → mask (default: the frame's hand
-    mask)."""
+    that cannot be decoded is skipped with a warning. exclude: frame → `Exclusion` (default: the frame's
+    hand mask)."""
     from streamer.errors import FrameError
 
     stop = len(source) if stop is None else min(stop, len(source))
@@ -138,12 +137,11 @@ def estimate_trajectory(source, provider, start: int = 0, stop: int | None = Non
         except FrameError as e:
             log.warning("%s (frame %d skipped)", e, i)
             continue
-        mask = frame.hand_mask if exclude is None else exclude(frame)
-        if mask is not None and not mask.any():
+        exclusion = Exclusion(frame.hand_mask) if exclude is None else exclude(frame)
+        if exclusion.mask is not None and not exclusion.mask.any():
             frame = dataclasses.replace(frame, hand_mask=None)  # providers add the frame's own hand mask
         t0, c0 = time.perf_counter(), time.process_time()
-        core = exclude.core(frame) if hasattr(exclude, "core") else None
-        est = provider(frame, exclude=mask, exclude_core=core)
+        est = provider(frame, exclusion)
         ms.append(((time.perf_counter() - t0) * 1e3, (time.process_time() - c0) * 1e3))
         indices.append(i)
         if est.T_wc is None:
@@ -174,7 +172,7 @@ def main(args) -> int:
         exclude = OracleExclusion(Path(args.seq), np.asarray(source.timestamps))
     elif args.exclude == "none":
         def exclude(frame):
-            return np.zeros(frame.depth.shape, bool)
+            return Exclusion(np.zeros(frame.depth.shape, bool))
     elif args.exclude != "hand":
         exclude = RecordedExclusion(Path(args.exclude))
     idx, T_wc, ms, maps = estimate_trajectory(source, provider, args.start, stop, quiet=args.quiet, exclude=exclude)

@@ -2,7 +2,7 @@
 
     from streamer.poses import make_pose_provider
     poses = make_pose_provider("kiss-icp", source, cfg)   # gt | kiss-icp | open3d | PATH
-    estimate = poses(frame, exclude=mask)                 # PoseEstimate(T_wc or None, reason, map)
+    estimate = poses(frame, Exclusion(mask))              # PoseEstimate(T_wc or None, reason, map)
 
 With odometry (`kiss-icp`, `open3d`) the world is the odometry's own, anchored at the first processed
 frame's ground-truth pose when the sequence has one (else identity); results computed on such poses
@@ -15,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from streamer.errors import InputError
-from streamer.poses.base import PoseEstimate, PoseProvider
+from streamer.poses.base import NO_EXCLUSION, Exclusion, PoseEstimate, PoseProvider
 
 METHODS = ("gt", "kiss-icp", "open3d")
 
@@ -63,4 +63,4 @@ def make_pose_provider(spec: str, source=None, cfg=None) -> PoseProvider:
     raise InputError(f"--poses {spec!r}: expected one of {', '.join(METHODS)} or a trajectory file path")
 
 
-__all__ = ["METHODS", "PoseEstimate", "PoseProvider", "make_pose_provider"]
+__all__ = ["METHODS", "NO_EXCLUSION", "Exclusion", "PoseEstimate", "PoseProvider", "make_pose_provider"]

@@ -1,10 +1,11 @@
 """Camera poses from a trajectory file (`--poses PATH`): TUM, Arti4D odometry CSV, DROID-SLAM CSV.
 
-Each frame takes the pose nearest in time (SPEC §5), but only within a tolerance: a frame that falls in
-a gap of the file (rows missing, or dropped because they were NaN) is *unknown*, with the reason, and is
-shown but not used for estimation (SPEC §9). Duplicate and out-of-order timestamps are repaired with a
-warning by the reader (`streamer.formats`); a file that cannot be parsed, or whose times do not overlap
-the sequence at all (wrong file, or seconds against nanoseconds), stops with exit status 2.
+Each frame takes the pose nearest in time, but only within a tolerance: a frame that falls in a gap of
+the file (rows missing, or dropped because they were NaN) is *unknown*, with the reason, and is shown
+but not used for estimation: a neighbour's pose would put its points in the wrong place. Duplicate and
+out-of-order timestamps are repaired with a warning by the reader (`streamer.formats`); a file that
+cannot be parsed, or whose times do not overlap the sequence at all (wrong file, or seconds against
+nanoseconds), stops with exit status 2.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 from estimator.frame import Frame
 from streamer.errors import InputError
 from streamer.formats import Trajectory, read_trajectory
-from streamer.poses.base import PoseEstimate
+from streamer.poses.base import NO_EXCLUSION, Exclusion, PoseEstimate
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +50,6 @@ class TrajectoryFilePoses:
     """
 
     name = "file"
-    uses_exclude = False
 
     def __init__(
         self,
@@ -96,8 +96,7 @@ class TrajectoryFilePoses:
         """(N, 4, 4) the associated poses, NaN where unknown."""
         return self._T_wc
 
-    def __call__(self, frame: Frame, exclude: np.ndarray | None = None,
-                 exclude_core: np.ndarray | None = None) -> PoseEstimate:
+    def __call__(self, frame: Frame, exclusion: Exclusion = NO_EXCLUSION) -> PoseEstimate:
         i = frame.index
         if not 0 <= i < len(self._T_wc):
             return PoseEstimate(None, f"frame {i} is outside the {len(self._T_wc)} frames associated")

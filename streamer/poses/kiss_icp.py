@@ -5,9 +5,8 @@ KISS-ICP is a LiDAR odometry; its defaults (100 m range, 2 m initial threshold, 
 assume a car-mounted scanner moving metres per scan. A handheld RGB-D camera moves millimetres to a
 few centimetres per frame and sees 0.3–4 m, so (`OdometryConfig`):
 - voxel_size 3 cm: the map keeps enough indoor detail (cabinet edges) to constrain ICP, at a cost
-  that keeps `run` real-time; 2 cm gave the same ATE on the easy sequences (1.60 vs 1.68 % kitchen,
-  3.67 % office, 2.83 vs 2.82 % lab) and ~0.3° less rotation error, but 2–3× the cost per frame (`run`
-  on the bench sequence, loaded machine: real-time factor 0.81 against 1.50);
+  that keeps `run` real-time; 2 cm gave about the same ATE on the easy sequences and a little less
+  rotation error, but at 2–3× the cost per frame, too slow for real time;
 - initial_threshold ~5 cm and min_motion_th ~2 mm: the correspondence gate starts near the per-frame
   motion, and the adaptive threshold learns from frames that actually moved, not from a stationary
   start whose near-zero deviations would never enter its statistics under the LiDAR 0.1 m minimum;
@@ -31,7 +30,7 @@ import numpy as np
 
 from estimator.frame import Frame
 from streamer.config import OdometryConfig
-from streamer.poses.base import PoseEstimate, untrusted
+from streamer.poses.base import NO_EXCLUSION, Exclusion, PoseEstimate, untrusted
 
 
 def _kiss_icp():
@@ -74,14 +73,13 @@ def anchor(frame: Frame) -> np.ndarray:
 
 
 class KissIcpPoses:
-    """Online KISS-ICP odometry: `provider(frame, exclude)` → T_wc of this frame.
+    """Online KISS-ICP odometry: `provider(frame, exclusion)` → T_wc of this frame.
 
     cfg: the `odometry` config section; T_w_c0: pose of the first frame in the world (None: the first
     frame's own `T_wc` — its ground truth — when it has one, else identity).
     """
 
     name = "kiss-icp"
-    uses_exclude = True
 
     def __init__(self, cfg: OdometryConfig | None = None, T_w_c0: np.ndarray | None = None,
                  min_points: int = 500):
@@ -101,9 +99,8 @@ class KissIcpPoses:
         self.min_points = min_points
         self.frames = 0
 
-    def __call__(self, frame: Frame, exclude: np.ndarray | None = None,
-                 exclude_core: np.ndarray | None = None) -> PoseEstimate:
-        exclude = untrusted(frame, exclude)
+    def __call__(self, frame: Frame, exclusion: Exclusion = NO_EXCLUSION) -> PoseEstimate:
+        exclude = untrusted(frame, exclusion.mask)  # all of it: the clouds keep enough (no core fallback)
         p_c = depth_to_points(frame.depth, frame.K, self.cfg.pixel_stride, exclude,
                               self.cfg.min_range, self.cfg.max_range)
         if len(p_c) < self.min_points:

@@ -106,7 +106,7 @@ from estimator.frame import Frame
 from estimator.geometry import make_T, project_to_so3, se3_inv, so3_log
 from estimator.lifting import backproject
 from streamer.config import OdometryConfig
-from streamer.poses.base import PoseEstimate, untrusted
+from streamer.poses.base import NO_EXCLUSION, Exclusion, PoseEstimate, untrusted
 from streamer.poses.kiss_icp import anchor
 
 
@@ -420,10 +420,9 @@ class Open3dPoses:
                 T_k_c, fitness = T_k_c2, fitness2
         return T_k_c, fitness
 
-    def __call__(self, frame: Frame, exclude: np.ndarray | None = None,
-                 exclude_core: np.ndarray | None = None) -> PoseEstimate:
-        exclude = untrusted(frame, exclude)
-        core = None if exclude_core is None else untrusted(frame, exclude_core)
+    def __call__(self, frame: Frame, exclusion: Exclusion = NO_EXCLUSION) -> PoseEstimate:
+        exclude = untrusted(frame, exclusion.mask)
+        core = None if exclusion.core is None else untrusted(frame, exclusion.core)
         cur = self._rgbd(frame, exclude)
         if self._kf is None:
             return self._start_map(frame, cur) if cur.n >= 500 else self._lose(

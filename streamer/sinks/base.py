@@ -1,4 +1,5 @@
-"""Sinks receive every frame and the estimator's output for it; the Rerun sink and a null sink."""
+"""Sinks receive every frame and the estimator's output for it (`StepOutput`: `front` from the
+front-end, `back` from the back-end); the Rerun sink and a null sink."""
 
 from __future__ import annotations
 
@@ -10,6 +11,10 @@ from streamer.sources.base import Source
 
 
 class Sink(Protocol):
+    # Whether `close` waits for the user (a served viewer stays up until Ctrl-C); the runner clears
+    # it after a Ctrl-C, so a second one is not needed to end.
+    wait_on_close: bool
+
     def start(self, source: Source) -> None:
         """Before the first frame: static content (ground-truth axes and trajectory, layout)."""
 
@@ -17,7 +22,7 @@ class Sink(Protocol):
         """After each processed frame."""
 
     def warn(self, message: str, frame: int | None = None) -> None:
-        """A SPEC §9 warning (skipped frame, missing pose, ...)."""
+        """A warning about the stream (skipped frame, missing pose, ...)."""
 
     def close(self) -> None:
         """Flush and close; called on normal end and on Ctrl-C."""
@@ -25,6 +30,8 @@ class Sink(Protocol):
 
 class NullSink:
     """Discards everything: `--rerun none`."""
+
+    wait_on_close = False
 
     def start(self, source: Source) -> None:
         pass

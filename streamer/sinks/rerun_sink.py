@@ -23,7 +23,15 @@ import numpy as np
 from estimator.frame import Frame
 from estimator.geometry import so3_exp
 from estimator.metrics import axis_angle_error, axis_distance
-from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, JointEstimate, StepOutput, WorldTracks
+from estimator.types import (
+    PRISMATIC,
+    REVOLUTE,
+    ArticulationResult,
+    FrontEndOutput,
+    JointEstimate,
+    StepOutput,
+    WorldTracks,
+)
 from streamer.config import VizConfig
 from streamer.sinks import blueprint as bp
 from streamer.sources.base import GroundTruth, GtAxis, Source
@@ -275,8 +283,8 @@ class RerunSink:
         if out.segment_id is not None and (self._seg is None or self._seg.id != out.segment_id):
             self._seg = _SegmentState(out.segment_id, f)  # joined mid-segment: no `opened` seen
         if fresh:
-            self._hand(out)
-            self._tracks_2d(out)
+            self._hand(out.front)
+            self._tracks_2d(out.front)
         if out.world is not None:
             self._tracks_3d(out.world)
         if out.estimate is not None:
@@ -473,7 +481,7 @@ class RerunSink:
         colours = frame.rgb[::s, ::s][ok]
         self.rec.log(bp.CLOUD, self.rr.Points3D(p_w.astype(np.float32), colors=colours, radii=[0.004]))
 
-    def _hand(self, out: StepOutput) -> None:
+    def _hand(self, out: FrontEndOutput) -> None:
         rr, rec = self.rr, self.rec
         self._scalar(f"{bp.PLOTS_HAND}/raw", out.hand_raw)
         self._scalar(f"{bp.PLOTS_HAND}/avg", out.hand_avg)
@@ -487,7 +495,7 @@ class RerunSink:
             rec.log(bp.HAND, rr.Clear(recursive=False))
             self._hand_shown = False
 
-    def _tracks_2d(self, out: StepOutput) -> None:
+    def _tracks_2d(self, out: FrontEndOutput) -> None:
         rr, rec = self.rr, self.rec
         uv = out.tracks_uv
         if uv is None or len(uv) == 0:
