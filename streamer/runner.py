@@ -149,7 +149,7 @@ class Runner:
         segments finished so far are written and the sink closed, then KeyboardInterrupt is raised again."""
         self.sink.start(self.source)
         t_start = time.perf_counter()
-        bar = tqdm(total=len(self.playback.indices), unit="frame", disable=self.options.quiet,
+        bar = tqdm(total=len(self.playback.indices), unit="frame", disable=True if self.options.quiet else None,
                    desc=self.source.name)
         try:
             for item in self.playback:

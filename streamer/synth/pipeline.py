@@ -80,7 +80,7 @@ def run(out: Path, style: str, preset: str, seed: int, frames: int, size, fps: f
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(it, desc=f"synth {out.name}", unit="frame", leave=False)
+        it = tqdm(it, desc=f"synth {out.name}", unit="frame", leave=False, disable=None)  # a terminal only
     for i in it:
         hp = hands[i]
         pieces = None
