@@ -131,7 +131,7 @@ def estimate_trajectory(source, provider, start: int = 0, stop: int | None = Non
     stop = len(source) if stop is None else min(stop, len(source))
     indices, T, ms, maps = [], [], [], []
     unknown = 0
-    for i in tqdm(range(start, stop), unit="frame", disable=quiet, desc=getattr(source, "name", "")):
+    for i in tqdm(range(start, stop), unit="frame", disable=True if quiet else None, desc=getattr(source, "name", "")):
         try:
             frame = source[i]
         except FrameError as e:
