@@ -1,4 +1,4 @@
-"""Typed configuration of the estimator (SPEC §3). Defaults are the paper's and the authors' release.
+"""Typed configuration of the estimator. Defaults are the paper's and the authors' release.
 
 Each section is a dataclass; `field(metadata=...)` carries the validation rules (`choices`, `min`,
 `max`) that `streamer.config` enforces when it reads YAML files and `key=value` overrides.

@@ -70,8 +70,8 @@ class _Segment:
 
 def _depth_mm(depth: np.ndarray) -> np.ndarray:
     """The segment buffer keeps depth as uint16 mm (half the memory). NaN → 0 (invalid); +inf saturates
-    to 65.5 m, beyond any depth.max, so it is invalid too. One pass each in C: 0.7 ms at 640×480, where
-    numpy's nan_to_num/rint/clip took 2.2 ms a frame."""
+    to 65.5 m, beyond any depth.max, so it is invalid too. One pass each in C, a fraction of the cost of
+    numpy's nan_to_num/rint/clip."""
     m = np.asarray(depth, dtype=np.float32) * np.float32(1000.0)
     cv2.patchNaNs(m, 0)
     return np.clip(m + 0.5, 0, 65535, out=m).astype(np.uint16)

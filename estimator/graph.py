@@ -1,5 +1,9 @@
 """The articulation-regularised part-pose graph (paper eq. 4) in GTSAM, solved with iSAM2 per chunk.
 
+One module, over the usual 400 lines, because it is one model: the factors' analytic Jacobians, the
+vectorised closed form the back-end scores residuals with, and the solver all encode the same
+parameterisation, and a change to one is a change to all.
+
 Paper eq. 4 asks for one shared twist ξ and a θ_m per frame such that exp(ξθ_m) moves the part's points
 from the anchor frame A to frame m. Two design choices make that well-posed and cheap online:
 

@@ -61,8 +61,7 @@ class ArtiStream:
 
         The hull is of all the open segment's tracked points (the queries on the objects the hand
         touches), not only those the filter has found dynamic: the filter needs the part to have moved
-        for a while, and the part drags the odometry from its first moving frame (on the easy kitchen
-        sequence, Open3D's errors with the dynamic hull alone were 3–6 times those with all points).
+        for a while, and the part drags the odometry from its first moving frame.
         A frame whose few tracks give no plane (tracks lost on a turning door, new queries not yet
         placed) keeps the last region found in the same segment for up to REGION_MEMORY frames.
         Returns (mask, core): the core is the hand and the hull alone, which odometry ignores even
@@ -99,7 +98,7 @@ class ArtiStream:
             sid = front.closed_tracks.segment_id
             estimator = self._live.pop(sid, None) or SegmentEstimator(self.cfg.graph, sid)
             result = estimator.finalize(front.closed_tracks)
-            if result.status == "ok":
+            if result.failure is None:
                 self.fusion.add(result)
             self.results.append(result)
             results = (result,)

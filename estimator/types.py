@@ -13,9 +13,9 @@ REVOLUTE, PRISMATIC = "revolute", "prismatic"
 class Failure(StrEnum):
     """Why a closed segment got no joint; the results JSON carries the value."""
 
-    TOO_FEW_TRACKS = "too_few_tracks"  # fewer than 4 dynamic tracks visible together
+    TOO_FEW_TRACKS = "too_few_tracks"  # fewer than `graph.min_tracks` dynamic tracks visible together
     NO_DEPTH = "no_depth"  # the dynamic tracks never had valid depth
-    TOO_FEW_FRAMES = "too_few_frames"  # fewer than 5 frames with well-spread tracks
+    TOO_FEW_FRAMES = "too_few_frames"  # fewer than `graph.min_frames` frames with well-spread tracks
     NO_MOTION = "no_motion"  # the part did not move beyond the noise
     NUMERICAL = "numerical"  # the solver broke down
 
@@ -69,7 +69,8 @@ class JointEstimate:
 
 @dataclass
 class ArticulationResult:
-    """The SPEC §6 record of one segment."""
+    """The result of one closed segment: its joint, or why it has none (`failure`); `to_json` is its
+    record in the results JSON (docs/formats.md)."""
 
     id: int
     segment: tuple[int, int]

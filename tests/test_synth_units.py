@@ -10,10 +10,11 @@ from hypothesis import strategies as st
 from scipy.linalg import expm
 
 from streamer.synth.camera import intrinsics, trajectory
+from streamer.synth.furniture import joint_transform
 from streamer.synth.geometry import rot_axis
 from streamer.synth.hand import hand_track
 from streamer.synth.render import Renderer
-from streamer.synth.scene import STYLES, build_scene, joint_transform
+from streamer.synth.scene import STYLES, build_scene
 from streamer.synth.script import make_script
 from streamer.synth.sensor import Sensor, SensorParams, depth_sigma
 
@@ -285,7 +286,7 @@ def test_textures_give_shi_tomasi_corners_and_flat_ones_do_not():
 
 
 def test_benchmark_runs(capsys):
-    from streamer.synth.bench import main
+    from streamer.bench.synth import main
 
     main(["--frames", "6", "--size", "64x48"])
     out = capsys.readouterr().out

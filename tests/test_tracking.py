@@ -7,7 +7,7 @@ import pytest
 from estimator.config import TrackingConfig
 from estimator.queries import gftt_in_mask
 from estimator.tracking import LKTracker, make_tracker
-from estimator.tracking.lk import normalize_contrast
+from estimator.tracking.lk_step import normalize_contrast
 
 W, H = 320, 240
 

@@ -1,4 +1,4 @@
-"""CoTracker3 online point tracking behind the `PointTracker` protocol (SPEC §2.4).
+"""CoTracker3 online point tracking behind the `PointTracker` protocol (`tracking.backend=cotracker3`).
 
 CoTracker3's online model (Karaev et al. 2024) tracks in windows of `window` = 16 frames that slide by
 `step` = window / 2 = 8: call j sees frames [8j, 8j + 16), re-estimates the 8 frames it shares with
@@ -17,8 +17,8 @@ Strategy — one online state per query group, plus one backward pass per group:
   This is CoTracker3 online tracking of each group exactly as if its queries had been declared at its
   state's start, not an approximation. The price: one window call per group and chunk; with queries on
   every other frame that is one new group per chunk, so chunk k costs k calls plus the new group's
-  backward pass — quadratic in the segment's length (a 56-frame segment of the front-end test scene:
-  50 calls). A GPU backend: one 16-frame call at 384×512, 6 iterations, took 13 s on this 2-core CPU.
+  backward pass — quadratic in the segment's length. It is a GPU backend: on a CPU, one window call
+  takes seconds.
 - With `backward` set, each new group is also tracked backwards to the segment start: a fresh state is
   fed the segment's frame buffer in reverse, from the group's last query frame down to frame 0, with the
   queries declared at their reversed times (the network has no notion of time's direction; how well the
@@ -39,7 +39,7 @@ predictor uses 0.6), inside the image and not on the `occluder` mask. A track's 
 query point itself, visible.
 
 The `cotracker` package (not on PyPI) is imported lazily; weights load from `checkpoint` with
-`torch.load(..., weights_only=True)` (SPEC §9).
+`torch.load(..., weights_only=True)`, so a checkpoint cannot run code when it is unpickled.
 """
 
 from __future__ import annotations

@@ -9,9 +9,8 @@ matter, the tracks' correlation is taken at every exposure of a grid, averaged o
 over frames; the estimate is the peak of that sum.
 
 The sum leans towards longer exposures where the blur is slight: blurring both sides more also
-averages out their noise. On the generated sequences the estimate ends at 0.55–0.60 for a true 0.6
-(hard) and at 0.27–0.30 for a true 0.15 (easy), where the tracks are insensitive to it (README,
-Tracking backends).
+averages out their noise. There the tracks are insensitive to the exposure, so the bias costs little
+(docs/tracking.md gives the figures).
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from .scene import joint_transform
+from .furniture import joint_transform
 
 
 class SynthTruth(NamedTuple):

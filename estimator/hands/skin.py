@@ -1,32 +1,32 @@
-"""Hand detection (paper §3.1): a binary hand mask H_t per frame, behind a small protocol.
+"""The classical hand detector (`SkinHands`): CPU-only, stateful over one stream.
 
-Backends:
-- `OracleHands`: the sequence's ground-truth masks (`Frame.hand_mask`; synthetic data has them).
-- `SkinHands`: classical and CPU-only, stateful over one stream. Colour alone cannot tell a hand from
-  light wood, cardboard or warm paint (same hue and chrominance), so colour only proposes and geometry
-  decides, with cues that hold for real hands as well as rendered ones:
-  1. colour: the skin cluster of both YCrCb and HSV, then a per-sequence (hue, saturation) model that
-     removes the colours of this scene's skin-coloured surfaces (learnt from confident detections and
-     from skin-coloured pixels away from them);
-  2. depth cut: skin-coloured pixels on the far side of a depth discontinuity are removed, which
-     separates a hand from the surface it is in front of;
-  3. occlusion: a hand occludes what is behind it, so most of its outline (image border excluded) is the
-     near side of a discontinuity; a cabinet front is continuous with, or behind, part of its
-     surroundings;
-  4. scenery (with camera poses): a region whose surface a past frame saw at the same place in the world
-     is fixed scenery; a new region must move; last frame's hand keeps its identity through weaker
-     evidence, but not through staying fixed for long;
-  5. a region touching a skin-coloured surface with no depth step is split at the surface's plane.
-  All sizes are in pixels of a fixed working resolution (`work_px`), so the detector behaves the same at
-  any input size.
-The paper uses a learned hand segmenter; learned backends plug in behind the same `HandDetector`.
+Colour alone cannot tell a hand from light wood, cardboard or warm paint (same hue and chrominance), so
+colour only proposes and geometry decides, with cues that hold for real hands as well as rendered ones:
+
+1. colour: the skin cluster of both YCrCb and HSV, then a per-sequence (hue, saturation) model that
+   removes the colours of this scene's skin-coloured surfaces (learnt from confident detections and
+   from skin-coloured pixels away from them);
+2. depth cut: skin-coloured pixels on the far side of a depth discontinuity are removed, which
+   separates a hand from the surface it is in front of;
+3. occlusion: a hand occludes what is behind it, so most of its outline (image border excluded) is the
+   near side of a discontinuity; a cabinet front is continuous with, or behind, part of its
+   surroundings;
+4. scenery (with camera poses): a region whose surface a past frame saw at the same place in the world
+   is fixed scenery; a new region must move; last frame's hand keeps its identity through weaker
+   evidence, but not through staying fixed for long;
+5. a region touching a skin-coloured surface with no depth step is split at the surface's plane.
+
+All sizes are in pixels of a fixed working resolution (`work_px`), so the detector behaves the same at
+any input size. The paper uses a learned hand segmenter; this is the backend that needs no weights.
+
+One module, over the usual 400 lines, because it is one detector: the five cues share one per-stream
+state (past frames, last frame's hand, the colour model) and one parameter set (`SkinParams`).
 """
 
 from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from typing import Protocol
 
 import cv2
 import numpy as np
@@ -34,25 +34,10 @@ import numpy as np
 from estimator.frame import Frame
 
 
-class HandDetector(Protocol):
-    def __call__(self, frame: Frame) -> np.ndarray:
-        """(H, W) bool hand mask of the frame."""
-        ...
-
-
-class OracleHands:
-    """Ground-truth hand masks; a frame without one (a source that lost it) has no hand."""
-
-    name = "oracle"
-
-    def __call__(self, frame: Frame) -> np.ndarray:
-        if frame.hand_mask is None:
-            return np.zeros(frame.rgb.shape[:2], dtype=bool)
-        return np.asarray(frame.hand_mask, dtype=bool)
-
-
 @dataclass
 class SkinParams:
+    """`SkinHands`' thresholds; sizes in pixels of the working resolution (`work_px`)."""
+
     # YCrCb skin cluster (Chai & Ngan 1999, widened for shading and sensor white balance).
     cr: tuple[int, int] = (135, 180)
     cb: tuple[int, int] = (80, 130)
@@ -469,40 +454,3 @@ class SkinHands:
         if out.shape != (H, W):
             out = cv2.resize(out, (W, H), interpolation=cv2.INTER_NEAREST)
         return out.astype(bool)
-
-
-def make_hand_detector(name: str, has_masks: bool, params: SkinParams | None = None) -> HandDetector:
-    """`hands.detector`: auto (oracle when the source has ground-truth masks, else skin) | oracle | skin."""
-    if name == "auto":
-        name = "oracle" if has_masks else "skin"
-    if name == "oracle":
-        if not has_masks:
-            raise ValueError("hands.detector=oracle: this sequence has no ground-truth hand masks "
-                             "(choose skin or auto)")
-        return OracleHands()
-    if name == "skin":
-        return SkinHands(params)
-    raise ValueError(f"hands.detector: unknown {name!r} (auto | oracle | skin)")
-
-
-_BORDER_DIST: dict[tuple[int, int], np.ndarray] = {}
-
-
-def border_distance(shape: tuple[int, int]) -> np.ndarray:
-    """(H, W) distance of each pixel to the image border, in units of the shorter side (cached)."""
-    if shape not in _BORDER_DIST:
-        H, W = shape
-        r = np.minimum(np.arange(H)[:, None], np.arange(H)[::-1, None])
-        c = np.minimum(np.arange(W)[None, :], np.arange(W)[None, ::-1])
-        _BORDER_DIST[shape] = (np.minimum(r, c) / max(1, min(H, W))).astype(np.float32)
-    return _BORDER_DIST[shape]
-
-
-def hand_signal(mask: np.ndarray, min_area: float, min_reach: float = 0.0) -> bool:
-    """d_t: the hand is visible when its mask covers at least `min_area` of the image and reaches at
-    least `min_reach` (fraction of the shorter side) in from the image border. The second test tells a
-    hand reaching into the scene from a forearm resting at the edge of the view between two
-    interactions, which would otherwise join them into one (and usually over-long) segment."""
-    if not mask.size or np.count_nonzero(mask) / mask.size < min_area:  # a bool mean costs 10 times more
-        return False
-    return min_reach <= 0 or float(border_distance(mask.shape)[mask].max()) >= min_reach
