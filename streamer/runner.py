@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from estimator.frame import Frame
 from estimator.types import StepOutput
-from streamer.errors import FrameError
+from streamer.errors import FrameError, InputError
 from streamer.formats import MaskRecording
 from streamer.playback import Playback, Skipped, parse_playback
 from streamer.poses.base import Exclusion, PoseEstimate
@@ -134,6 +134,9 @@ class Runner:
         from streamer.sources import open_source
 
         source = open_source(args.seq)
+        if cfg.hands.detector == "oracle" and not source.gt.has_hand_masks:
+            raise InputError(f"{args.seq}: --hands oracle needs ground-truth hand masks (hand_masks/), and this "
+                             "sequence has none; use --hands skin or auto")
         poses = make_pose_provider(args.poses, source, cfg)
         estimator = ArtiStream.from_config(cfg, has_hand_masks=source.gt.has_hand_masks)
         sink = sink or open_sink(args.rerun, cfg.viz, recording_name=source.name)

@@ -62,6 +62,11 @@ def test_bad_inputs_exit_2(tmp_path, small_seq, capsys):
     (seq / "azure_tf.json").write_text('{"base_T_depth": 1}')
     assert main(["run", str(seq)]) == 2
     assert "azure_tf.json: 'base_T_depth'" in capsys.readouterr().err
+    no_masks = tmp_path / "no_masks"
+    shutil.copytree(small_seq, no_masks)
+    shutil.rmtree(no_masks / "hand_masks")
+    assert main(["run", str(no_masks), "--hands", "oracle"]) == 2
+    assert "--hands oracle needs ground-truth hand masks" in capsys.readouterr().err
 
 
 @pytest.mark.slow
