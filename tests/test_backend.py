@@ -10,7 +10,7 @@ from estimator.config import GraphConfig
 from estimator.geometry import make_T, se3_exp, so3_exp
 from estimator.metrics import axis_angle_error, axis_distance
 from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, Failure, JointEstimate, WorldTracks
-from streamer.bench_backend import make_problem, stream
+from streamer.bench.backend import make_problem, stream
 
 
 def run(problem, step=8):

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from streamer.bench import peak_rss_mb, rss_mb
+from streamer.bench.memory import peak_rss_mb, rss_mb
 
 
 def _child_peak() -> float:
@@ -22,3 +22,109 @@ def test_a_spawned_process_does_not_report_its_parents_peak():
         child = pool.apply(_child_peak)
     del held
     assert 0 < child < 300
+
+
+# -- the README's table, from a bench JSON alone ------------------------------------------------------
+
+FIG = {
+    "machine": {"cpus": 2}, "sequence": "out/bench-data/bench_kitchen", "frames": 450,
+    "frontend": {"size": [640, 480]},
+    "realtime_factor": {"gt": 2.346, "gt_rerun": 1.5, "kiss_icp": 0.981},
+    "first_estimate_frames": [14, 12, 17], "close_latency_s": 0.0834,
+    "backend": {"update_ms": {"median": 3.14, "p95": 6.0, "cpu_median": 2.71, "cpu_p95": 5.0}},
+    "peak_rss_mb": 812.4, "rss_growth_mb": 12.34,
+}
+
+
+def _rows(markdown: str) -> list[list[str]]:
+    lines = [ln for ln in markdown.splitlines() if ln.startswith("| ")]
+    assert lines[0] == "| figure | measured | target |"
+    return [[c.strip() for c in ln.strip("|").split("|")] for ln in lines[1:]]
+
+
+def test_table_rows_carry_each_figure_with_its_target():
+    from streamer.bench.report import readme_table
+
+    md = readme_table(FIG, "out/bench.json")
+    assert md.splitlines()[0] == ("<!-- generated from a run of artistream bench --out out/bench.json "
+                                  "by artistream bench --table out/bench.json -->")
+    assert "2 CPUs: 450 frames of `bench_kitchen` at 640×480." in md and "--quick" not in md
+    assert _rows(md) == [
+        ["real-time factor: ground-truth poses, no viewer / saving a recording / KISS-ICP",
+         "2.35 / 1.50 / 0.98", "≥ 2 / ≥ 1.3 / ≥ 1"],
+        ["latency: first estimate after a segment opens / final result after it closes",
+         "12–17 frames / 0.083 s", "≤ 15 frames / ≤ 0.25 s"],
+        ["iSAM2 update, 60 points, median", "3.1 ms (CPU 2.7 ms)", "≤ 5 ms"],
+        ["peak RSS over 3000 frames / growth from frame 1000 to 3000", "812 MB / 12.3 MB", "≤ 1.5 GB / ≤ 100 MB"],
+    ]
+
+
+def test_table_marks_what_a_quick_run_did_not_measure():
+    from streamer.bench.report import readme_table
+
+    fig = dict(FIG, peak_rss_mb=None, rss_growth_mb=None, first_estimate_frames=[13], close_latency_s=None)
+    md = readme_table(fig)
+    rows = {r[0]: r[1] for r in _rows(md)}
+    assert rows["peak RSS over 3000 frames / growth from frame 1000 to 3000"] == "– MB / – MB"
+    assert rows["latency: first estimate after a segment opens / final result after it closes"] == "13 frames / – s"
+    assert "No memory run (`--quick`)" in md
+
+
+def test_bench_table_reads_the_json_and_runs_nothing(tmp_path, monkeypatch, capsys):
+    import json
+
+    import streamer.bench
+    from streamer.cli import main
+
+    def no_run(*a, **kw):
+        raise AssertionError("--table ran the bench")
+
+    monkeypatch.setattr(streamer.bench, "run_bench", no_run)
+    path = tmp_path / "bench.json"
+    path.write_text(json.dumps(FIG))
+    assert main(["bench", "--table", str(path), "--data", str(tmp_path / "data")]) == 0
+    assert len(_rows(capsys.readouterr().out)) == 4
+    assert not (tmp_path / "data").exists()
+    assert main(["bench", "--out", str(path), "--table"]) == 0  # no path: the JSON --out names
+    assert len(_rows(capsys.readouterr().out)) == 4
+    assert main(["bench", "--table", str(tmp_path / "missing.json")]) == 2
+
+
+class _Ran(Exception):
+    pass
+
+
+def test_bench_options_may_follow_the_overrides(monkeypatch):
+    """`artistream bench hands.window=12 --quick --frames 60`: the overrides go to the config, the options
+    still count."""
+    import streamer.bench
+    from streamer.cli import main
+
+    seen = {}
+
+    def fake_run(cfg, data, **kw):
+        seen.update(kw, window=cfg.hands.window)
+        raise _Ran
+
+    monkeypatch.setattr(streamer.bench, "run_bench", fake_run)
+    with pytest.raises(_Ran):
+        main(["-q", "bench", "hands.window=12", "--quick", "--frames", "60"])
+    assert seen["quick"] and seen["frames"] == 60 and seen["window"] == 12
+    assert seen["overrides"] == ["hands.window=12"]
+
+
+def test_bench_frontend_eval_takes_sequences_options_and_overrides_in_any_order(monkeypatch, capsys):
+    import json
+
+    import streamer.bench.frontend as fe
+    from streamer.cli import main
+
+    calls = []
+    monkeypatch.setattr(fe, "eval_frontend", lambda seq, hands, cfg: calls.append((seq, hands, cfg))
+                        or {"sequence": seq, "segments": []})
+    monkeypatch.setattr(fe, "summarize_frontend", lambda runs: {"sequences": len(runs)})
+    assert main(["bench", "frontend", "eval", "A", "--hands", "skin", "tracking.lk_anchor_every=3", "B"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [(s, h) for s, h, _ in calls] == [("A", "skin"), ("B", "skin")]
+    assert all(cfg.tracking.lk_anchor_every == 3 for _, _, cfg in calls)
+    assert out["summary"] == {"sequences": 2} and out["config"]["tracking"]["lk_anchor_every"] == 3

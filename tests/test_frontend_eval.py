@@ -4,7 +4,7 @@ test-sized bounds): detection, 2-D error of visible tracks, visibility F1, survi
 import numpy as np
 import pytest
 
-from streamer.bench_frontend import eval_frontend, summarize_frontend
+from streamer.bench.frontend import eval_frontend, summarize_frontend
 from streamer.synth import generate
 
 
@@ -48,13 +48,13 @@ def test_summary_pools_counts_not_means():
 
 @pytest.mark.slow
 def test_eval_command_line(kitchen_easy):
-    """`python -m streamer.bench_frontend eval --hands oracle SEQ key=value` prints the pooled summary
+    """`artistream bench frontend eval --hands oracle SEQ key=value` prints the pooled summary
     and the config it ran with as JSON; a bad key fails before any work."""
     import json
     import subprocess
     import sys
 
-    cmd = [sys.executable, "-m", "streamer.bench_frontend", "eval", "--hands", "oracle", str(kitchen_easy)]
+    cmd = [sys.executable, "-m", "streamer.cli", "bench", "frontend", "eval", "--hands", "oracle", str(kitchen_easy)]
     out = subprocess.run([*cmd, "tracking.lk_anchor_every=3"], check=True, capture_output=True, text=True).stdout
     d = json.loads(out)
     assert d["config"]["tracking"]["lk_anchor_every"] == 3

@@ -35,16 +35,13 @@ from estimator.types import (  # noqa: E402
     StepOutput,
     WorldTracks,
 )
+from streamer.bench.sink_cost import measure_log_cost  # noqa: E402
 from streamer.config import ConfigError, VizConfig  # noqa: E402
 from streamer.sinks import NullSink, open_sink, parse_sink_spec  # noqa: E402
 from streamer.sinks import blueprint as bp  # noqa: E402
-from streamer.sinks.rerun_sink import (  # noqa: E402
-    RerunSink,
-    _Trails2D,
-    joint_motion,
-    measure_log_cost,
-    padded_strips,
-)
+from streamer.sinks.rerun_joints import joint_motion  # noqa: E402
+from streamer.sinks.rerun_sink import RerunSink  # noqa: E402
+from streamer.sinks.rerun_style import Trails2D, padded_strips  # noqa: E402
 from streamer.sources.base import GroundTruth, GtAxis, GtSegment  # noqa: E402
 
 RERUN = [sys.executable, "-m", "rerun"]
@@ -446,7 +443,7 @@ def test_padded_strips_draw_exactly_the_valid_points(T, N, seed):
 
 
 def test_2d_trails_end_where_the_track_was_lost():
-    trails = _Trails2D(4)
+    trails = Trails2D(4)
     ids = np.array([7, 9])
     for t, vis in enumerate([(True, True), (True, False), (True, True), (True, True), (True, True)]):
         trails.push(ids, np.array([[t, 0.0], [t, 1.0]]), np.array(vis))
@@ -588,8 +585,8 @@ def test_measure_log_cost_holds_the_larger_of_wall_and_cpu_against_the_frame_per
         tmp_path, monkeypatch, log_ms, cpu_ms, close_ms, wall, fraction):
     import types
 
+    import streamer.bench.sink_cost as rs
     import streamer.sinks
-    import streamer.sinks.rerun_sink as rs
 
     clock = [100.0]
     sinks = []

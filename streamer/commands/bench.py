@@ -1,165 +1,115 @@
 """`artistream bench`: the speed, latency and memory figures, measured in one run on this machine, written as
-JSON."""
+JSON; `--table` prints the README's table from such a JSON. Two tools measure one part alone:
+`artistream bench frontend time|eval SEQ...` and `artistream bench synth`. The code is in `streamer.bench`."""
 
 from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
-import time
 from pathlib import Path
 
-import numpy as np
-
-from streamer.cli import add_config_arguments
-
-# The front-end's figure is each frame's fastest of this many runs: other processes on a shared machine
-# only ever add time (two single runs of the same code can differ by more than the changes measured).
-FRONTEND_REPEATS = 3
+TOOLS = ("frontend", "synth")
 
 
-def add_arguments(p) -> None:
+def _options(p) -> None:
     p.add_argument("--quick", action="store_true", help="skip the 3000-frame memory run (figures null)")
     p.add_argument("--out", default="out/bench.json", help="JSON figures go here")
     p.add_argument("--data", default="out/bench-data", help="where the generated sequences are kept")
     p.add_argument("--frames", type=int, default=450, help="length of the generated sequence")
     p.add_argument("--preset", choices=("easy", "hard"), default="easy",
                    help="the generated sequence's preset (hard: motion blur, noise, faster camera)")
-    add_config_arguments(p)
+    p.add_argument("--table", nargs="?", const="", default=None, metavar="JSON",
+                   help="print the README's Measured table from a bench JSON (default: --out) and exit; "
+                        "runs nothing")
+    p.add_argument("--config", action="append", default=[], metavar="FILE", help="YAML overlay (repeatable)")
 
 
-class RecordingSink:
-    """A sink that keeps what the latency figures need and, optionally, the RSS along the stream."""
-
-    wait_on_close = False
-
-    def __init__(self, rss_at=()):
-        self.opened, self.first_estimate, self.close_ms = {}, {}, []
-        self.rss_at, self.rss = set(rss_at), {}
-        self.n = 0
-
-    def start(self, source):
-        pass
-
-    def warn(self, message, frame=None):
-        pass
-
-    def close(self):
-        pass
-
-    def log(self, frame, out):
-        from streamer.bench import rss_mb
-
-        self.n += 1
-        for e in out.events:
-            if e.kind == "opened":
-                self.opened[e.segment_id] = out.frame
-        if out.estimate is not None and out.segment_id is not None:
-            self.first_estimate.setdefault(out.segment_id, out.frame)
-        if out.results:
-            self.close_ms.append(out.timings_ms.get("backend", 0.0))
-        if self.n in self.rss_at:
-            self.rss[self.n] = rss_mb()
+def add_arguments(p) -> None:
+    _options(p)
+    # Everything from the first positional on: `key=value` overrides, or a tool and its own arguments
+    # (options included, which a plain list of positionals would leave to the top-level parser).
+    p.add_argument("overrides", nargs=argparse.REMAINDER, metavar="key=value | TOOL ...",
+                   help="config overrides (hands.window=12), or a tool with its own --help: "
+                        "`frontend time|eval SEQ...` (the front-end alone on given sequences), "
+                        "`synth` (the generator's throughput)")
 
 
-def _run(seq: Path, cfg, sink=None, **kw):
-    from streamer.commands.run import run_sequence
+def _frontend(argv: list[str], args) -> int:
+    from streamer.bench.frontend import bench_frontend, eval_frontend, summarize_frontend
+    from streamer.config import load_config, to_dict
+    from streamer.sources.arti4d import Arti4DSequence
 
-    args = argparse.Namespace(seq=str(seq), poses="gt", playback="fast", rerun="none", results=None, start=0,
-                              frames=None, strict=False, quiet=True, config=[], overrides=[])
-    for k, v in kw.items():
-        setattr(args, k, v)
-    t0 = time.perf_counter()
-    out = run_sequence(args, cfg, sink=sink)
-    return out.results, time.perf_counter() - t0
+    ap = argparse.ArgumentParser(
+        prog="artistream bench frontend",
+        description="time: per-stage ms per frame on SEQ (or a short generated sequence); eval: score the "
+                    "tracks against each generated SEQ's ground truth. Prints JSON.")
+    ap.add_argument("mode", choices=("time", "eval"))
+    ap.add_argument("args", nargs="*", metavar="SEQ|key=value",
+                    help="sequence directories, and config overrides (tracking.lk_anchor_radius=10)")
+    ap.add_argument("--hands", default="oracle", choices=("oracle", "skin", "auto"),
+                    help="hand masks: the sequence's ground truth (oracle, the default) or a detector")
+    ap.add_argument("--config", action="append", default=[], metavar="FILE", help="YAML overlay (repeatable)")
+    ap.add_argument("--repeats", type=int, default=1, help="time: per frame, the minimum over this many runs")
+    ap.add_argument("--max-frames", type=int, default=None, help="time: the first N frames only")
+    a = ap.parse_intermixed_args(argv)  # options may sit between the mode and the sequences
+    seqs = [x for x in a.args if "=" not in x]
+    cfg = load_config([*args.config, *a.config], [x for x in a.args if "=" in x])
+    if a.mode == "eval":
+        runs = [eval_frontend(s, a.hands, cfg) for s in seqs]
+        summary = summarize_frontend(runs) if runs else None
+        for r in runs:
+            for g in r["segments"]:
+                del g["errors_px"]
+        print(json.dumps({"config": to_dict(cfg), "summary": summary, "runs": runs}))
+    else:
+        src = Arti4DSequence(seqs[0]) if seqs else None
+        print(json.dumps(bench_frontend(src, cfg, hands=a.hands, max_frames=a.max_frames, repeats=a.repeats),
+                         indent=1))
+    return 0
 
 
-def _memory_run(seq: str, files: list[str], overrides: list[str]) -> dict:
-    """In a fresh process, so that peak RSS is this run's alone (its allocator tuned as `artistream`'s)."""
-    from streamer.allocator import keep_freed_memory
-    from streamer.bench import peak_rss_mb
-    from streamer.config import load_config
+def _table(path: str) -> int:
+    from streamer.bench.report import readme_table
+    from streamer.errors import InputError
 
-    keep_freed_memory()
-    sink = RecordingSink(rss_at=(1, 1000, 2000, 3000))
-    results, wall = _run(Path(seq), load_config(files, overrides), sink=sink)
-    return {"frames": results["frames"], "fps": results["frames"] / wall, "rss_mb": sink.rss,
-            "peak_rss_mb": peak_rss_mb()}
+    try:
+        fig = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(f"--table {path}: not a bench JSON ({e})") from None
+    print(readme_table(fig, path))
+    return 0
 
 
 def main(args) -> int:
-    from streamer.bench import decode_bench, loop_sequence
-    from streamer.bench_backend import backend_bench
-    from streamer.bench_frontend import bench_frontend
+    rest = list(args.overrides)
+    if rest and rest[0] == "frontend":
+        return _frontend(rest[1:], args)
+    if rest and rest[0] == "synth":
+        from streamer.bench.synth import main as synth_main
+
+        synth_main(rest[1:], prog="artistream bench synth")
+        return 0
+    if any(t.startswith("-") for t in rest):  # `bench key=value --quick`: the option went with the overrides
+        p = argparse.ArgumentParser(prog="artistream bench")
+        _options(p)
+        _, rest = p.parse_known_args(rest, namespace=args)  # sets only the options given again
+        unknown = [t for t in rest if t.startswith("-") or "=" not in t]
+        if unknown:
+            p.error(f"unrecognized arguments: {' '.join(unknown)}")
+    args.overrides = rest
+    if args.table is not None:
+        return _table(args.table or args.out)
+
+    from streamer.bench import run_bench
+    from streamer.bench.report import summary
     from streamer.commands.run import config_from_args
-    from streamer.config import to_dict
-    from streamer.sources.arti4d import Arti4DSequence
-    from streamer.synth import generate
 
     cfg = config_from_args(args)
-    data = Path(args.data)
-    seq = data / ("bench_kitchen" if args.preset == "easy" else f"bench_kitchen_{args.preset}")
     say = (lambda *a: None) if args.quiet else (lambda *a: print("bench:", *a, flush=True))
-    if not (seq / "rgb").is_dir() or len(list((seq / "rgb").glob("*.jpg"))) != args.frames:
-        say(f"generating {args.frames} frames at 640x480 in {seq}")
-        generate(seq, scene="kitchen", preset=args.preset, seed=0, frames=args.frames, size=(640, 480),
-                 progress=not args.quiet)
-    fig: dict = {"machine": {"cpus": multiprocessing.cpu_count()}, "sequence": str(seq), "frames": args.frames,
-                 "config": to_dict(cfg)}
-
-    say("decode + associate (fast playback)")
-    fig["decode"] = decode_bench(seq)
-
-    say(f"front-end per frame, 300 tracks, {FRONTEND_REPEATS} runs")
-    fig["frontend"] = bench_frontend(Arti4DSequence(seq), cfg, tracks=300, repeats=FRONTEND_REPEATS)
-
-    say("estimator, ground-truth poses, Rerun off")
-    sink = RecordingSink()
-    res, wall = _run(seq, cfg, sink=sink)
-    fps_gt = res["frames"] / wall
-    fig["per_stage_ms"] = res["timing"]["per_stage_ms"]
-    fig["first_estimate_frames"] = [sink.first_estimate[s] - sink.opened[s]
-                                    for s in sink.opened if s in sink.first_estimate]
-    fig["close_latency_s"] = float(np.max(sink.close_ms) / 1e3) if sink.close_ms else None
-
-    say("estimator, ground-truth poses, saving a Rerun recording")
-    res_rr, wall_rr = _run(seq, cfg, rerun=f"save:{data / 'bench.rrd'}")
-    say("estimator, KISS-ICP odometry")
-    res_kiss, wall_kiss = _run(seq, cfg, poses="kiss-icp")
-    fig["realtime_factor"] = {"gt": fps_gt / 15, "gt_rerun": res_rr["frames"] / wall_rr / 15,
-                              "kiss_icp": res_kiss["frames"] / wall_kiss / 15}
-    say("realtime playback at 15 Hz")
-    res_live, _ = _run(seq, cfg, playback="realtime")
-    fig["realtime_dropped_frames"] = res_live["dropped_frames"]
-
-    say("back-end: incremental iSAM2 vs batch re-solve per chunk")
-    fig["backend"] = backend_bench()
-
-    fig["peak_rss_mb"] = fig["rss_growth_mb"] = None
-    if not args.quick:
-        say("memory over a 3000-frame sequence (fresh process)")
-        long_seq = loop_sequence(seq, data / "bench_long", 3000)
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(1) as pool:
-            mem = pool.apply(_memory_run, (str(long_seq), list(args.config), list(args.overrides)))
-        fig["memory_run"] = mem
-        fig["peak_rss_mb"] = mem["peak_rss_mb"]
-        fig["rss_growth_mb"] = mem["rss_mb"][3000] - mem["rss_mb"][1000]
-
+    fig = run_bench(cfg, Path(args.data), frames=args.frames, preset=args.preset, quick=args.quick,
+                    config_files=args.config, overrides=args.overrides, say=say, progress=not args.quiet)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(fig, indent=2, default=float))
-    rt = fig["realtime_factor"]
-    print(f"real-time factor: gt {rt['gt']:.2f}, gt+rerun {rt['gt_rerun']:.2f}, kiss-icp {rt['kiss_icp']:.2f} "
-          f"(targets 2, 1.3, 1); realtime playback dropped {fig['realtime_dropped_frames']} frames")
-    fe = fig["frontend"]["per_stage_ms"]["frontend"]
-    print(f"front-end per frame in interactions, 300 tracks: median {fe['median']:.1f} ms, p95 {fe['p95']:.1f} ms "
-          f"(target: median 15 ms; each frame's fastest of {FRONTEND_REPEATS} runs)")
-    print(f"decode+associate {fig['decode']['fps']:.0f} frames/s; first estimate after "
-          f"{fig['first_estimate_frames']} frames; close latency {fig['close_latency_s']} s")
-    b = fig["backend"]
-    print("back-end incremental/batch ratio: " + ", ".join(f"{k}: {v['ratio']:.1f}x" for k, v in b.items()
-                                                          if isinstance(v, dict) and "ratio" in v))
-    if fig["peak_rss_mb"] is not None:
-        print(f"peak RSS {fig['peak_rss_mb']:.0f} MB, growth 1000→3000 frames {fig['rss_growth_mb']:.1f} MB")
-    print(f"figures: {args.out}")
+    for line in summary(fig, args.out):
+        print(line)
     return 0

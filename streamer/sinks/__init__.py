@@ -5,7 +5,8 @@ spawn                  a native Rerun viewer, started by the SDK
 save:PATH              an .rrd recording (open it with `rerun PATH`)
 connect[:ADDR]         a running viewer or server; ADDR = PORT | HOST:PORT | rerun+http://HOST:PORT/proxy
 serve[:HOST][:PORT]    the web viewer on http://HOST:PORT (default 127.0.0.1:9090: localhost only,
-                       SPEC §9); its gRPC proxy listens on the same HOST, port 9876
+                       so a run does not expose the stream to the network); its gRPC proxy listens on
+                       the same HOST, port 9876
 """
 
 from __future__ import annotations

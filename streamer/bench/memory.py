@@ -1,6 +1,5 @@
-"""Benchmarks behind `artistream bench`: throughput, latency, memory, incremental vs batch.
-
-Every figure comes from one run on this machine; speed is never asserted in tests."""
+"""Memory figures: the process's resident set size now and at its peak, and the long sequence the
+memory run streams."""
 
 from __future__ import annotations
 
@@ -8,7 +7,6 @@ import os
 import re
 import resource
 import shutil
-import time
 from pathlib import Path
 
 
@@ -64,20 +62,3 @@ def loop_sequence(src: Path, dst: Path, frames: int) -> Path:
     (dst / "odom" / f"{dst.name}.csv").write_text("\n".join(out_rows) + "\n")
     return dst
 
-
-def decode_bench(seq: Path) -> dict:
-    """Decode + associate in fast playback: frames/s and RSS along the way (memory must stay flat)."""
-    from streamer.playback import Playback
-    from streamer.sources import open_source
-
-    t0 = time.perf_counter()
-    source = open_source(seq)
-    open_s = time.perf_counter() - t0
-    rss, t0 = {}, time.perf_counter()
-    n = 0
-    for n, _ in enumerate(Playback(source), 1):
-        if n in (1, 1000, 2000, len(source)):
-            rss[n] = rss_mb()
-    wall = time.perf_counter() - t0
-    return {"frames": n, "fps": n / wall, "open_s": open_s, "rss_mb": rss,
-            "rss_growth_mb": rss[max(rss)] - rss[min(k for k in rss if k >= min(1000, max(rss)))]}

@@ -1,9 +1,11 @@
-"""Front-end latency benchmark: per-stage {median, p95, mean} ms per frame.
+"""The front-end alone: per-stage {median, p95, mean} ms per frame (`bench_frontend`), and its tracks
+scored against a generated sequence's ground truth (`eval_frontend`, pooled by `summarize_frontend`).
 
-`artistream bench` calls `bench_frontend(source)`; without a source it renders a short synthetic
-sequence first (`streamer.synth.generate`). The query budget is set to `tracks` so that the tracker
-carries about that many points once an interaction is under way; figures are reported over the frames
-inside interactions (where the front-end does its work) and over all frames.
+`artistream bench` calls `bench_frontend(source)`; `artistream bench frontend time|eval SEQ...` runs
+either on given sequences. Without a source `bench_frontend` renders a short synthetic sequence first
+(`streamer.synth.generate`). The query budget is set to `tracks` so that the tracker carries about that
+many points once an interaction is under way; figures are reported over the frames inside interactions
+(where the front-end does its work) and over all frames.
 """
 
 from __future__ import annotations
@@ -83,8 +85,6 @@ def bench_frontend(source=None, cfg: EstimatorConfig | None = None, tracks: int 
         "fps": n / wall if wall > 0 else float("nan"),  # includes decoding the frames
         "repeats": max(1, repeats),
     }
-
-
 
 
 # -- accuracy against the generator's ground truth -------------------------------------------------
@@ -277,35 +277,3 @@ def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = 
                                   "query_frames": qf, "part": part, "part_label": k}
     return {"sequence": seq_dir.name, "hands": hands, "detection": det, "segments": segs}
 
-
-if __name__ == "__main__":  # python -m streamer.bench_frontend bench|eval [options] [SEQ...] [key=value...]
-    import argparse
-    import json
-
-    from streamer.allocator import keep_freed_memory
-    from streamer.config import load_config, to_dict
-    from streamer.sources.arti4d import Arti4DSequence
-
-    keep_freed_memory()  # as `artistream` does
-    ap = argparse.ArgumentParser(prog="python -m streamer.bench_frontend")
-    ap.add_argument("mode", choices=("bench", "eval"))
-    ap.add_argument("args", nargs="*", metavar="SEQ|key=value",
-                    help="synthetic sequence directories, and config overrides (tracking.lk_anchor_radius=10)")
-    ap.add_argument("--hands", default="oracle", choices=("oracle", "skin", "auto"))
-    ap.add_argument("--config", action="append", default=[], metavar="FILE", help="YAML overlay (repeatable)")
-    ap.add_argument("--repeats", type=int, default=1, help="bench: per frame, the minimum over this many runs")
-    ap.add_argument("--max-frames", type=int, default=None, help="bench: the first N frames only")
-    a = ap.parse_intermixed_args()  # options may sit between the mode and the sequences
-    seqs = [x for x in a.args if "=" not in x]
-    cfg = load_config(a.config, [x for x in a.args if "=" in x])
-    if a.mode == "eval":
-        runs = [eval_frontend(s, a.hands, cfg) for s in seqs]
-        summary = summarize_frontend(runs) if runs else None
-        for r in runs:
-            for g in r["segments"]:
-                del g["errors_px"]
-        print(json.dumps({"config": to_dict(cfg), "summary": summary, "runs": runs}))
-    else:
-        src = Arti4DSequence(seqs[0]) if seqs else None
-        print(json.dumps(bench_frontend(src, cfg, hands=a.hands, max_frames=a.max_frames, repeats=a.repeats),
-                         indent=1))

@@ -1,4 +1,4 @@
-"""Throughput of the generator: `python -m streamer.synth.bench [--frames N] [--size WxH]`.
+"""Throughput of the generator: `artistream bench synth [--frames N] [--size WxH] [--preset P]`.
 
 Prints frames per second of `generate` (rendering, sensor model and writing, end to end) and, as a
 yardstick measured in the same process, the time of one bare Open3D ray cast of the same scene at the
@@ -17,9 +17,9 @@ import numpy as np
 def bare_raycast_ms(size: tuple[int, int], repeats: int = 20) -> float:
     import open3d as o3d
 
-    from .camera import intrinsics
-    from .render import Renderer
-    from .scene import build_scene
+    from streamer.synth.camera import intrinsics
+    from streamer.synth.render import Renderer
+    from streamer.synth.scene import build_scene
 
     scene = build_scene("kitchen", 0)
     r = Renderer(scene, intrinsics(*size), size)
@@ -37,10 +37,10 @@ def bare_raycast_ms(size: tuple[int, int], repeats: int = 20) -> float:
     return (time.perf_counter() - t) / repeats * 1e3
 
 
-def main(argv=None) -> None:
-    from . import generate
+def main(argv=None, prog: str | None = None) -> None:
+    from streamer.synth import generate
 
-    p = argparse.ArgumentParser(description=__doc__)
+    p = argparse.ArgumentParser(prog=prog, description=__doc__)
     p.add_argument("--frames", type=int, default=150)
     p.add_argument("--size", default="640x480")
     p.add_argument("--preset", default="easy")
@@ -65,6 +65,3 @@ def main(argv=None) -> None:
         f"a frame costs {per / ray:.1f} ray casts"
     )
 
-
-if __name__ == "__main__":
-    main()
