@@ -1,32 +1,26 @@
 """Drift correction for a frame-to-frame tracker: each track is re-aligned with the patch it was
 queried on (its anchor) under an affine warp.
 
-Chained frame-to-frame LK accumulates every step's error, so its drift grows with the track's age
-(generated sequences: 0.1–1.4 px a step under blur and noise; 1.5–6.6 px 11–40 frames after the query
-on drawers pulled towards the camera). Aligning with the first appearance instead, starting from where the chain put the
-point (the drift correction of Matthews, Ishikawa & Baker 2004, "The template update problem"), bounds
-the error by that of one alignment. A part turns and comes closer, so the template is warped affinely
-(six parameters per track, kept from one alignment to the next), solved inverse-compositionally
-(Baker & Matthews 2004): the template's gradient and Gauss–Newton Hessian are computed once per
-track, and each iteration only samples the current image.
+Chained frame-to-frame LK accumulates every step's error, so its drift grows with the track's age.
+Aligning with the first appearance instead, starting from where the chain put the point (the drift
+correction of Matthews, Ishikawa & Baker 2004, "The template update problem"), bounds the error by that
+of one alignment. A part turns and comes closer, so the template is warped affinely (six parameters
+per track, kept from one alignment to the next), solved inverse-compositionally (Baker & Matthews
+2004): the template's gradient and Gauss–Newton Hessian are computed once per track, and each
+iteration only samples the current image.
 
 All tracks are aligned together (one `cv2.remap` over every patch per iteration), so the cost does not
-grow with the number of keyframes the tracks were queried on. The alignment samples the template's
+grow with the number of keyframes the tracks were queried on. The alignment may sample the template's
 pixels every `sample_step` px in each direction (its gradient is still taken from every pixel): a
-patch seen through motion blur varies smoothly, so a sparse grid over a wider patch aligns as well as
-every pixel of a narrower one at a fraction of the samples (generated hard sequences, blur taps 2 px
-apart: r = 12 every 2nd pixel, 0.89 px median error; r = 10 every pixel, 0.92 px, at 2.6 times the
-samples). Sharper frames lose more by it (easy sequences, r = 12 every 2nd pixel with taps 3 px apart:
-0.35 px against 0.29 px), so every pixel is the default.
+patch seen through motion blur varies smoothly, so a sparse grid over a wider patch aligns about as
+well; sharp frames lose by it, so every pixel is the default.
 
 Motion blur changes a patch's appearance with the camera's speed: a template taken while the camera
-turned fast does not look like the same surface seen still, and the alignment between them is
-pulled by whichever texture the two blurs leave alike (generated hard sequences: 8 px of blur in the
-median frame, 18 px at p90; the error grows from 0.7 px where the template's and the frame's blur
-differ by 1–3 px to 3 px where they differ by 10 px or more). Given each frame's blur (a linear kernel,
-the image motion during the exposure), the two are compared at equal blur instead (Jin, Favaro &
-Cipolla 2005): the template blurred by the current frame's kernel, the current frame by the
-template's, so both carry both kernels (convolutions commute).
+turned fast does not look like the same surface seen still, and the alignment between them is pulled
+by whichever texture the two blurs leave alike. Given each frame's blur (a linear kernel, the image
+motion during the exposure), the two are compared at equal blur instead (Jin, Favaro & Cipolla 2005):
+the template blurred by the current frame's kernel, the current frame by the template's, so both
+carry both kernels (convolutions commute). docs/tracking.md gives the measured effect.
 """
 
 from __future__ import annotations
