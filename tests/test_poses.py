@@ -106,11 +106,11 @@ def test_open3d_options_come_from_the_config():
     from streamer.config import load_config
 
     default = make_pose_provider("open3d", None, load_config())
-    assert default.moving_threshold == 0.02 and default.relocalise and default.reset_after == 5
+    assert default.cfg.moving_threshold == 0.02 and default.cfg.relocalise and default.cfg.reset_after == 5
     cfg = load_config([], ["odometry.open3d_moving_threshold=0", "odometry.open3d_relocalise=false",
                            "odometry.open3d_reset_after=0"])
     p = make_pose_provider("open3d", None, cfg)
-    assert p.moving_threshold == 0.0 and not p.relocalise and p.reset_after == 0
+    assert p.cfg.moving_threshold == 0.0 and not p.cfg.relocalise and p.cfg.reset_after == 0
 
 
 # --- trajectory files ------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ from streamer.config import OdometryConfig
 from streamer.poses.base import Exclusion
 from streamer.poses.kiss_icp import KissIcpPoses, depth_to_points
 from streamer.poses.metrics import ate
-from streamer.poses.open3d_odom import Open3dPoses
+from streamer.poses.open3d import Open3dOdometryConfig, Open3dPoses
 
 N = 36
 
@@ -81,7 +81,7 @@ def test_kiss_icp_tracks_a_generated_sequence(seq):
 
 
 def test_open3d_tracks_a_generated_sequence(seq):
-    T = run(Open3dPoses(OdometryConfig()), seq)
+    T = run(Open3dPoses(), seq)
     a = ate(T, seq.gt.T_wc)
     assert a.frames == N
     assert a.percent < 6.0, a
@@ -105,7 +105,7 @@ def test_open3d_falls_back_to_the_core_of_an_exclusion_that_leaves_too_little(se
     tight = np.ones(seq[0].depth.shape, bool)
     tight[:, :4] = False
     for with_core in (True, False):
-        p = Open3dPoses(OdometryConfig())
+        p = Open3dPoses()
         p(seq[0])
         for i in range(1, 6):
             f = seq[i]
@@ -145,7 +145,7 @@ def test_open3d_revisits_kept_keyframes_when_the_camera_comes_back(seq):
     order = list(range(N)) + list(range(N - 2, -1, -1))
     counts, E = {}, {}
     for kept in (100, 0):
-        p = Open3dPoses(OdometryConfig(), kf_translation=0.02, kf_rotation_deg=2.0, max_keyframes=kept)
+        p = Open3dPoses(Open3dOdometryConfig(kf_translation=0.02, kf_rotation_deg=2.0, max_keyframes=kept))
         T = [p(seq[i], Exclusion(seq[i].hand_mask)).T_wc for i in order]
         counts[kept] = (p.revisits, p.keyframes)
         # Rigid poses: Open3D's float32 rotations, chained, drifted 3 % off orthonormal on this path.
@@ -163,7 +163,7 @@ def test_open3d_after_a_blind_gap_a_weak_alignment_is_not_a_pose(seq):
     wrong) must come back unknown; the real view, seen again, is tracked again."""
     import dataclasses
 
-    p = Open3dPoses(OdometryConfig())
+    p = Open3dPoses()
     for i in range(5):
         assert p(seq[i], Exclusion(seq[i].hand_mask)).T_wc is not None
     blind = dataclasses.replace(seq[5], depth=np.zeros_like(seq[5].depth))
@@ -239,7 +239,7 @@ def test_open3d_drops_what_disagrees_with_the_static_scene_while_a_part_moves():
     frames, T_wc, rest = _drawer_pull()
     drift = {}
     for threshold in (0.0, 0.02):
-        p = Open3dPoses(OdometryConfig(), moving_threshold=threshold)
+        p = Open3dPoses(Open3dOdometryConfig(moving_threshold=threshold))
         errors = []
         for f in frames:
             est = p(f, Exclusion(rest))
@@ -264,20 +264,20 @@ def test_open3d_references_put_back_what_the_exclusion_added_where_nothing_moved
     band[: rest.shape[0] // 4] = True
     static = band & ~rest & ~moved & (frames[0].depth > 0)
     exclude, core = rest | static, np.zeros_like(rest)
-    p = Open3dPoses(OdometryConfig())
+    p = Open3dPoses()
     p(frames[0])  # the clean keyframe: nothing excluded
     for f in frames[1:]:
         est = p(f, Exclusion(exclude, core))
         assert est.T_wc is not None and np.linalg.norm(est.T_wc[:3, 3] - T_wc[:3, 3]) < 0.01
     ref = p._prev[0]
-    s = p.downscale
+    s = p.aligner.downscale
     h, w = ref.depth.shape
     ds = lambda m: m[s // 2 :: s, s // 2 :: s][:h, :w]  # noqa: E731
     assert static.sum() > 2000 and np.mean(ref.depth[ds(static)] > 0) > 0.95
     pulled = ds(rest & moved)
     assert pulled.sum() > 200 and np.mean(ref.depth[pulled] > 0) < 0.05
     # The frame itself was aligned without either.
-    cur = p._rgbd(frames[-1], exclude)
+    cur = p.aligner.view(frames[-1], exclude)
     assert not (cur.depth[ds(static)] > 0).any()
 
 
@@ -286,13 +286,13 @@ def test_open3d_after_a_long_covered_view_the_same_place_resumes_the_first_map(s
     after it is tried against the last tracked frame and the kept keyframes first."""
     import dataclasses
 
-    p = Open3dPoses(OdometryConfig(), reset_after=3)
+    p = Open3dPoses(Open3dOdometryConfig(reset_after=3))
     for i in range(4):
         p(seq[i], Exclusion(seq[i].hand_mask))
     for i in range(4, 12):
         assert p(dataclasses.replace(seq[i], depth=np.zeros_like(seq[i].depth))).T_wc is None
     est = p(seq[12], Exclusion(seq[12].hand_mask))
-    assert est.T_wc is not None and est.map == 0 and p.resets == 0
+    assert est.T_wc is not None and est.map == 0 and p.maps.resets == 0
     assert np.linalg.norm(est.T_wc[:3, 3] - seq.gt.T_wc[12][:3, 3]) < 0.02
 
 
@@ -319,7 +319,7 @@ def test_open3d_relocalises_after_a_jump_beyond_the_dense_basin():
         frames = [first, kitchen.frame(T1)[0]]
         error = {}
         for relocalise in (False, True):
-            p = Open3dPoses(OdometryConfig(), relocalise=relocalise)
+            p = Open3dPoses(Open3dOdometryConfig(relocalise=relocalise))
             p(frames[0])
             est = p(frames[1])
             error[relocalise] = np.inf if est.T_wc is None else np.linalg.norm((se3_inv(T1) @ est.T_wc)[:3, 3])
@@ -361,9 +361,9 @@ def test_open3d_starts_a_new_map_after_losing_track_and_joins_the_old_one_when_b
         return np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1)))
 
     for reset_after, expect_resets in ((0, 0), (5, 1)):
-        p = Open3dPoses(OdometryConfig(), reset_after=reset_after)
+        p = Open3dPoses(Open3dOdometryConfig(reset_after=reset_after))
         est = [p(f) for f in frames]
-        assert p.resets == expect_resets
+        assert p.maps.resets == expect_resets
         lost = [i for i, e in enumerate(est) if e.T_wc is None]
         if reset_after == 0:
             assert lost[:6] == list(range(4, 10)) and len(lost) > 6  # the turned view stays unknown
@@ -378,7 +378,7 @@ def test_open3d_starts_a_new_map_after_losing_track_and_joins_the_old_one_when_b
             E = se3_inv(se3_inv(truth[a]) @ truth[i]) @ se3_inv(est[a].T_wc) @ est[i].T_wc
             assert rotation_deg(E) < 0.8 and np.linalg.norm(E[:3, 3]) < 0.03
         assert rotation_deg(se3_inv(truth[a]) @ est[a].T_wc) > 60  # its anchor is the last pose seen
-        assert p.joins == 1 and maps[-1] == 0
+        assert p.maps.joins == 1 and maps[-1] == 0
         joined = list(range(ones[-1] + 1, len(frames)))
         assert joined and all(maps[i] == 0 for i in joined)
         for i in joined:
@@ -390,7 +390,7 @@ def test_open3d_maps_share_the_kept_keyframe_store():
     """A full store keeps its first keyframes, but a map started after losing track gets a share: the
     largest map gives up the keyframe nearest to another of its own (the newest on a tie), until both
     hold as many."""
-    p = Open3dPoses(OdometryConfig(), max_keyframes=4)
+    store = Open3dPoses(Open3dOdometryConfig(max_keyframes=4)).store
 
     def at(x):
         T = np.eye(4)
@@ -398,10 +398,24 @@ def test_open3d_maps_share_the_kept_keyframe_store():
         return T
 
     for x in (0.0, 0.01, 0.5, 1.0):
-        p._keep((object(), at(x)))
-    p._keep((object(), at(2.0)))  # full, one map: nothing changes
-    assert [T[0, 3] for _, T, _ in p._kept] == [0.0, 0.01, 0.5, 1.0]
-    p.map = 1
+        store.keep(object(), at(x), 0)
+    store.keep(object(), at(2.0), 0)  # full, one map: nothing changes
+    assert [T[0, 3] for _, T, _ in store.kept] == [0.0, 0.01, 0.5, 1.0]
     for x in (5.0, 6.0, 7.0):
-        p._keep((object(), at(x)))
-    assert [(T[0, 3], m) for _, T, m in p._kept] == [(0.0, 0), (0.5, 0), (5.0, 1), (6.0, 1)]
+        store.keep(object(), at(x), 1)
+    assert [(T[0, 3], m) for _, T, m in store.kept] == [(0.0, 0), (0.5, 0), (5.0, 1), (6.0, 1)]
+
+
+def test_open3d_settings_are_the_config_keys_with_the_schema_defaults():
+    """Every `odometry.open3d_*` key is a setting of `Open3dOdometryConfig`, with the same default, and
+    reaches the provider that `make_pose_provider` builds; the other settings keep their defaults."""
+    from streamer.config import load_config
+    from streamer.poses import make_pose_provider
+
+    assert Open3dOdometryConfig.from_config(OdometryConfig()) == Open3dOdometryConfig()
+    cfg = load_config(overrides=["odometry.open3d_reset_after=2", "odometry.open3d_relocalise=false",
+                                 "odometry.max_range=2.5"])
+    p = make_pose_provider("open3d", None, cfg)
+    assert (p.cfg.reset_after, p.cfg.relocalise, p.cfg.max_range) == (2, False, 2.5)
+    assert p.cfg == Open3dOdometryConfig(reset_after=2, relocalise=False, max_range=2.5)
+    assert Open3dPoses(cfg.odometry).cfg == p.cfg  # the section itself will do

@@ -47,11 +47,9 @@ def make_pose_provider(spec: str, source=None, cfg=None) -> PoseProvider:
 
         return KissIcpPoses(_odometry_config(cfg))
     if spec == "open3d":
-        from streamer.poses.open3d_odom import Open3dPoses
+        from streamer.poses.open3d import Open3dOdometryConfig, Open3dPoses
 
-        odo = _odometry_config(cfg)
-        return Open3dPoses(odo, moving_threshold=odo.open3d_moving_threshold, relocalise=odo.open3d_relocalise,
-                           reset_after=odo.open3d_reset_after)
+        return Open3dPoses(Open3dOdometryConfig.from_config(_odometry_config(cfg)))
     path = Path(spec)
     if path.suffix or path.exists() or "/" in spec:
         from streamer.poses.file import TrajectoryFilePoses
