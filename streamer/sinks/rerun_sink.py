@@ -8,6 +8,9 @@ Cost is what decides most choices here. The RGB image goes out as JPEG (cv2, ~3 
 as uint16 millimetres and the coloured cloud only every `depth_every` / `points_every` frames, the hand
 mask only while there is one, the 3-D tracks only when the estimator updates them (per chunk), and
 growing paths are decimated so that no per-frame message grows with the sequence length.
+
+One module, a little over the usual 400 lines, because it is one job: each method logs one kind of
+the estimator's output, and all of them share the sink's throttling state.
 """
 
 from __future__ import annotations
