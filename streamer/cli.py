@@ -11,11 +11,11 @@ import sys
 
 COMMANDS = {
     "demo": "generate a synthetic sequence, run the estimator on it, save a .rrd, print the errors",
-    "synth": "write a synthetic sequence in the Arti4D raw layout with ground truth",
+    "synth": "write a synthetic sequence in the Arti4D raw layout with ground truth, or the evaluation suite",
     "run": "the streaming estimator on one sequence",
     "odometry": "estimated camera trajectory (TUM format); ATE when ground truth exists",
     "fit-poses": "the articulation back-end alone on a pose trajectory; prints a JSON joint",
-    "evaluate": "run every sequence under ROOT and write the Arti4D-protocol metrics",
+    "evaluate": "score every sequence under ROOT (Arti4D protocol): report, failure causes, CSV, plots",
     "bench": "throughput, latency, memory and incremental-vs-batch figures",
 }
 
