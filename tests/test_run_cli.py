@@ -1,12 +1,17 @@
 """`artistream run` end to end on a generated sequence: results schema, bad frames, Ctrl-C."""
 
+import fcntl
 import json
 import os
+import pty
 import re
+import select
 import shutil
 import signal
+import struct
 import subprocess
 import sys
+import termios
 import time
 
 import pytest
@@ -74,23 +79,35 @@ def test_ctrl_c_writes_finished_segments_and_closes_the_recording(small_seq, tmp
     out, rrd = tmp_path / "r.json", tmp_path / "rec.rrd"
     # A shell without job control starts background jobs with SIGINT ignored, and the child would inherit
     # that (a CI run started with `.ci/run &` failed so): the child gets the default disposition back.
+    # stderr is a terminal (a pty): the progress bar shows only on one, and it tells how far the run is.
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))  # a new pty is 0 columns wide
     proc = subprocess.Popen([sys.executable, "-m", "streamer.cli", "run", str(small_seq), "--playback", "realtime",
                              "--results", str(out), "--rerun", f"save:{rrd}"], env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            stdout=subprocess.PIPE, stderr=slave, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    os.close(slave)
+
+    def read_some() -> str:
+        if not select.select([master], [], [], 1.0)[0]:
+            return ""
+        try:
+            return os.read(master, 256).decode(errors="replace")
+        except OSError:  # the child closed its end
+            return "\0"
+
     # Interrupt once the progress bar reports frame 100 (past the first interaction): independent of how
     # long the start takes.
     err, deadline = "", time.monotonic() + 60
-    while time.monotonic() < deadline:
-        chunk = proc.stderr.read(64)
-        if not chunk:
-            break
-        err += chunk
+    while time.monotonic() < deadline and proc.poll() is None:
+        err += read_some()
         if max((int(n) for n in re.findall(r"(\d+)/150", err)), default=0) >= 100:
             proc.send_signal(signal.SIGINT)
             break
-    _, rest = proc.communicate(timeout=60)
-    err += rest
+    proc.communicate(timeout=60)
+    while (chunk := read_some()) not in ("", "\0"):
+        err += chunk
+    os.close(master)
     assert proc.returncode == 130, err
     r = json.loads(out.read_text())
     assert r["interrupted"] is True and 0 < r["frames"] < 150
