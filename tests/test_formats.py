@@ -1,4 +1,4 @@
-"""Trajectory, camera_info and calibration parsing (SPEC §5) and their bad-input handling (§9)."""
+"""Trajectory, camera_info and calibration parsing and their bad-input handling."""
 
 import json
 import logging

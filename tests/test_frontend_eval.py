@@ -1,4 +1,4 @@
-"""The front-end scored against a generated sequence's ground truth (issue 4's acceptance figures, at
+"""The front-end scored against a generated sequence's ground truth (the tracking targets, at
 test-sized bounds): detection, 2-D error of visible tracks, visibility F1, surviving tracks on the part."""
 
 import numpy as np
@@ -75,7 +75,7 @@ def kitchen_hard(tmp_path_factory):
 def test_motion_blur_overlay_against_ground_truth(kitchen_hard):
     """`configs/motion_blur.yaml` on a hard (blurred, noisy) sequence at full size: the tracks are
     re-aligned at equal blur with the exposure estimated online, and they are better than the default's
-    where the default misses issue 4's 1 px and F1 0.9."""
+    where the default misses the 1 px and F1 0.9 targets."""
     from pathlib import Path
 
     from streamer.config import load_config

@@ -1,4 +1,4 @@
-"""SPEC §7 metrics: known answers and invariances."""
+"""The evaluation metrics (θ_err, axis distance): known answers and invariances."""
 
 import numpy as np
 import pytest

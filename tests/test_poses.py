@@ -1,5 +1,5 @@
 """Pose providers without odometry: ground truth, trajectory files (TUM, Arti4D odom CSV, DROID-SLAM CSV)
-with bad input per SPEC §9, the provider factory, and the trajectory metrics (ATE, RPE, world alignment)."""
+with bad input (one-line exit 2), the provider factory, and the trajectory metrics (ATE, RPE, world alignment)."""
 
 from __future__ import annotations
 

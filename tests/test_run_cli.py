@@ -221,7 +221,7 @@ def test_the_exclusion_masks_are_computed_only_for_a_provider_that_reads_them(sm
 
 @pytest.mark.slow
 def test_bench_quick_writes_every_figure(tmp_path, capsys):
-    """`artistream bench --quick` on a short generated sequence: each SPEC §8 figure is measured (the
+    """`artistream bench --quick` on a short generated sequence: each benchmark figure is measured (the
     memory run, skipped, is null), the front-end's among them, and a config overlay reaches it."""
     out = tmp_path / "bench.json"
     assert main(["--quiet", "bench", "--quick", "--frames", "150", "--data", str(tmp_path / "data"),

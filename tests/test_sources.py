@@ -1,4 +1,4 @@
-"""Arti4D raw and TUM RGB-D readers (SPEC §5) on fixtures written in their exact layouts."""
+"""Arti4D raw and TUM RGB-D readers on fixtures written in their exact layouts."""
 
 import logging
 import shutil

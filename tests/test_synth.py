@@ -1,5 +1,5 @@
-"""`artistream synth`: layout, reader round trip, and the physical consistency of generated data
-(issue 3 acceptance): static geometry and colour agree across frames under the ground-truth poses,
+"""`artistream synth`: layout, reader round trip, and the physical consistency of generated data:
+static geometry and colour agree across frames under the ground-truth poses,
 part points move by exactly exp(ξθ) about the ground-truth axis, hand masks cover the rendered hand."""
 
 from __future__ import annotations
