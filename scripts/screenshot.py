@@ -99,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from playwright.sync_api import sync_playwright  # the `viz` tooling, imported only here
 
+    from streamer.sinks import stop_server
+
     if not args.rrd.exists():
         raise SystemExit(f"{args.rrd}: no such recording")
     width, height = (int(v) for v in args.size.lower().split("x"))
@@ -111,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         [sys.executable, "-m", "rerun", "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web),
          "--port", str(grpc)],
         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+        start_new_session=True,  # `python -m rerun` runs the server as its child: stop_server ends both
     )
     try:
         wait_port(web, server)
@@ -136,11 +139,7 @@ def main(argv: list[str] | None = None) -> int:
             browser.close()
     finally:
         httpd.shutdown()
-        server.terminate()
-        try:
-            server.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            server.kill()
+        stop_server(server, timeout=10)
     print(f"wrote {args.out} ({url})")
     return 0
 

@@ -7,7 +7,9 @@ import argparse
 import importlib
 import logging
 import os
+import signal
 import sys
+import threading
 
 COMMANDS = {
     "demo": "generate a synthetic sequence, run the estimator on it, save a .rrd, print the errors",
@@ -18,6 +20,17 @@ COMMANDS = {
     "evaluate": "score every sequence under ROOT (Arti4D protocol): report, failure causes, CSV, plots",
     "bench": "throughput, latency, memory and incremental-vs-batch figures",
 }
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so that a run ends as after Ctrl-C: the results so far
+    written, child processes stopped."""
+
+    status = 128 + signal.SIGTERM
+
+
+def _terminated(signum, frame) -> None:
+    raise Terminated
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,14 +75,20 @@ def main(argv: list[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )
+    on_main = threading.current_thread() is threading.main_thread()  # only there can a handler be set
+    previous = signal.signal(signal.SIGTERM, _terminated) if on_main else None
     try:
         return int(args._module.main(args) or 0)
     except (ConfigError, InputError, CoTrackerUnavailable) as e:
         print(f"artistream {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"artistream {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        stopped = "terminated" if isinstance(e, Terminated) else "interrupted"
+        print(f"artistream {args.command}: {stopped}", file=sys.stderr)
+        return getattr(e, "status", 128 + signal.SIGINT)
+    finally:
+        if on_main:
+            signal.signal(signal.SIGTERM, previous or signal.SIG_DFL)
 
 
 if __name__ == "__main__":

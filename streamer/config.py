@@ -15,9 +15,9 @@ from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from estimator.config import EstimatorConfig, _f
+from streamer.errors import InputError
+from streamer.formats import parse_yaml, read_text
 
 
 def shipped_configs() -> Traversable:
@@ -110,7 +110,7 @@ def _coerce(key: str, value: Any, typ: type, meta: dict, where: str) -> Any:
             number = typ(value) if not isinstance(value, str) else typ(float(value) if typ is float else value)
             if typ is int and isinstance(value, float) and not value.is_integer():
                 raise ValueError
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ConfigError(f"{bad}expected {'an integer' if typ is int else 'a number'}, got {value!r}") from None
         if number != number:  # NaN
             raise ConfigError(f"{bad}expected a number, got NaN")
@@ -140,12 +140,15 @@ def _set(cfg: Any, key: str, value: Any, where: str) -> None:
     setattr(node, leaf, _coerce(key, value, typ, dict(fields[leaf].metadata), where))
 
 
-def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
+def _flatten(tree: Any, prefix: str = "", levels: int = 2) -> dict[str, Any]:
+    """{section: {key: value}} → {"section.key": value}. Mappings nested deeper than the schema's
+    `levels` stay values: YAML aliases can make a mapping contain itself."""
     if not isinstance(tree, dict):
         return {prefix.rstrip("."): tree}
     out = {}
     for k, v in tree.items():
-        out.update(_flatten(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        nested = isinstance(v, dict) and levels > 1
+        out.update(_flatten(v, f"{prefix}{k}.", levels - 1) if nested else {f"{prefix}{k}": v})
     return out
 
 
@@ -163,7 +166,7 @@ def _config_file(name: str | Path) -> Path | Traversable:
     """A `--config` value: a path, or the bare name of a shipped config (`motion_blur`,
     `motion_blur.yaml`) when no such file exists where the command runs."""
     path = Path(name)
-    if path.exists() or path.parent != Path("."):
+    if "\0" in str(path) or path.exists() or path.parent != Path("."):
         return path
     shipped = shipped_configs() / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
     return shipped if shipped.is_file() else path
@@ -171,7 +174,7 @@ def _config_file(name: str | Path) -> Path | Traversable:
 
 def _shipped_hint(path: Path | Traversable) -> str:
     """For a bare name that is neither a file nor a shipped config: the names that would do."""
-    if not isinstance(path, Path) or path.parent != Path("."):
+    if not isinstance(path, Path) or path.parent != Path(".") or path.exists():
         return ""
     names = sorted(f.name.removesuffix(".yaml") for f in shipped_configs().iterdir() if f.name.endswith(".yaml"))
     return f"; shipped configs: {', '.join(names)}" if names else ""
@@ -183,11 +186,13 @@ def load_config(files: list[str | Path] = (), overrides: list[str] = ()) -> Conf
     cfg = Config()
     for path in [DEFAULT_CONFIG, *map(_config_file, files)]:
         try:
-            tree = yaml.safe_load(path.read_text()) or {}
-        except OSError as e:
-            raise ConfigError(f"{path}: cannot read config file ({e.strerror}){_shipped_hint(path)}") from None
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{path}: not valid YAML ({e})") from None
+            text = read_text(path, "config file")
+        except InputError as e:
+            raise ConfigError(f"{e}{_shipped_hint(path)}") from None
+        try:
+            tree = parse_yaml(text, path) or {}
+        except InputError as e:
+            raise ConfigError(str(e)) from None
         if not isinstance(tree, dict):
             raise ConfigError(f"{path}: expected a mapping of sections, got {type(tree).__name__}")
         for key, value in _flatten(tree).items():
@@ -196,7 +201,11 @@ def load_config(files: list[str | Path] = (), overrides: list[str] = ()) -> Conf
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise ConfigError(f"override '{item}': expected key=value, e.g. hands.window=12")
-        _set(cfg, key.strip(), yaml.safe_load(value) if value.strip() else "", "")
+        try:
+            parsed = parse_yaml(value, f"override '{item}'") if value.strip() else ""
+        except InputError as e:
+            raise ConfigError(str(e)) from None
+        _set(cfg, key.strip(), parsed, "")
     _check(cfg)
     return cfg
 

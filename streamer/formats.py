@@ -4,13 +4,16 @@ ROS CameraInfo dumps and the Azure calibration JSON. Poses are 4x4 homogeneous m
 from __future__ import annotations
 
 import csv
+import io
 import json
 import logging
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import yaml
 from scipy.spatial.transform import Rotation
 
 from streamer.errors import InputError
@@ -20,6 +23,46 @@ log = logging.getLogger(__name__)
 NS = 1e-9
 
 
+# --- text files: every reader goes through these -------------------------------------------------
+
+def read_text(path, what: str = "") -> str:
+    """The text of a UTF-8 file (a leading byte-order mark is dropped); InputError naming the file when
+    it cannot be read or is not UTF-8 text. `path` may also be an importlib Traversable; `what` names
+    the kind of file in the message ("config file")."""
+    path = Path(path) if isinstance(path, str) else path
+    try:
+        data = path.read_bytes()
+    except (OSError, ValueError) as e:
+        reason = getattr(e, "strerror", None) or e
+        raise InputError(f"{path}: cannot read{' ' + what if what else ''} ({reason})") from None
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        raise InputError(f"{path}: not UTF-8 text (byte 0x{data[e.start]:02x} on line {line})") from None
+
+
+def parse_yaml(text: str, where) -> Any:
+    """`yaml.safe_load`, with every failure an InputError in one line: '<where>: not valid YAML (line L,
+    column C: problem)'."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark, problem = getattr(e, "problem_mark", None), getattr(e, "problem", None)
+        if mark is None or problem is None:
+            detail = " ".join(str(e).split())
+        else:
+            context = getattr(e, "context", None)
+            detail = f"line {mark.line + 1}, column {mark.column + 1}: {problem}" + (f", {context}" if context else "")
+        raise InputError(f"{where}: not valid YAML ({detail})") from None
+    except Exception as e:  # PyYAML lets others through: ValueError (`2001-13-01`), IndexError (`!!float`), ...
+        raise InputError(f"{where}: not valid YAML (cannot construct a value: {e!r})") from None
+
+
+def read_yaml(path) -> Any:
+    return parse_yaml(read_text(path), path)
+
+
 # --- quaternions and poses -----------------------------------------------------------------------
 
 def pose_from_xyz_quat(xyz, q_xyzw, where: str = "") -> np.ndarray:
@@ -27,9 +70,12 @@ def pose_from_xyz_quat(xyz, q_xyzw, where: str = "") -> np.ndarray:
     xyz, q = np.asarray(xyz, float), np.asarray(q_xyzw, float)
     if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(q))):
         raise InputError(f"{where}pose has a non-finite value")
-    norm = np.linalg.norm(q)
+    with np.errstate(over="ignore"):
+        norm = np.linalg.norm(q)
     if norm < 1e-6:
         raise InputError(f"{where}quaternion has zero norm")
+    if not np.isfinite(norm):
+        raise InputError(f"{where}quaternion is too large")
     T = np.eye(4)
     T[:3, :3] = Rotation.from_quat(q / norm).as_matrix()
     T[:3, 3] = xyz
@@ -99,11 +145,7 @@ def _clean(timestamps: list[float], poses: list[np.ndarray], source: str, maps: 
     return Trajectory(t[keep], T[keep], source, None if maps is None else m[keep])
 
 
-def _rows(path: Path) -> list[tuple[int, list[str]]]:
-    try:
-        text = Path(path).read_text()
-    except OSError as e:
-        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+def _rows(text: str) -> list[tuple[int, list[str]]]:
     return [(n, line.replace(",", " ").split()) for n, line in enumerate(text.splitlines(), 1)
             if line.strip() and not line.lstrip().startswith("#")]
 
@@ -119,6 +161,8 @@ def _parse_pose_rows(path: Path, rows, parse) -> Trajectory:
             raise InputError(f"{path}:{n}: expected numbers, got {' '.join(fields)!r}") from None
         try:
             t, T, *m = parse(values)
+            if not np.isfinite(t):
+                raise InputError(f"timestamp {t} is not finite")
         except InputError as e:
             bad += 1
             if bad <= 3:
@@ -139,13 +183,16 @@ def read_tum(path: str | Path) -> Trajectory:
     """TUM RGB-D trajectory: `timestamp tx ty tz qx qy qz qw` per line, '#' comments. A comment
     `# map M` (written by `write_tum` for odometry that restarted) puts the rows after it in map M."""
     path = Path(path)
-
-    rows = _rows(path)
+    text = read_text(path)
+    rows = _rows(text)
     for n, fields in rows:
         if len(fields) != 8:
             raise InputError(f"{path}:{n}: expected 8 values 'timestamp tx ty tz qx qy qz qw', got {len(fields)}")
-    starts = [(n, int(m.group(1))) for n, line in enumerate(path.read_text().splitlines(), 1)
-              if (m := _MAP_COMMENT.match(line))]
+    starts = [(n, m.group(1)) for n, line in enumerate(text.splitlines(), 1) if (m := _MAP_COMMENT.match(line))]
+    for n, digits in starts:
+        if len(digits) > 9:
+            raise InputError(f"{path}:{n}: '# map M' with M of {len(digits)} digits (at most 9)")
+    starts = [(n, int(digits)) for n, digits in starts]
     if starts:
         lines = [n for n, _ in starts]
         in_map = [starts[i - 1][1] if i else 0 for i in np.searchsorted(lines, [n for n, _ in rows])]
@@ -177,19 +224,17 @@ def _seconds(t: float) -> float:
 
 
 def _csv_rows(path: Path, columns: list[str]) -> list[tuple[int, list[str]]]:
+    reader = csv.reader(io.StringIO(read_text(path), newline=""))
     try:
-        with open(path, newline="") as f:
-            reader = csv.reader(f)
-            header = [h.strip().lstrip("#").strip() for h in next(reader, [])]
-            missing = [c for c in columns if c not in header]
-            if missing:
-                raise InputError(f"{path}: header lacks column(s) {', '.join(missing)} "
-                                 f"(expected {','.join(columns)})")
-            cols = [header.index(c) for c in columns]
-            return [(n, [row[c] for c in cols]) for n, row in enumerate(reader, 2)
-                    if row and len(row) >= len(header)]
-    except OSError as e:
-        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+        header = [h.strip().lstrip("#").strip() for h in next(reader, [])]
+        missing = [c for c in columns if c not in header]
+        if missing:
+            raise InputError(f"{path}: header lacks column(s) {', '.join(missing)} "
+                             f"(expected {','.join(columns)})")
+        cols = [header.index(c) for c in columns]
+        return [(reader.line_num, [row[c] for c in cols]) for row in reader if row and len(row) >= len(header)]
+    except csv.Error as e:
+        raise InputError(f"{path}:{reader.line_num}: not valid CSV ({e})") from None
 
 
 ODOM_COLUMNS = ["timestamp", "x", "y", "z", "qx", "qy", "qz", "qw"]
@@ -221,10 +266,10 @@ def read_droid_csv(path: str | Path, registration: str | Path | np.ndarray | Non
 
 def read_registration(path: str | Path) -> np.ndarray:
     path = Path(path)
-    data = _json(path)
+    data = read_json(path)
     try:
         M = np.asarray(data["transformation_matrix"], float).reshape(4, 4)
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, OverflowError):
         raise InputError(f"{path}: 'transformation_matrix' must hold 16 numbers") from None
     if not np.all(np.isfinite(M)) or not np.allclose(M[3], [0, 0, 0, 1]):
         raise InputError(f"{path}: 'transformation_matrix' is not a homogeneous transform")
@@ -245,13 +290,14 @@ def read_trajectory(path: str | Path) -> Trajectory:
 
 # --- calibration ---------------------------------------------------------------------------------
 
-def _json(path: Path):
+def read_json(path: Path):
+    """The parsed JSON of a file; InputError naming it (and the line) when unreadable or invalid."""
     try:
-        return json.loads(path.read_text())
-    except OSError as e:
-        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+        return json.loads(read_text(path))
     except json.JSONDecodeError as e:
         raise InputError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+    except (ValueError, RecursionError) as e:  # an integer of over 4300 digits; nesting too deep
+        raise InputError(f"{path}: not valid JSON ({e})") from None
 
 
 @dataclass
@@ -269,10 +315,7 @@ _NUMBERS = re.compile(r"^\(?\[?(.*?)\]?\)?$")
 def read_camera_info(path: str | Path) -> CameraInfo:
     """A ROS CameraInfo dump: `key: value` lines; K, D, R, P as `(a, b, ...)`; width, height integers."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+    text = read_text(path)
     fields: dict[str, str] = {}
     for line in text.splitlines():
         key, sep, value = line.partition(":")
@@ -317,7 +360,7 @@ def _transform(data: dict, key: str, path: Path) -> np.ndarray:
         r, t = data[key]["rotation"], data[key]["translation"]
         xyz = [float(t[a]) for a in "xyz"]
         q = [float(r[a]) for a in "xyzw"]
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, OverflowError):
         raise InputError(f"{path}: '{key}' must be {{rotation: {{x,y,z,w}}, translation: {{x,y,z}}}}") from None
     return pose_from_xyz_quat(xyz, q, where=f"{path}: '{key}': ")
 
@@ -339,7 +382,7 @@ class Calibration:
 def read_calibration(path: str | Path) -> Calibration:
     """`azure_tf.json`: `depth_T_rgb`, `base_T_depth`; `flipped` (missing = true, the Arti4D convention)."""
     path = Path(path)
-    data = _json(path)
+    data = read_json(path)
     if not isinstance(data, dict):
         raise InputError(f"{path}: expected a JSON object")
     flipped = data.get("flipped", True)

@@ -33,6 +33,14 @@ class Skipped:
 _END = object()
 
 
+@dataclass
+class _Failed:
+    """An exception in the decode thread, handed to the consumer to re-raise (a dead thread would
+    leave it waiting forever)."""
+
+    error: BaseException
+
+
 def parse_playback(spec: str) -> tuple[bool, float]:
     """'fast' → (False, 1); 'realtime' → (True, 1); 'realtime:2' → (True, 2)."""
     mode, _, speed = spec.partition(":")
@@ -51,6 +59,10 @@ def parse_playback(spec: str) -> tuple[bool, float]:
 class Playback:
     def __init__(self, source: Source, realtime: bool = False, speed: float = 1.0, prefetch: int = 8,
                  start: int = 0, stop: int | None = None, buffer: int = 4):
+        if start < 0:
+            raise InputError(f"--start: must be a frame index >= 0, got {start}")
+        if stop is not None and stop < 0:
+            raise InputError(f"--stop: must be a frame index >= 0, got {stop}")
         self.source, self.realtime, self.speed = source, realtime, speed
         self.buffer = max(1, int(buffer))  # realtime: frames waiting for the consumer at most
         self.indices = range(start, len(source) if stop is None else min(stop, len(source)))
@@ -64,20 +76,37 @@ class Playback:
         except FrameError as e:
             return Skipped(i, e)
 
+    def _put(self, out: queue.Queue, item) -> bool:
+        """Put unless the consumer has stopped (then False)."""
+        while not self._stop.is_set():
+            try:
+                out.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
     def _fast(self, out: queue.Queue) -> None:
-        for i in self.indices:
-            item = self._decode(i)
-            while not self._stop.is_set():
-                try:
-                    out.put(item, timeout=0.1)
-                    break
-                except queue.Full:
-                    continue
-            if self._stop.is_set():
-                return
-        out.put(_END)
+        try:
+            for i in self.indices:
+                if not self._put(out, self._decode(i)):
+                    return
+        except BaseException as e:
+            self._put(out, _Failed(e))
+            return
+        self._put(out, _END)
 
     def _camera(self, waiting: deque, done: list, ready: threading.Condition) -> None:
+        try:
+            self._release(waiting, ready)
+        except BaseException as e:
+            with ready:
+                waiting.append(_Failed(e))
+        with ready:
+            done[0] = True
+            ready.notify()
+
+    def _release(self, waiting: deque, ready: threading.Condition) -> None:
         """Release frame i at t0 + (ts_i − ts_0) / speed into the queue `waiting`; the oldest unread
         frame of a full queue is dropped, and a frame whose successor is already due is not even decoded."""
         ts = self.source.timestamps
@@ -101,9 +130,6 @@ class Playback:
                     self.dropped += 1
                 waiting.append(item)
                 ready.notify()
-        with ready:
-            done[0] = True
-            ready.notify()
 
     def __iter__(self) -> Iterator[Frame | Skipped]:
         self._stop.clear()
@@ -113,6 +139,8 @@ class Playback:
             worker.start()
             try:
                 while (item := q.get()) is not _END:
+                    if isinstance(item, _Failed):
+                        raise item.error
                     yield item
             finally:
                 self._stop.set()
@@ -130,6 +158,8 @@ class Playback:
                     if not waiting:
                         return
                     item = waiting.popleft()
+                if isinstance(item, _Failed):
+                    raise item.error
                 yield item
         finally:
             self._stop.set()

@@ -24,6 +24,7 @@ from estimator.frame import Frame
 from estimator.types import StepOutput
 from streamer.errors import FrameError, InputError
 from streamer.formats import MaskRecording
+from streamer.outputs import check_writable
 from streamer.playback import Playback, Skipped, parse_playback
 from streamer.poses.base import Exclusion, PoseEstimate
 from streamer.results import stage_stats, write_json_atomic
@@ -115,13 +116,14 @@ class Runner:
         self.source, self.poses, self.estimator = source, poses, estimator
         self.sink, self.playback, self.options = sink, playback, options or RunOptions()
         self.stages: dict[str, list[float]] = {}  # milliseconds per frame, by stage
-        self.frames = self.skipped = 0
+        self.frames = 0
+        self.skipped = {"corrupt": 0, "missing": 0}  # frames skipped, by FrameError kind
         self.last: Frame | None = None  # the last frame the estimator stepped on
         self.trajectory = Trajectory()
         self.segment_maps, self.map = SegmentMaps(), 0
         self.recording = MaskRecording() if self.options.record_exclusion else None
         self.no_pose = Throttle()
-        self.interrupted = False
+        self.interrupted: KeyboardInterrupt | None = None  # Ctrl-C or SIGTERM (`streamer.cli.Terminated`)
 
     @classmethod
     def from_args(cls, args, cfg, sink=None) -> Runner:
@@ -130,8 +132,16 @@ class Runner:
 
         from estimator.pipeline import ArtiStream
         from streamer.poses import make_pose_provider
-        from streamer.sinks import open_sink
+        from streamer.sinks import open_sink, parse_sink_spec
         from streamer.sources import open_source
+
+        # the outputs are written at the end: a path that cannot be written must not cost the run
+        opts = parse_sink_spec(args.rerun)[1] if sink is None else {}
+        outputs = {"--results": args.results, "--record-exclusion": getattr(args, "record_exclusion", None),
+                   "--rerun save:": opts.get("path")}
+        for flag, path in outputs.items():
+            if path:
+                check_writable(path, flag)
 
         source = open_source(args.seq)
         if cfg.hands.detector == "oracle" and not source.gt.has_hand_masks:
@@ -148,8 +158,8 @@ class Runner:
         return cls(source, poses, estimator, sink, playback, options)
 
     def run(self) -> RunOutput:
-        """The whole stream, then the results (written when asked). After Ctrl-C the results of the
-        segments finished so far are written and the sink closed, then KeyboardInterrupt is raised again."""
+        """The whole stream, then the results (written when asked). After Ctrl-C or SIGTERM the results of
+        the segments finished so far are written and the sink closed, then the interrupt is raised again."""
         self.sink.start(self.source)
         t_start = time.perf_counter()
         bar = tqdm(total=len(self.playback.indices), unit="frame", disable=True if self.options.quiet else None,
@@ -168,8 +178,8 @@ class Runner:
                 self._log(frame, out, t0)
                 self.frames += 1
             self._end_of_stream()
-        except KeyboardInterrupt:
-            self.interrupted = True
+        except KeyboardInterrupt as e:
+            self.interrupted = e
             log.warning("interrupted: writing the results of the segments finished so far")
         except BaseException:
             bar.close()
@@ -183,7 +193,7 @@ class Runner:
         """A frame that could not be decoded: fatal with --strict, else counted and warned about."""
         if self.options.strict:
             raise item.error
-        self.skipped += 1
+        self.skipped[item.error.kind] = self.skipped.get(item.error.kind, 0) + 1
         self._warn(item.index, f"{item.error} (frame {item.index} skipped)",
                    f"frame {item.index} skipped: {item.error}")
 
@@ -239,14 +249,15 @@ class Runner:
         results = {
             "sequence": self.source.name,
             "frames": self.frames,
-            "skipped_frames": self.skipped,
+            "skipped_frames": sum(self.skipped.values()),
+            "skipped_by_kind": dict(self.skipped),
             "dropped_frames": self.playback.dropped,
             "poses": self.options.poses,
             "articulations": [{**r.to_json(), "map": self.segment_maps.of_segment.get(r.id, 0)}
                               for r in self.estimator.results],
             "timing": {"fps": self.frames / wall if wall > 0 else 0.0, "per_stage_ms": stage_stats(self.stages)},
         }
-        if self.interrupted:
+        if self.interrupted is not None:
             results["interrupted"] = True
         return results
 
@@ -255,11 +266,12 @@ class Runner:
             if self.options.results:  # before the sink closes: closing a served viewer may wait for the user
                 write_json_atomic(Path(self.options.results), results)
             if self.recording is not None:
+                Path(self.options.record_exclusion).parent.mkdir(parents=True, exist_ok=True)
                 self.recording.save(self.options.record_exclusion)
         finally:
-            if self.interrupted:
-                self.sink.wait_on_close = False  # the user already pressed Ctrl-C once
+            if self.interrupted is not None:
+                self.sink.wait_on_close = False  # the user already asked to stop
             self.sink.close()
-        if self.interrupted:
-            raise KeyboardInterrupt
+        if self.interrupted is not None:
+            raise self.interrupted
         return RunOutput(results, *self.trajectory.arrays())

@@ -54,7 +54,7 @@ def test_arti4d_reader_fields(arti4d_seq):
 
 
 def test_synthetic_convention_calibration_inside_sequence(tmp_path):
-    seq = Arti4DSequence(write_arti4d(tmp_path, n=3, flipped=False, in_sequence_calibration=True))
+    seq = Arti4DSequence(write_arti4d(tmp_path, n=6, flipped=False, in_sequence_calibration=True))
     assert seq.calibration.flipped is False
     np.testing.assert_allclose(seq[1].T_wc, physical_camera_pose(1), atol=1e-6)
 
@@ -76,10 +76,15 @@ def test_corrupt_images_raise_frame_error(arti4d_seq):
 
 
 def test_rgb_depth_count_mismatch_pairs_by_timestamp(arti4d_seq, caplog):
+    """A colour frame without its depth image stays in the index (frame indices are the colour
+    images') and reads as a missing frame."""
     sorted((arti4d_seq / "depth").glob("*.png"))[2].unlink()
     with caplog.at_level(logging.WARNING):
         seq = Arti4DSequence(arti4d_seq)
-    assert len(seq) == 7 and "8 rgb and 7 depth images" in caplog.text
+    assert len(seq) == 8 and "8 rgb and 7 depth images; 1 colour frames have no depth" in caplog.text
+    with pytest.raises(FrameError, match="no depth image within 20 ms") as e:
+        seq[2]
+    assert e.value.kind == "missing" and seq[3].index == 3
 
 
 def test_missing_pieces_name_the_path(tmp_path, arti4d_seq):

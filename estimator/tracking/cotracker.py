@@ -70,9 +70,15 @@ def _import_cotracker():
     return torch, CoTrackerOnlinePredictor
 
 
+def _one_line(e: BaseException, limit: int = 200) -> str:
+    text = " ".join(str(e).split()) or type(e).__name__
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
 def load_checkpoint(model, path: str, device: str = "cpu") -> None:
     """Load CoTracker3 online weights (a state dict, or {"model": state dict}) into `model`, without
-    unpickling arbitrary objects (weights_only)."""
+    unpickling arbitrary objects (weights_only). A file that is missing, not a checkpoint or not this
+    model's weights raises CoTrackerUnavailable naming it."""
     import torch
 
     try:
@@ -83,9 +89,20 @@ def load_checkpoint(model, path: str, device: str = "cpu") -> None:
     except pickle.UnpicklingError as e:
         raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: not a weights-only checkpoint "
                                    f"(a state dict of tensors): {e}") from None
+    except OSError as e:
+        raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: cannot read ({e.strerror or e})") from None
+    except Exception as e:  # torch.load fails on garbage with KeyError, EOFError, RuntimeError, ...
+        raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: not a PyTorch checkpoint "
+                                   f"({type(e).__name__}: {_one_line(e)})") from None
     if isinstance(state, dict) and "model" in state and isinstance(state["model"], dict):
         state = state["model"]
-    model.load_state_dict(state)
+    if not isinstance(state, dict):
+        raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: holds a {type(state).__name__}, not a state dict")
+    try:
+        model.load_state_dict(state)
+    except (RuntimeError, TypeError, KeyError, ValueError) as e:
+        raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: not the CoTracker3 online weights "
+                                   f"({_one_line(e)})") from None
 
 
 @dataclass

@@ -9,6 +9,8 @@ import resource
 import shutil
 from pathlib import Path
 
+from streamer.outputs import writing
+
 
 def rss_mb() -> float:
     """Current resident set size (MB), from /proc."""
@@ -38,27 +40,26 @@ def loop_sequence(src: Path, dst: Path, frames: int) -> Path:
     """A long sequence made by replaying `src` (Arti4D layout) over and over with fresh timestamps:
     the files are hard links, so a 3000-frame sequence costs no disk. Ground truth beyond the poses is
     dropped (it would not loop consistently)."""
-    if dst.exists():
-        shutil.rmtree(dst)
-    for sub in ("rgb", "depth", "odom"):
-        (dst / sub).mkdir(parents=True)
-    for sub in ("rgb", "depth"):
-        shutil.copy(src / sub / "camera_info.txt", dst / sub / "camera_info.txt")
-    shutil.copy(src / "azure_tf.json", dst / "azure_tf.json")
-    rgb = sorted((src / "rgb").glob("*.jpg"))
-    depth = sorted((src / "depth").glob("*.png"))
-    odom = (src / "odom" / f"{src.name}.csv").read_text().splitlines()
-    header, rows = odom[0], odom[1:]
-    t0 = int(_STAMP.search(rgb[0].stem).group(1))
-    period = int(_STAMP.search(rgb[1].stem).group(1)) - t0
-    out_rows = [header]
-    for i in range(frames):
-        k = i % len(rgb)
-        stamp = t0 + i * period
-        os.link(rgb[k], dst / "rgb" / f"{dst.name}_{stamp}.jpg")
-        os.link(depth[k], dst / "depth" / f"{dst.name}_{stamp}.png")
-        fields = rows[k].split(",")
-        out_rows.append(",".join([str(stamp), *fields[1:]]))
-    (dst / "odom" / f"{dst.name}.csv").write_text("\n".join(out_rows) + "\n")
+    with writing(dst):  # overwrites only a long sequence it made before
+        for sub in ("rgb", "depth", "odom"):
+            (dst / sub).mkdir(parents=True, exist_ok=True)
+        for sub in ("rgb", "depth"):
+            shutil.copy(src / sub / "camera_info.txt", dst / sub / "camera_info.txt")
+        shutil.copy(src / "azure_tf.json", dst / "azure_tf.json")
+        rgb = sorted((src / "rgb").glob("*.jpg"))
+        depth = sorted((src / "depth").glob("*.png"))
+        odom = (src / "odom" / f"{src.name}.csv").read_text().splitlines()
+        header, rows = odom[0], odom[1:]
+        t0 = int(_STAMP.search(rgb[0].stem).group(1))
+        period = int(_STAMP.search(rgb[1].stem).group(1)) - t0
+        out_rows = [header]
+        for i in range(frames):
+            k = i % len(rgb)
+            stamp = t0 + i * period
+            os.link(rgb[k], dst / "rgb" / f"{dst.name}_{stamp}.jpg")
+            os.link(depth[k], dst / "depth" / f"{dst.name}_{stamp}.png")
+            fields = rows[k].split(",")
+            out_rows.append(",".join([str(stamp), *fields[1:]]))
+        (dst / "odom" / f"{dst.name}.csv").write_text("\n".join(out_rows) + "\n")
     return dst
 

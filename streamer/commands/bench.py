@@ -103,8 +103,10 @@ def main(args) -> int:
     from streamer.bench import run_bench
     from streamer.bench.report import summary
     from streamer.commands.run import config_from_args
+    from streamer.outputs import check_writable
 
     cfg = config_from_args(args)
+    check_writable(args.out, "--out")
     say = (lambda *a: None) if args.quiet else (lambda *a: print("bench:", *a, flush=True))
     fig = run_bench(cfg, Path(args.data), frames=args.frames, preset=args.preset, quick=args.quick,
                     config_files=args.config, overrides=args.overrides, say=say, progress=not args.quiet)

@@ -5,7 +5,6 @@ GPU needed."""
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 from pathlib import Path
 
@@ -35,9 +34,7 @@ def main(args) -> int:
 
     cfg = config_from_args(args)
     out = Path(args.out)
-    seq = out / f"{args.scene}_{args.preset}_{args.seed}"
-    if seq.exists():
-        shutil.rmtree(seq)
+    seq = out / f"{args.scene}_{args.preset}_{args.seed}"  # generate() overwrites only what artistream wrote
     print(f"demo: generating a synthetic {args.preset} '{args.scene}' sequence ({args.frames} frames, "
           f"{args.size[0]}x{args.size[1]}) in {seq}", flush=True)
     generate(seq, scene=args.scene, preset=args.preset, seed=args.seed, frames=args.frames,

@@ -19,6 +19,7 @@ import numpy as np
 
 from streamer.cli import add_config_arguments
 from streamer.errors import InputError
+from streamer.outputs import check_writable
 from streamer.results import write_json_atomic
 
 log = logging.getLogger("artistream.evaluate")
@@ -95,6 +96,7 @@ def main(args) -> int:
     if args.workers < 1:
         raise InputError("--workers must be at least 1")
     root, out = Path(args.root), Path(args.out)
+    check_writable(out, "--out", directory=True)
     seqs = find_sequences(root)
     if not seqs:
         raise InputError(f"{root}: no sequence found (expected rgb/ and depth/ folders, or rgb.txt)")

@@ -8,7 +8,6 @@ shared/data/sturm-articulation/door.txt); `tum` — `timestamp x y z qx qy qz qw
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import numpy as np
 
 from streamer.cli import add_config_arguments
 from streamer.errors import InputError
+from streamer.results import _finite
 
 
 def add_arguments(p) -> None:
@@ -26,13 +26,10 @@ def add_arguments(p) -> None:
 
 def read_sturm(path: str | Path) -> np.ndarray:
     """Poses (N,4,4) from a Sturm articulation log; a malformed line raises InputError naming it."""
-    from streamer.formats import pose_from_xyz_quat
+    from streamer.formats import pose_from_xyz_quat, read_text
 
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+    text = read_text(path)
     poses = []
     for n, line in enumerate(text.splitlines(), 1):
         s = line.strip()
@@ -50,15 +47,6 @@ def read_sturm(path: str | Path) -> np.ndarray:
     if not poses:
         raise InputError(f"{path}: no poses")
     return np.asarray(poses)
-
-
-def _finite(x):
-    """JSON has no NaN: write null instead."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, list):
-        return [_finite(v) for v in x]
-    return x
 
 
 def main(args) -> int:
@@ -86,6 +74,6 @@ def main(args) -> int:
         "axis_sigma_deg": float(j.axis_sigma_deg),
         "num_poses": int(len(T)),
     }
-    json.dump(_finite(out), sys.stdout)
+    json.dump(_finite(out), sys.stdout, allow_nan=False)
     sys.stdout.write("\n")
     return 0

@@ -1,15 +1,30 @@
 """`artistream run SEQ`: the streaming estimator on one sequence.
 
 source → playback → pose provider → estimator step → sink, one frame at a time (`streamer.runner`);
-results JSON at the end (also after Ctrl-C, with the segments finished so far)."""
+results JSON at the end (also after Ctrl-C or SIGTERM, with the segments finished so far)."""
 
 from __future__ import annotations
+
+import argparse
 
 from streamer.cli import add_config_arguments
 from streamer.config import load_config
 from streamer.runner import Runner, RunOutput
 
 __all__ = ["RunOutput", "Runner", "add_arguments", "config_from_args", "main", "run_sequence"]
+
+
+def _at_least(low: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+
+    return parse
 
 
 def add_arguments(p) -> None:
@@ -21,8 +36,8 @@ def add_arguments(p) -> None:
     p.add_argument("--playback", default="fast", help="fast | realtime[:SPEED]")
     p.add_argument("--rerun", default="none", help="none | spawn | save:PATH | connect[:ADDR] | serve[:PORT]")
     p.add_argument("--results", metavar="PATH", help="write the results JSON here")
-    p.add_argument("--start", type=int, default=0, help="first frame")
-    p.add_argument("--frames", type=int, default=None, help="process at most N frames")
+    p.add_argument("--start", type=_at_least(0), default=0, help="first frame")
+    p.add_argument("--frames", type=_at_least(1), default=None, help="process at most N frames")
     p.add_argument("--strict", action="store_true", help="a corrupt or missing frame is fatal")
     p.add_argument("--record-exclusion", metavar="PATH.npz", help="save the mask of pixels each frame's "
                    "odometry was told to ignore (hand, moving part), for `odometry --exclude PATH.npz`")

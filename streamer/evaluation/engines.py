@@ -112,8 +112,12 @@ def _run_pool(fn: Callable[[Any], Any], jobs: list, workers: int) -> Iterator[tu
                     else:
                         yield i, TaskFailed(_one_line(exc), "".join(traceback.format_exception(exc)))
         finally:
-            for future in pending:
-                future.cancel()
+            if pending:  # interrupted (Ctrl-C, SIGTERM) or abandoned: stop the workers, do not wait for them
+                # Python 3.11's executor has no public way to stop a running worker (3.14 adds one).
+                workers = list((getattr(pool, "_processes", None) or {}).values())
+                pool.shutdown(wait=False, cancel_futures=True)
+                for process in workers:
+                    process.terminate()
 
 
 def _import_ray() -> ModuleType:

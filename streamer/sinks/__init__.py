@@ -12,6 +12,7 @@ serve[:HOST][:PORT]    the web viewer on http://HOST:PORT (default 127.0.0.1:909
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -21,6 +22,7 @@ import urllib.parse
 from pathlib import Path
 
 from streamer.config import ConfigError, VizConfig
+from streamer.errors import InputError
 from streamer.sinks.base import NullSink, Sink
 
 __all__ = ["NullSink", "Sink", "open_sink", "parse_sink_spec"]
@@ -106,10 +108,21 @@ def _wait_listening(host: str, port: int, proc: subprocess.Popen, timeout: float
                 return
         except OSError:
             time.sleep(0.1)
-    proc.terminate()
     raise ConfigError(
         f"--rerun serve: the rerun server did not listen on {host}:{port} within {timeout:.0f} s"
     )
+
+
+def _check_listening(url: str, timeout: float = 2.0) -> None:
+    """A viewer to connect to must be there before the run starts, not found missing at its end."""
+    parts = urllib.parse.urlsplit(url)
+    host, port = parts.hostname or "127.0.0.1", parts.port or DEFAULT_GRPC_PORT
+    try:
+        with socket.create_connection((host, port), timeout):
+            return
+    except OSError:
+        raise InputError(f"--rerun connect: no Rerun viewer listening at {_url_host(host)}:{port}; "
+                         "start one with `rerun`") from None
 
 
 def start_web_server(
@@ -135,14 +148,39 @@ def start_web_server(
     env.setdefault("RERUN_ANALYTICS", "0")
     # stderr to a file, not a pipe: nobody reads a pipe during a long run, and a full one blocks the server.
     log = tempfile.TemporaryFile()
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=log, env=env)
+    # A session of its own: `python -m rerun` runs the server as its child, and `stop_server` ends both.
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=log, env=env,
+                            start_new_session=True)
     proc.log_file = log  # type: ignore[attr-defined]
     host = _connectable(bind)
-    _wait_listening(host, grpc_port, proc)
-    _wait_listening(host, web_port, proc)
+    try:
+        _wait_listening(host, grpc_port, proc)
+        _wait_listening(host, web_port, proc)
+    except BaseException:
+        stop_server(proc)
+        raise
     grpc_url = f"rerun+http://{_url_host(host)}:{grpc_port}/proxy"
     web_url = f"http://{_url_host(host)}:{web_port}/?url={urllib.parse.quote(grpc_url, safe='')}"
     return proc, grpc_url, web_url
+
+
+def stop_server(proc: subprocess.Popen, timeout: float = 5.0) -> None:
+    """Stop a server started in a session of its own, with every process in it: SIGTERM, then after
+    `timeout` seconds SIGKILL."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            proc.poll()  # reaps the leader, which would otherwise stay in the group as a zombie
+            try:
+                os.killpg(proc.pid, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.05)
+    proc.wait()
 
 
 def open_sink(
@@ -161,6 +199,8 @@ def open_sink(
     mode, opts = parse_sink_spec(spec)
     if mode == "none":
         return NullSink()
+    if mode == "connect":
+        _check_listening(opts["url"])
 
     import rerun as rr
 

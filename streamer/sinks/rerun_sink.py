@@ -26,6 +26,7 @@ from estimator.frame import Frame
 from estimator.types import FrontEndOutput, StepOutput, WorldTracks
 from streamer.config import VizConfig
 from streamer.sinks import blueprint as bp
+from streamer.sinks import stop_server
 from streamer.sinks.rerun_joints import ArticulationDrawing, SegmentState
 from streamer.sinks.rerun_style import (
     EST_TRAJ,
@@ -175,6 +176,8 @@ class RerunSink(ArticulationDrawing):
         try:
             self.rec.flush()
             self.rec.disconnect()
+        except RuntimeError as e:  # the viewer went away mid-run: the results are written already
+            print(f"artistream: warning: the Rerun stream did not finish: {e}", file=sys.stderr)
         finally:
             if self.on_close_message:
                 print(self.on_close_message, file=sys.stderr)
@@ -185,11 +188,7 @@ class RerunSink(ArticulationDrawing):
                         self.server.wait()
                     except KeyboardInterrupt:
                         pass
-                self.server.terminate()
-                try:
-                    self.server.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    self.server.kill()
+                stop_server(self.server)
 
     def __enter__(self) -> RerunSink:
         return self

@@ -4,16 +4,24 @@
 from __future__ import annotations
 
 import csv
-import json
+import io
 import logging
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from estimator.frame import Frame
-from streamer.errors import InputError
-from streamer.formats import NS, Calibration, read_calibration, read_camera_info, read_odom_csv
+from streamer.errors import FrameError, InputError
+from streamer.formats import (
+    NS,
+    Calibration,
+    read_calibration,
+    read_camera_info,
+    read_json,
+    read_odom_csv,
+    read_text,
+    read_yaml,
+)
 from streamer.sources.base import GroundTruth, GtAxis, GtSegment
 from streamer.sources.images import check_shapes, read_depth, read_mask, read_rgb, stamp_of
 
@@ -73,38 +81,41 @@ class Arti4DSequence:
             self.calibration = Calibration(np.eye(4), np.eye(4), flipped=False)
         else:
             self.calibration = read_calibration(calib)
+        axes = self._axes()
         self.gt = GroundTruth(
             T_wc=self._gt_poses(pose_tolerance),
-            axes=self._axes(),
-            segments=self._cues(),
+            axes=axes,
+            segments=self._cues(axes),
             has_hand_masks=(self.path / "hand_masks").is_dir(),
         )
 
     # --- frames ----------------------------------------------------------------------------------
 
     def _pair_frames(self) -> None:
+        """Every colour image is a frame; one without a depth image (same timestamp, else the nearest
+        within PAIR_TOLERANCE_S) raises FrameError "missing" when read, so it is skipped and counted."""
         rgb = _stamped_files(self.path / "rgb", "*.jpg")
         depth = _stamped_files(self.path / "depth", "*.png")
         if not rgb:
             raise InputError(f"{self.path / 'rgb'}: no *_<timestamp>.jpg images")
         d_stamps = np.array(sorted(depth), dtype=np.int64)
-        pairs = []
-        for stamp in sorted(rgb):
-            if stamp in depth:
-                pairs.append((stamp, rgb[stamp], depth[stamp]))
-                continue
-            if len(d_stamps):
+        stamps = sorted(rgb)
+        self._depth: list[Path | None] = []
+        for stamp in stamps:
+            match = depth.get(stamp)
+            if match is None and len(d_stamps):
                 j = int(np.argmin(np.abs(d_stamps - stamp)))
                 if abs(int(d_stamps[j]) - stamp) * NS <= PAIR_TOLERANCE_S:
-                    pairs.append((stamp, rgb[stamp], depth[int(d_stamps[j])]))
-        if len(pairs) != len(rgb) or len(rgb) != len(depth):
-            log.warning("%s: %d rgb and %d depth images; %d frames have both (within %.0f ms)",
-                        self.path, len(rgb), len(depth), len(pairs), PAIR_TOLERANCE_S * 1e3)
-        if not pairs:
+                    match = depth[int(d_stamps[j])]
+            self._depth.append(match)
+        unpaired = sum(d is None for d in self._depth)
+        if unpaired == len(stamps):
             raise InputError(f"{self.path}: no rgb image has a depth image with the same timestamp")
-        self._stamps = np.array([p[0] for p in pairs], dtype=np.int64)
-        self._rgb = [p[1] for p in pairs]
-        self._depth = [p[2] for p in pairs]
+        if unpaired or len(rgb) != len(depth):
+            log.warning("%s: %d rgb and %d depth images; %d colour frames have no depth image within %.0f ms "
+                        "(skipped as missing)", self.path, len(rgb), len(depth), unpaired, PAIR_TOLERANCE_S * 1e3)
+        self._stamps = np.array(stamps, dtype=np.int64)
+        self._rgb = [rgb[s] for s in stamps]
         self.timestamps = self._stamps * NS
         masks = self.path / "hand_masks"
         self._masks = [masks / f"{p.stem}.png" for p in self._rgb] if masks.is_dir() else None
@@ -115,12 +126,15 @@ class Arti4DSequence:
     def __getitem__(self, i: int) -> Frame:
         if not 0 <= i < len(self):
             raise IndexError(i)
+        if self._depth[i] is None:
+            raise FrameError(f"{self._rgb[i]}: no depth image within {PAIR_TOLERANCE_S * 1e3:.0f} ms in "
+                             f"{self.path / 'depth'}", kind="missing")
         rgb = read_rgb(self._rgb[i])
         depth = read_depth(self._depth[i], DEPTH_SCALE)
-        check_shapes(self._rgb[i], rgb, depth, (self.camera.width, self.camera.height))
+        check_shapes(self._rgb[i], self._depth[i], rgb, depth, (self.camera.width, self.camera.height))
         mask = None
         if self._masks is not None and self._masks[i].is_file():
-            mask = read_mask(self._masks[i])
+            mask = read_mask(self._masks[i], rgb.shape[:2])
         T_wc = self.gt.T_wc[i] if self.gt.T_wc is not None and np.isfinite(self.gt.T_wc[i]).all() else None
         return Frame(i, float(self.timestamps[i]), rgb, depth, self.K, T_wc, mask)
 
@@ -141,22 +155,27 @@ class Arti4DSequence:
         path = self.path / f"{self.name}.json"
         if not path.is_file():
             return {}
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as e:
-            raise InputError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+        data = read_json(path)
+        if not isinstance(data, dict):
+            raise InputError(f"{path}: expected a JSON object {{object: {{position, axis}}}}, "
+                             f"got {type(data).__name__}")
         meta = self._metadata()
         axes = {}
-        for name, entry in (data.items() if isinstance(data, dict) else []):
+        for name, entry in data.items():
             try:
                 position = np.asarray(entry["position"], float).reshape(3)
                 axis = np.asarray(entry["axis"], float).reshape(3)
-            except (KeyError, TypeError, ValueError):
+            except (KeyError, TypeError, ValueError, OverflowError, IndexError):
                 raise InputError(f"{path}: '{name}' needs 'position' and 'axis' of 3 numbers") from None
-            if not np.isfinite(axis).all() or np.linalg.norm(axis) < 1e-9 or not np.isfinite(position).all():
+            with np.errstate(over="ignore"):
+                norm = np.linalg.norm(axis)
+            if not (np.isfinite(position).all() and np.isfinite(norm) and norm >= 1e-9):
                 raise InputError(f"{path}: '{name}' has a non-finite or zero axis")
-            kind = entry.get("type") or meta.get(name, {}).get("type")
-            axes[name] = GtAxis(name, position, axis / np.linalg.norm(axis), kind, meta.get(name, {}).get("difficulty"))
+            kind = entry.get("type")
+            if kind is not None and not isinstance(kind, str):
+                raise InputError(f"{path}: '{name}': 'type' must be a string (revolute or prismatic), got {kind!r}")
+            kind = kind.lower() if kind else meta.get(name, {}).get("type")
+            axes[name] = GtAxis(name, position, axis / norm, kind, meta.get(name, {}).get("difficulty"))
         return axes
 
     def _metadata(self) -> dict[str, dict]:
@@ -165,13 +184,15 @@ class Arti4DSequence:
         path = _find_up(self.path, "metadata.yaml")
         if path is None:
             return {}
-        try:
-            tree = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise InputError(f"{path}: not valid YAML ({e})") from None
+        tree = read_yaml(path)
         found: dict[str, dict] = {}
+        seen: set[int] = set()  # YAML aliases can share a node, or make one contain itself
 
         def walk(node):
+            if isinstance(node, dict | list):
+                if id(node) in seen:
+                    return
+                seen.add(id(node))
             if isinstance(node, dict):
                 for key, value in node.items():
                     if isinstance(value, dict) and ({"type", "joint_type", "difficulty"} & set(value)):
@@ -186,23 +207,36 @@ class Arti4DSequence:
         walk(tree)
         return found
 
-    def _cues(self) -> list[GtSegment]:
+    def _cues(self, axes: dict[str, GtAxis]) -> list[GtSegment]:
         path = self.path / "matched_cues.csv"
         if not path.is_file():
             return []
         segments = []
-        with open(path, newline="") as f:
-            reader = csv.DictReader(f)
+        reader = csv.DictReader(io.StringIO(read_text(path), newline=""))
+        try:
             if not reader.fieldnames or not {"CUE_START", "CUE_END"} <= set(reader.fieldnames):
                 raise InputError(f"{path}: needs columns CUE_START, CUE_END")
-            for n, row in enumerate(reader, 2):
+            for row in reader:
+                n = reader.line_num
+                if None in row.values():  # DictReader fills a short row's missing fields with None
+                    raise InputError(f"{path}:{n}: {sum(v is not None for v in row.values())} fields, the header "
+                                     f"has {len(reader.fieldnames)}")
                 if row.get("VERIFICATION", "VERIFIED").strip() != "VERIFIED":
                     continue
                 try:
                     start, end = int(float(row["CUE_START"])), int(float(row["CUE_END"]))
-                except (TypeError, ValueError):
+                except (TypeError, ValueError, OverflowError):
                     raise InputError(f"{path}:{n}: CUE_START/CUE_END must be frame indices") from None
                 if end < start:
                     raise InputError(f"{path}:{n}: CUE_END {end} is before CUE_START {start}")
-                segments.append(GtSegment(start, end, (row.get("OBJECT") or "").strip() or None))
+                if start < 0 or end >= len(self):
+                    raise InputError(f"{path}:{n}: cue {start}-{end} is outside the sequence's frames "
+                                     f"0-{len(self) - 1}")
+                obj = (row.get("OBJECT") or "").strip() or None
+                if obj is not None and axes and obj not in axes:
+                    raise InputError(f"{path}:{n}: OBJECT '{obj}' is not in {self.name}.json "
+                                     f"({', '.join(sorted(axes))})")
+                segments.append(GtSegment(start, end, obj))
+        except csv.Error as e:
+            raise InputError(f"{path}:{reader.line_num}: not valid CSV ({e})") from None
         return segments

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from estimator.frame import Frame
-from streamer.errors import InputError
-from streamer.formats import read_tum
+from streamer.errors import FrameError, InputError
+from streamer.formats import read_text, read_tum
 from streamer.sources.base import GroundTruth
 from streamer.sources.images import check_shapes, read_depth, read_rgb
 
@@ -29,28 +29,32 @@ def _read_list(path: Path) -> list[tuple[float, Path]]:
     if not path.is_file():
         raise InputError(f"{path}: missing (expected the TUM RGB-D layout)")
     out = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    for n, line in enumerate(read_text(path).splitlines(), 1):
         if not line.strip() or line.startswith("#"):
             continue
         parts = line.split()
         try:
-            out.append((float(parts[0]), path.parent / parts[1]))
+            t = float(parts[0])
+            out.append((t, path.parent / parts[1]))
         except (ValueError, IndexError):
             raise InputError(f"{path}:{n}: expected 'timestamp filename', got {line!r}") from None
+        if not np.isfinite(t):
+            raise InputError(f"{path}:{n}: timestamp {parts[0]!r} is not finite")
     return sorted(out, key=lambda x: x[0])
 
 
 def _associate(a: list[tuple[float, Path]], b: list[tuple[float, Path]], max_dt: float):
-    """Greedy one-to-one association by time difference, as the benchmark's associate.py does."""
+    """Greedy one-to-one association by time difference, as the benchmark's associate.py does: each
+    entry of `a` with its partner in `b`, or None."""
     tb = np.array([t for t, _ in b])
     used, pairs = set(), []
     for t, path in a:
-        if not len(tb):
-            break
-        j = int(np.argmin(np.abs(tb - t)))
-        if abs(tb[j] - t) <= max_dt and j not in used:
+        j = int(np.argmin(np.abs(tb - t))) if len(tb) else -1
+        if j >= 0 and abs(tb[j] - t) <= max_dt and j not in used:
             used.add(j)
             pairs.append((t, path, b[j][1]))
+        else:
+            pairs.append((t, path, None))
     return pairs
 
 
@@ -60,9 +64,14 @@ class TumSequence:
         if not self.path.is_dir():
             raise InputError(f"{self.path}: sequence directory not found")
         self.name = self.path.name
+        # Every colour image is a frame; one without depth reads as a missing frame (skipped and counted).
         pairs = _associate(_read_list(self.path / "rgb.txt"), _read_list(self.path / "depth.txt"), ASSOCIATION_S)
-        if not pairs:
+        unpaired = sum(p[2] is None for p in pairs)
+        if unpaired == len(pairs):
             raise InputError(f"{self.path}: no rgb image has a depth image within {ASSOCIATION_S * 1e3:.0f} ms")
+        if unpaired:
+            log.warning("%s: %d of %d colour frames have no depth image within %.0f ms (skipped as missing)",
+                        self.path, unpaired, len(pairs), ASSOCIATION_S * 1e3)
         self.timestamps = np.array([p[0] for p in pairs])
         self._rgb = [p[1] for p in pairs]
         self._depth = [p[2] for p in pairs]
@@ -79,7 +88,10 @@ class TumSequence:
     def __getitem__(self, i: int) -> Frame:
         if not 0 <= i < len(self):
             raise IndexError(i)
+        if self._depth[i] is None:
+            raise FrameError(f"{self._rgb[i]}: no depth image within {ASSOCIATION_S * 1e3:.0f} ms in "
+                             f"{self.path / 'depth.txt'}", kind="missing")
         rgb, depth = read_rgb(self._rgb[i]), read_depth(self._depth[i], DEPTH_SCALE)
-        check_shapes(self._rgb[i], rgb, depth, None)
+        check_shapes(self._rgb[i], self._depth[i], rgb, depth, None)
         T_wc = self.gt.T_wc[i] if self.gt.T_wc is not None and np.isfinite(self.gt.T_wc[i]).all() else None
         return Frame(i, float(self.timestamps[i]), rgb, depth, self.K, T_wc)

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import logging
-import shutil
 from pathlib import Path
 
 import numpy as np
 
-from streamer.errors import InputError
+from streamer.outputs import writing
 
 from . import HARD_RULE
 from .camera import intrinsics, trajectory
@@ -34,20 +33,12 @@ def _flow(K, T_prev, T_cur, z: float) -> np.ndarray:
     return c - uv
 
 
-def _clear(out: Path) -> None:
-    """Overwrite a previous synthetic sequence; refuse to delete anything else."""
-    if not out.exists():
-        return
-    if out.is_dir() and not any(out.iterdir()):
-        return
-    meta = out / "metadata.yaml"
-    if out.is_dir() and meta.is_file() and "generator: artistream synth" in meta.read_text(errors="replace"):
-        shutil.rmtree(out)
-        return
-    raise InputError(f"{out}: exists and is not a sequence written by artistream synth; choose another OUT")
-
-
 def run(out: Path, style: str, preset: str, seed: int, frames: int, size, fps: float, progress: bool) -> Path:
+    with writing(out):  # overwrites only a sequence it wrote before
+        return _render(out, style, preset, seed, frames, size, fps, progress)
+
+
+def _render(out: Path, style: str, preset: str, seed: int, frames: int, size, fps: float, progress: bool) -> Path:
     hard = preset == "hard"
     rng = np.random.default_rng([seed, 7919, int(hard)])
     scene = build_scene(style, seed, hard)
@@ -70,7 +61,6 @@ def run(out: Path, style: str, preset: str, seed: int, frames: int, size, fps: f
     for j, k in enumerate(obj_parts):
         label_of[k + 3] = j + 1
     label_of[HAND + 3] = 255
-    _clear(out)
     writer = SequenceWriter(out, K, size, fps, frames)
     renderer = Renderer(scene, K, size)
     sensor = Sensor(params_for(preset), np.array([m.dropout for m in scene.materials]), size, fps, rng)
@@ -81,33 +71,36 @@ def run(out: Path, style: str, preset: str, seed: int, frames: int, size, fps: f
         from tqdm import tqdm
 
         it = tqdm(it, desc=f"synth {out.name}", unit="frame", leave=False, disable=None)  # a terminal only
-    for i in it:
-        hp = hands[i]
-        pieces = None
-        if hp is not None:
-            s, bend = shoulder_and_bend(T_wc[i])
-            pieces = hand_pieces(hp, s, scene.skin, bend)
-        r = renderer.render(T_wc[i], script.theta[i], pieces)
-        depth = sensor.depth_mm(r.z, r.material, r.cos_in)
-        zf = r.z[np.isfinite(r.z)]
-        flow = _flow(K, T_wc[i - 1], T_wc[i], float(np.median(zf)) if zf.size else 2.0) if i else None
-        rgb = sensor.rgb(r.color, flow)
-        labels = label_of[r.owner.astype(np.int64) + 3]
-        writer.frame(i, rgb, depth, labels)
-        hand_px[i] = int(np.count_nonzero(r.owner == HAND))
-        for k in obj_parts:
-            m = r.owner == k
-            stats[i, k] = (
-                np.count_nonzero(m),
-                np.count_nonzero(m & (depth > 0)),
-                np.count_nonzero(r.behind_hand == k),
-            )
-    objects = [scene.parts[k] for k in obj_parts]
-    cues = [(a.start, a.end, scene.parts[a.part].name) for a in script.interactions]
-    meta = _metadata(
-        out.name, style, preset, seed, frames, size, fps, scene, script, obj_parts, stats, hand_px
-    )
-    writer.finish(T_wc, objects, cues, script.theta[:, obj_parts], meta)
+    try:
+        for i in it:
+            hp = hands[i]
+            pieces = None
+            if hp is not None:
+                s, bend = shoulder_and_bend(T_wc[i])
+                pieces = hand_pieces(hp, s, scene.skin, bend)
+            r = renderer.render(T_wc[i], script.theta[i], pieces)
+            depth = sensor.depth_mm(r.z, r.material, r.cos_in)
+            zf = r.z[np.isfinite(r.z)]
+            flow = _flow(K, T_wc[i - 1], T_wc[i], float(np.median(zf)) if zf.size else 2.0) if i else None
+            rgb = sensor.rgb(r.color, flow)
+            labels = label_of[r.owner.astype(np.int64) + 3]
+            writer.frame(i, rgb, depth, labels)
+            hand_px[i] = int(np.count_nonzero(r.owner == HAND))
+            for k in obj_parts:
+                m = r.owner == k
+                stats[i, k] = (
+                    np.count_nonzero(m),
+                    np.count_nonzero(m & (depth > 0)),
+                    np.count_nonzero(r.behind_hand == k),
+                )
+        objects = [scene.parts[k] for k in obj_parts]
+        cues = [(a.start, a.end, scene.parts[a.part].name) for a in script.interactions]
+        meta = _metadata(
+            out.name, style, preset, seed, frames, size, fps, scene, script, obj_parts, stats, hand_px
+        )
+        writer.finish(T_wc, objects, cues, script.theta[:, obj_parts], meta)
+    finally:
+        writer.pool.shutdown()  # the frames still being encoded land before `writing` lists the files
     return out
 
 
