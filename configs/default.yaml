@@ -60,6 +60,7 @@ graph:
   min_tracks: 4                 # tracks a frame needs for its pose summary (3 fix a pose, 4 leave a residual)
   min_frames: 5                 # frames with a pose summary before a first estimate (and for a final one)
   min_motion: 0.005             # m: RMS motion of the part's points before a joint is estimated
+  hand_cue: true                # a segment whose tracks give no joint gets the one the hand traces while it grasps
 fusion:
   max_angle_deg: 15.0           # deg: a result joins an object of its type whose axis is this close in direction
   max_dist: 0.10                # m: ... and whose axis line passes this close (revolute)

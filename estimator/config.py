@@ -105,6 +105,8 @@ class GraphConfig:
     min_frames: int = _f(5, min=3, help="frames with a pose summary before a first estimate, and for a final one")
     min_motion: float = _f(0.005, min=0.0, help="m: RMS motion of the part's points before a joint is estimated "
                            "(or more, if the noise says so)")
+    hand_cue: bool = _f(True, help="a segment whose tracks give no joint gets the joint the hand's 3-D "
+                        "trajectory traces while it grasps (false: the paper's method, tracks only)")
 
 
 @dataclass

@@ -25,6 +25,7 @@ import numpy as np
 from estimator.config import EstimatorConfig
 from estimator.filtering import filter_tracks
 from estimator.frame import Frame
+from estimator.handcue import hand_point
 from estimator.hands import HandDetector, hand_signal
 from estimator.lifting import backproject, lift, project, sample_depth, transform
 from estimator.queries import MaskSource, QuerySelector
@@ -53,6 +54,7 @@ class _Rec:
     depth_mm: np.ndarray  # (H, W) uint16
     K: np.ndarray
     T_wc: np.ndarray | None
+    hand_w: np.ndarray  # (3,) the hand's median 3-D point in the world (NaN: none), for the hand cue
 
 
 @dataclass
@@ -175,8 +177,12 @@ class FrontEnd:
         """Feed one frame to the open segment; its world tracks when the frame completed a chunk."""
         seg = self._seg
         f = pre.frame
-        seg.recs.append(_Rec(f.index, _depth_mm(f.depth), np.asarray(f.K, dtype=float),
-                             None if f.T_wc is None else np.asarray(f.T_wc, dtype=float)))
+        depth_mm, K = _depth_mm(f.depth), np.asarray(f.K, dtype=float)
+        T_wc = None if f.T_wc is None else np.asarray(f.T_wc, dtype=float)
+        hand_w = np.full(3, np.nan)
+        if T_wc is not None and pre.hand.any():
+            hand_w = hand_point(pre.hand, depth_mm, K, T_wc, self.cfg.depth.min, self.cfg.depth.max)
+        seg.recs.append(_Rec(f.index, depth_mm, K, T_wc, hand_w))
         occ = cv2.dilate(pre.hand.astype(np.uint8), self._dilate).astype(bool) if pre.hand.any() else None
         tt = time.perf_counter()
         chunk = self.tracker.feed(f.index, pre.gray, occluder=occ)
@@ -265,7 +271,7 @@ class FrontEnd:
         seg.dynamic = keep
         self._timing["filtering"] += (time.perf_counter() - tf) * 1e3
         seg.world = WorldTracks(seg.id, np.array([r.index for r in seg.recs]), out_p, seg.vis3.copy(),
-                                np.arange(N), keep.copy())
+                                np.arange(N), keep.copy(), np.array([r.hand_w for r in seg.recs]))
         return seg.world
 
     def _current(self, index: int) -> dict[str, np.ndarray]:

@@ -10,6 +10,13 @@ import numpy as np
 REVOLUTE, PRISMATIC = "revolute", "prismatic"
 
 
+class Evidence(StrEnum):
+    """What a joint was estimated from; the results JSON carries the value."""
+
+    TRACKS = "tracks"  # the part's tracked points
+    HAND = "hand"  # the hand's trajectory while it grasps (the part gave no usable track)
+
+
 class Failure(StrEnum):
     """Why a closed segment got no joint; the results JSON carries the value."""
 
@@ -46,6 +53,7 @@ class WorldTracks:
     visible: np.ndarray  # (T, N) bool: tracked, not occluded and with valid depth
     track_ids: np.ndarray  # (N,) int, stable within the segment
     dynamic: np.ndarray  # (N,) bool
+    hand_w: np.ndarray | None = None  # (T, 3) the hand's median 3-D point per frame (NaN: none), for the hand cue
 
 
 @dataclass
@@ -77,6 +85,7 @@ class ArticulationResult:
     joint: JointEstimate | None
     status: str = "ok"  # "ok" | "failed: <reason>", the reason in words
     failure: Failure | None = None  # set exactly when the joint is None
+    evidence: Evidence | None = None  # set exactly when there is a joint
     object_id: int = -1
     num_tracks: int = 0
     first_estimate_frame: int = -1
@@ -98,6 +107,7 @@ class ArticulationResult:
             "first_estimate_frame": int(self.first_estimate_frame),
             "status": self.status,
             "failure": None if self.failure is None else self.failure.value,
+            "evidence": None if self.evidence is None else self.evidence.value,
         }
 
 

@@ -242,12 +242,11 @@ def test_numerical_failure_in_update_is_not_raised(monkeypatch):
     assert res.status == "ok" and res.joint.type == REVOLUTE
 
 
-def test_final_refinement_escapes_a_bad_online_basin():
-    """The online solution found on the first centimetres of a swing can sit in a basin the whole swing
-    does not fit; the final refinement also starts from the closed form, so a door swinging 80° stays
-    revolute with its axis even when the warm start points the axis the wrong way."""
+def test_final_refinement_starts_in_the_right_basin_of_a_wide_swing():
+    """The final refinement starts each model from two initialisations of its own (the closed form of
+    the whole segment, the fit of its first half): a door swinging 80° comes out revolute with its
+    axis and hinge."""
     from estimator.backend.refine import refine_segment
-    from estimator.graph import JointParams
 
     rng = np.random.default_rng(3)
     T, N = 40, 60
@@ -256,16 +255,31 @@ def test_final_refinement_escapes_a_bad_online_basin():
     p = np.empty((T, N, 3))
     for t, th in enumerate(np.linspace(0, np.radians(80), T)):
         p[t] = (P - q) @ so3_exp(axis * th).T + q + rng.normal(0, 0.002, (N, 3))
-    L = make_T(so3_exp(np.array([np.pi / 2, 0, 0])), np.array([5.0, -3.0, 2.0]))  # axis along −y, far off
-    frames = np.arange(T)
-    bad = {REVOLUTE: JointParams(REVOLUTE, L, None, np.eye(4), frames, np.full(T, 0.01)),
-           PRISMATIC: JointParams(PRISMATIC, None, np.array([1.0, 0, 0]), np.eye(4), frames, np.zeros(T))}
-    online = {"c": np.zeros(3), "params": bad, "rows": list(frames), "outlier_ids": np.zeros(0, int)}
-    est, n, failure, reason = refine_segment(_tracks(p, np.ones((T, N), bool)), GraphConfig(), online)
+    est, n, failure, reason = refine_segment(_tracks(p, np.ones((T, N), bool)), GraphConfig())
     assert est is not None, reason
     assert est.type == REVOLUTE
     assert np.degrees(axis_angle_error(est.axis, axis)) < 1.0
     assert axis_distance(est.origin, est.axis, q, axis) < 0.01
+
+
+@pytest.mark.parametrize("recorded", ["kitchen_hard_drawer2_jitter.npz"])
+def test_the_final_result_is_a_function_of_the_tracks(recorded):
+    """The same closed tracks give the same result (type, axis within 0.1°) whether or not the online
+    estimator saw the segment first: its warm start and outlier list do not enter the refinement."""
+    from pathlib import Path
+
+    d = np.load(Path(__file__).parent / "data" / recorded)
+    p, vis = d["p_w"].astype(float), d["visible"]
+    T, N = vis.shape
+    closed = WorldTracks(0, d["frames"], p, vis, np.arange(N), np.ones(N, bool))
+    online = SegmentEstimator(GraphConfig(), 0)
+    for t in range(8, T + 1, 8):
+        online.update(WorldTracks(0, d["frames"][:t], p[:t], vis[:t], np.arange(N), np.ones(N, bool)),
+                      int(d["frames"][t - 1]))
+    seen, unseen = online.finalize(closed), SegmentEstimator(GraphConfig(), 0).finalize(closed)
+    assert seen.status == unseen.status == "ok"
+    assert seen.joint.type == unseen.joint.type
+    assert np.degrees(axis_angle_error(seen.joint.axis, unseen.joint.axis)) < 0.1
 
 
 def test_spread_and_well_posed_rows():
@@ -303,7 +317,7 @@ def test_collinear_early_rows_do_not_turn_a_drawer_revolute():
         p[t] = P + s * axis + rng.normal(0, 0.003, (N, 3))
     vis = np.ones((T, N), bool)
     vis[:6, 6:] = False  # the first frames: the edge only
-    est, n, failure, reason = refine_segment(_tracks(p, vis), GraphConfig(), None)
+    est, n, failure, reason = refine_segment(_tracks(p, vis), GraphConfig())
     assert est is not None, reason
     assert est.type == PRISMATIC
     assert np.degrees(axis_angle_error(est.axis, axis)) < 1.0

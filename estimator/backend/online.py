@@ -3,7 +3,7 @@
 Per chunk, `SegmentEstimator.update` turns the new rows of the segment's world tracks into per-frame
 pose summaries (estimator.backend.rigid), adds them to two iSAM2 graphs, one per joint type, and returns
 the BIC-selected live estimate. `finalize` hands the closed segment to the batch refinement
-(estimator.backend.refine), warm-started from the online solution.
+(estimator.backend.refine), which starts afresh from the closed segment's tracks.
 """
 
 from __future__ import annotations
@@ -25,8 +25,9 @@ from estimator.backend.rigid import (
 )
 from estimator.config import GraphConfig
 from estimator.graph import GraphNoise, JointGraph, JointParams, chi2, residuals
+from estimator.handcue import joint_from_hand
 from estimator.joint import ModelFit, closed_form, num_params, robust_chi2, select, to_estimate
-from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, Failure, JointEstimate, WorldTracks
+from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, Evidence, Failure, JointEstimate, WorldTracks
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +38,10 @@ HOLD_EVERY = 8
 RESEED_FACTOR = 2.0  # re-seed both models each time the part's motion doubles (see `_rebuild`)
 REBUILD_EVERY = 3  # re-summarising every row costs O(frames): at most every this many updates ...
 REBUILD_SHARE = 0.03  # ... and once new outlier tracks carry this share of the graphs' point weight
+# The part's tracks failed for lack of evidence, not because the part did not move: the hand may tell.
+HAND_CUE_FAILURES = (Failure.TOO_FEW_TRACKS, Failure.NO_DEPTH, Failure.TOO_FEW_FRAMES)
+HAND_TOL = 0.015  # m: the hand's trajectory within this of one line or circle is one grasp's motion
+HAND_MIN_TRAVEL = 0.05  # m: less is a hand resting on the part, not operating it
 
 
 def _theta_guess(kind: str, params: JointParams, Z: np.ndarray) -> np.ndarray:
@@ -72,7 +77,6 @@ class SegmentEstimator:
         self._full_check = True
         self._seed_motion = np.inf
         self._n_updates = 0
-        self._track_ids = np.zeros(0, int)
         self._last_build = 0
         self._pending_outliers = np.zeros(0, bool)
 
@@ -124,7 +128,6 @@ class SegmentEstimator:
             masks[:, : self._cols_done] = False
             rig.add_backfill(old_rows, tracks.p_w[old_rows], masks)
         self._cols_done = N
-        self._track_ids = np.asarray(tracks.track_ids)
         new_rows = list(range(self._rows_done, T))
         if rig.anchor_row < 0:
             # Nothing is in a graph yet: the front-end may only now call tracks dynamic that were
@@ -302,32 +305,25 @@ class SegmentEstimator:
         res = ArticulationResult(id=self.segment_id, segment=seg, joint=None,
                                  first_estimate_frame=self.first_estimate_frame)
         try:
-            joint, n_tracks, failure, reason = refine_segment(tracks, self.cfg, self._online_init())
+            joint, n_tracks, failure, reason = refine_segment(tracks, self.cfg)
             if joint is None and failure is Failure.TOO_FEW_FRAMES:
                 # The earliest usable anchor can see only a few of the tracks, and its landmarks then
                 # leave no later frame well posed: retry with an anchor that sees at least half of the
                 # most, as the online pass chooses it.
-                joint, n_tracks, failure, reason = refine_segment(tracks, self.cfg, self._online_init(),
-                                                                  anchor_share=0.5)
+                joint, n_tracks, failure, reason = refine_segment(tracks, self.cfg, anchor_share=0.5)
         except (np.linalg.LinAlgError, RuntimeError, ValueError) as e:  # numerical breakdown
             log.warning("segment %d: final refinement failed: %s", self.segment_id, e)
             joint, n_tracks, failure, reason = None, 0, Failure.NUMERICAL, f"numerical failure ({type(e).__name__})"
         res.num_tracks = n_tracks
+        evidence = Evidence.TRACKS
+        if joint is None and failure in HAND_CUE_FAILURES and self.cfg.hand_cue and tracks.hand_w is not None:
+            joint = joint_from_hand(tracks.hand_w, HAND_TOL, HAND_MIN_TRAVEL,
+                                    np.radians(self.cfg.min_revolute_swing_deg))
+            evidence = Evidence.HAND
+            reason += "; the hand's trajectory traces no joint either"
         if joint is None:
             res.status, res.failure = f"failed: {reason}", failure
             return res
         joint.frame = int(frames[-1])
-        res.joint = joint
+        res.joint, res.evidence = joint, evidence
         return res
-
-    def _online_init(self):
-        """The online solution as warm start for the final refinement (graph frame A, anchor c)."""
-        if self._graphs is None:
-            return None
-        return {"c": self._rigid.c.copy(), "params": {k: g.params() for k, g in self._graphs.items()},
-                "rows": list(self._graph_rows), "outlier_ids": self._outlier_ids()}
-
-    def _outlier_ids(self) -> np.ndarray:
-        ids = self._track_ids
-        out = self._rigid.outlier[: len(ids)]
-        return ids[out] if len(ids) else np.zeros(0, int)

@@ -1,8 +1,10 @@
 """The batch refinement of a closed segment, from its final (filtered, smoothed) tracks.
 
 A rigid bundle adjustment by alternation (landmarks ↔ per-frame poses, outlier tracks rejected), then
-Levenberg–Marquardt on both joint models, each from its closed form and warm from the online solution,
-and the type chosen by BIC (estimator.joint).
+Levenberg–Marquardt on both joint models, each from two initialisations of its own (the closed form on
+the whole segment, and the fit of its first half), and the type chosen by BIC (estimator.joint). The
+result is a function of the tracks alone: the online pass's state (its warm start, its outlier list)
+does not enter, so a warm start cannot lock in a type.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from estimator.backend.rigid import (
     well_posed,
 )
 from estimator.config import GraphConfig
-from estimator.graph import GraphNoise, JointParams
+from estimator.graph import GraphNoise
 from estimator.joint import fit_model, select, to_estimate
 from estimator.types import PRISMATIC, REVOLUTE, Failure, JointEstimate, WorldTracks
 
@@ -36,12 +38,12 @@ ALTERNATIONS = 4  # landmark ↔ pose passes of the bundle adjustment; outliers 
 
 
 def refine_segment(
-    tracks: WorldTracks, cfg: GraphConfig, online: dict | None, anchor_share: float = 0.0
+    tracks: WorldTracks, cfg: GraphConfig, anchor_share: float = 0.0
 ) -> tuple[JointEstimate | None, int, Failure | None, str]:
     """Batch refinement of a whole segment: (joint or None, num_tracks, failure or None, reason).
 
-    `online` is the online solution to warm-start from (SegmentEstimator._online_init). The anchor is the
-    first row with enough well-spread tracks and at least `anchor_share` × the most any row has."""
+    The anchor is the first row with enough well-spread tracks and at least `anchor_share` × the most
+    any row has."""
     T, N = tracks.visible.shape if np.ndim(tracks.visible) == 2 else (0, 0)
     dyn = np.asarray(tracks.dynamic, dtype=bool) if N else np.zeros(0, bool)
     min_tracks = cfg.min_tracks
@@ -58,12 +60,7 @@ def refine_segment(
                 f"too few tracks (at most {int(counts.max())} visible in one frame)")
     rig = RigidPart.from_config(cfg)
     rig.grow(N)
-    if online is not None and len(online.get("outlier_ids", ())):
-        # Tracks the online pass already found inconsistent stay out (matched by track id).
-        rig.outlier |= np.isin(np.asarray(tracks.track_ids), online["outlier_ids"])
-    usable = masks & ~rig.outlier[None]
-    if usable.sum(1).max() < min_tracks:
-        return None, int(dyn.sum()), Failure.TOO_FEW_TRACKS, "too few tracks besides the online pass's outliers"
+    usable = masks
     a = choose_anchor(tracks.p_w, usable, min(min_tracks + ANCHOR_MARGIN, int(usable.sum(1).max())),
                       share=anchor_share)
     rig.set_anchor(a, tracks.p_w[a], masks[a] & ~rig.outlier)
@@ -87,19 +84,21 @@ def refine_segment(
     noise = GraphNoise(twist_sigma=cfg.twist_sigma, theta_sigma=np.deg2rad(cfg.theta_prior_sigma_deg),
                        huber_k=FRAME_HUBER)
     fits = {}
+    frames = np.array(sel)
+    half = max(cfg.min_frames, len(sel) // 2)
     for kind in (REVOLUTE, PRISMATIC):
-        # From the closed form on the whole segment, and warm from the online solution (a few LM steps
-        # converge; 1e-5 relative change in χ² is far below what moves the axis by a hundredth of a
-        # degree). Both: an online solution found on the first centimetres of a door's swing can sit in
-        # a basin the whole swing no longer fits, while on short segments the warm start is the better.
-        fresh = fit_model(kind, np.array(sel), Z, Lam, a_idx, np.zeros(3), noise, max_iterations=20,
-                          rel_tol=1e-5, with_covariance=False)
-        fits[kind] = fresh
-        if online is not None and kind in online["params"]:
-            init = _shift_params(online["params"][kind], online["c"] - rig.c)
-            warm = fit_model(kind, np.array(sel), Z, Lam, a_idx, np.zeros(3), noise, init=init,
+        # From the closed form on the whole segment, and from the fit of its first half (1e-5 relative
+        # change in χ² is far below what moves the axis by a hundredth of a degree). Both: the closed
+        # form of a door's whole swing can start LM in a basin of its own, while the first half's fit,
+        # as the online pass saw it, is the better start on short segments.
+        fits[kind] = fit_model(kind, frames, Z, Lam, a_idx, np.zeros(3), noise, max_iterations=20,
+                               rel_tol=1e-5, with_covariance=False)
+        if a_idx < half < len(sel):
+            early = fit_model(kind, frames[:half], Z[:half], Lam[:half], a_idx, np.zeros(3), noise,
+                              max_iterations=10, rel_tol=1e-5, with_covariance=False)
+            warm = fit_model(kind, frames, Z, Lam, a_idx, np.zeros(3), noise, init=early.params,
                              max_iterations=10, rel_tol=1e-5, with_covariance=False)
-            if warm.rho2 < fresh.rho2:
+            if warm.rho2 < fits[kind].rho2:
                 fits[kind] = warm
     n_obs = 3.0 * float((W > 0).sum())
     kind = select(fits, n_obs, np.radians(cfg.min_revolute_swing_deg), centre=np.zeros(3),
@@ -143,13 +142,3 @@ def _bundle_adjust(rig: RigidPart, p_a: np.ndarray, masks: np.ndarray, cfg: Grap
         rig.nres = m[keep].sum(0).astype(float)
         if it < ALTERNATIONS - 1:
             rig.flag_outliers()
-
-
-def _shift_params(p: JointParams, dc: np.ndarray) -> JointParams:
-    """Express a joint fitted in an anchor frame with origin c_old in one with origin c_new
-    (dc = c_old − c_new): a pure translation of the frame, so B and L translate and d is unchanged."""
-    Sh = np.eye(4)
-    Sh[:3, 3] = dc
-    L = Sh @ p.L if p.L is not None else None
-    B = Sh @ p.B @ np.linalg.inv(Sh) if p.B is not None else None
-    return JointParams(p.kind, L, p.d, B, p.frames, p.thetas)

@@ -1,0 +1,222 @@
+"""The hand as a cue to the part's motion, where the part itself gives no usable track.
+
+While the hand grasps, its grasp point moves with the part: along a line for a prismatic joint, on a
+circle about the hinge for a revolute one. Real depth sensors return nothing on black, glossy and glass
+fronts, so the part's own tracks may have no 3-D point at all, while the hand (skin) returns depth
+well. The hand's trajectory — per frame the median of its mask's 3-D points — then still gives the
+joint. The hand also reaches and leaves: a grasp begins when the hand comes to rest on the handle, so
+the part's motion is looked for between the hand's first rest that follows a motion and its next rest
+(the release), as the stretch of the trajectory from the grasp that one line or one circle explains
+(RANSAC), and the joint is fitted to that stretch alone.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from estimator.lifting import backproject, transform
+from estimator.types import PRISMATIC, REVOLUTE, JointEstimate
+
+MAX_PIXELS = 4000  # hand pixels sampled per frame: the tip's median needs no more
+MIN_PIXELS = 30  # fewer hand pixels with valid depth give no point
+TIP_SHARE = 0.2  # of the hand's pixels, furthest from the forearm's entry: the grasp point
+RANSAC_ITERATIONS = 300
+MAX_GAP = 3  # frames of a stretch that the model may miss in a row (a noisy frame, a frame without depth)
+RADIUS_RANGE = (0.15, 2.0)  # m: a handle sits near a door's or flap's far edge, within a cabinet's size
+REST_FRAMES = 4  # frames the hand must be still to count as at rest (a grasp)
+
+
+def hand_point(mask: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, T_wc: np.ndarray,
+               d_min: float, d_max: float) -> np.ndarray:
+    """p_w (3,): the grasp point in the world — the median 3-D point of the hand's tip (NaN without
+    enough valid depth). A hand mask usually holds the forearm too, which enters at the image border
+    and pivots about the elbow: the tip is the TIP_SHARE of the mask's pixels furthest from where it
+    touches the border (the whole mask when it does not)."""
+    H, W = mask.shape
+    idx = np.flatnonzero(mask)
+    if len(idx) > MAX_PIXELS:
+        idx = idx[:: len(idx) // MAX_PIXELS]
+    u, v = idx % W, idx // W
+    border = (u <= 1) | (v <= 1) | (u >= W - 2) | (v >= H - 2)
+    if border.any():
+        far = np.hypot(u - u[border].mean(), v - v[border].mean())
+        tip = far >= np.quantile(far, 1.0 - TIP_SHARE)
+        idx, u, v = idx[tip], u[tip], v[tip]
+    z = depth_mm.reshape(-1)[idx].astype(float) * 1e-3
+    ok = (z >= d_min) & (z <= d_max)
+    if ok.sum() < MIN_PIXELS:
+        return np.full(3, np.nan)
+    p_c = np.median(backproject(np.stack([u[ok], v[ok]], axis=1).astype(float), z[ok], K), axis=0)
+    return transform(T_wc, p_c[None])[0]
+
+
+def _principal(X: np.ndarray) -> np.ndarray:
+    return np.linalg.svd(X - X.mean(0), full_matrices=False)[2]
+
+
+def _line(P: np.ndarray):
+    return P.mean(0), _principal(P)[0]
+
+
+def _line_distance(P: np.ndarray, model) -> np.ndarray:
+    c, d = model
+    r = P - c
+    return np.linalg.norm(r - np.outer(r @ d, d), axis=1)
+
+
+def _circle(P: np.ndarray):
+    """Centre, unit normal and radius of the circle through P (least squares: plane, then Kåsa fit)."""
+    c = P.mean(0)
+    Vt = _principal(P)
+    e1, e2, n = Vt[0], Vt[1], Vt[2]
+    x, y = (P - c) @ e1, (P - c) @ e2
+    A = np.stack([2 * x, 2 * y, np.ones_like(x)], axis=1)
+    (a, b, k), *_ = np.linalg.lstsq(A, x * x + y * y, rcond=None)
+    r2 = k + a * a + b * b
+    if not np.isfinite(r2) or r2 <= 0:
+        return None
+    return c + a * e1 + b * e2, n, float(np.sqrt(r2))
+
+
+def _circle_distance(P: np.ndarray, model) -> np.ndarray:
+    centre, n, r = model
+    q = P - centre
+    h = q @ n
+    radial = np.linalg.norm(q - np.outer(h, n), axis=1) - r
+    return np.hypot(h, radial)
+
+
+def _circle_angles(P: np.ndarray, model) -> np.ndarray:
+    centre, n, _ = model
+    q = P - centre
+    e1 = q[0] - (q[0] @ n) * n
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    return np.unwrap(np.arctan2(q @ e2, q @ e1))
+
+
+def _runs(inlier: np.ndarray) -> list[np.ndarray]:
+    """The runs of inlier indices in which at most MAX_GAP consecutive samples miss."""
+    idx = np.flatnonzero(inlier)
+    if not len(idx):
+        return []
+    return np.split(idx, np.flatnonzero(np.diff(idx) > MAX_GAP + 1) + 1)
+
+
+def _run(inlier: np.ndarray, from_start: bool) -> np.ndarray:
+    """The stretch a model explains: the run that begins at the first samples (`from_start`: the
+    motion starts at the grasp), or else the longest run."""
+    runs = _runs(inlier)
+    if from_start:
+        return runs[0] if runs and runs[0][0] <= MAX_GAP else np.zeros(0, int)
+    return max(runs, key=len, default=np.zeros(0, int))
+
+
+def _travel(kind: str, P: np.ndarray, model) -> float:
+    """How far the stretch moves along the model: length along the line, or arc length."""
+    if kind == PRISMATIC:
+        return float(np.ptp((P - model[0]) @ model[1]))
+    return float(np.ptp(_circle_angles(P, model)) * model[2])
+
+
+def _stretch(kind: str, P: np.ndarray, tol: float, rng: np.random.Generator, from_start: bool):
+    """The model of `kind` whose stretch (`_run`) travels furthest: (model, indices) or None."""
+    fit, dist, m = (_line, _line_distance, 2) if kind == PRISMATIC else (_circle, _circle_distance, 3)
+    best, best_travel = None, 0.0
+    for _ in range(RANSAC_ITERATIONS):
+        sample = np.sort(rng.choice(len(P), m, replace=False))
+        if np.min(np.linalg.norm(np.diff(P[sample], axis=0), axis=1)) < 2 * tol:
+            continue
+        model = fit(P[sample])
+        if model is None or (kind == REVOLUTE and not RADIUS_RANGE[0] <= model[2] <= RADIUS_RANGE[1]):
+            continue
+        run = _run(dist(P, model) < tol, from_start)
+        if len(run) < m + 2:
+            continue
+        model = fit(P[run])  # least squares on the stretch
+        if model is None or (kind == REVOLUTE and not RADIUS_RANGE[0] <= model[2] <= RADIUS_RANGE[1]):
+            continue
+        run = _run(dist(P, model) < tol, from_start)
+        if len(run) < m + 2:
+            continue
+        travel = _travel(kind, P[run], model)
+        if travel > best_travel:
+            best, best_travel = (fit(P[run]), run), travel
+    return best
+
+
+def _grasp(P: np.ndarray, still: float) -> slice:
+    """The samples of one grasp: from the hand's first rest that follows a motion (where the reach
+    ends) to the end of its next rest (the release, or a hold before the part is moved back). A rest is
+    REST_FRAMES + 1 samples whose first two and last two samples' means lie within `still`. A hand at
+    rest from the start (left in view) reaches from there, so that rest is not the grasp. All samples
+    when there is no such rest."""
+    n = REST_FRAMES + 1
+    ends = 0.5 * (P[:-1] + P[1:])  # means of consecutive pairs: the jitter of one sample halves
+    rest = np.linalg.norm(ends[n - 2:] - ends[: len(ends) - n + 2], axis=1) < still
+    moving = np.flatnonzero(~rest)
+    if not len(moving) or not rest[moving[0]:].any():
+        return slice(0, len(P))
+    start = moving[0] + int(np.argmax(rest[moving[0]:]))
+    after = np.flatnonzero(~rest[start:])  # the part's motion, then the next rest
+    if not len(after):
+        return slice(start, len(P))
+    moved = start + after[0]
+    if not rest[moved:].any():
+        return slice(start, len(P))
+    return slice(start, moved + int(np.argmax(rest[moved:])) + n)
+
+
+def joint_from_hand(p_w: np.ndarray, tol: float, min_travel: float, min_swing: float,
+                    seed: int = 0) -> JointEstimate | None:
+    """The joint the hand's trajectory p_w (T, 3) (NaN rows: no hand point) traces while it grasps, with
+    θ for all T frames (held at the stretch's ends outside it); None when no stretch of one model
+    travels `min_travel` metres.
+
+    Type: a circle always explains a line's stretch too (with a wide radius), so the circle's stretch is
+    typed revolute only when it swings at least `min_swing` rad and a line leaves residuals over twice
+    the circle's on it."""
+    p_w = np.asarray(p_w, dtype=float)
+    frames = np.flatnonzero(np.all(np.isfinite(p_w), axis=1))
+    if len(frames) < 5:
+        return None
+    grasp = _grasp(p_w[frames], tol)
+    frames = frames[grasp]
+    if len(frames) < 5:
+        return None
+    P = p_w[frames]
+    rng = np.random.default_rng(seed)
+    found = {k: _stretch(k, P, tol, rng, from_start=grasp.start > 0) for k in (PRISMATIC, REVOLUTE)}
+    found = {k: v for k, v in found.items() if v is not None and _travel(k, P[v[1]], v[0]) >= min_travel}
+    if not found:
+        return None
+    kind = PRISMATIC
+    if REVOLUTE in found:
+        circle, run = found[REVOLUTE]
+        Q = P[run]
+        rms_circle = np.sqrt(np.mean(_circle_distance(Q, circle) ** 2))
+        rms_line = np.sqrt(np.mean(_line_distance(Q, _line(Q)) ** 2))
+        swing = np.ptp(_circle_angles(Q, circle))
+        if (swing >= min_swing and rms_line > 2 * rms_circle) or PRISMATIC not in found:
+            kind = REVOLUTE
+    model, run = found[kind]
+    if kind == PRISMATIC and REVOLUTE in found and len(found[REVOLUTE][1]) > len(run):
+        run = found[REVOLUTE][1]  # the same grasp, found longer by the circle: its line is the joint
+        model = _line(P[run])
+    Q = P[run]
+    if kind == PRISMATIC:
+        axis = model[1]
+        theta_run = (Q - Q[0]) @ axis
+    else:
+        centre, axis, _ = model
+        theta_run = _circle_angles(Q, model)
+        theta_run = theta_run - theta_run[0]
+    if theta_run[np.argmax(np.abs(theta_run))] < 0:  # opening is positive θ
+        axis, theta_run = -axis, -theta_run
+    thetas = np.interp(np.arange(len(p_w)), frames[run], theta_run)
+    if kind == PRISMATIC:
+        origin, twist = Q[0].copy(), np.concatenate([np.zeros(3), axis])
+    else:
+        origin = centre + axis * np.dot(axis, Q[0] - centre)
+        twist = np.concatenate([axis, -np.cross(axis, origin)])
+    return JointEstimate(type=kind, axis=axis, origin=origin, twist=twist, thetas=thetas)
