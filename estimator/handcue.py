@@ -23,6 +23,7 @@ TIP_SHARE = 0.2  # of the hand's pixels, furthest from the forearm's entry: the 
 RANSAC_ITERATIONS = 300
 MAX_GAP = 3  # frames of a stretch that the model may miss in a row (a noisy frame, a frame without depth)
 RADIUS_RANGE = (0.15, 2.0)  # m: a handle sits near a door's or flap's far edge, within a cabinet's size
+LINE_RATIO = 1.8  # a line's RMS residual over the circle's above which the grasp swings (revolute)
 REST_FRAMES = 4  # frames the hand must be still to count as at rest (a grasp)
 
 
@@ -174,8 +175,8 @@ def joint_from_hand(p_w: np.ndarray, tol: float, min_travel: float, min_swing: f
     travels `min_travel` metres.
 
     Type: a circle always explains a line's stretch too (with a wide radius), so the circle's stretch is
-    typed revolute only when it swings at least `min_swing` rad and a line leaves residuals over twice
-    the circle's on it."""
+    typed revolute only when it swings at least `min_swing` rad and a line leaves residuals over
+    LINE_RATIO times the circle's on it."""
     p_w = np.asarray(p_w, dtype=float)
     frames = np.flatnonzero(np.all(np.isfinite(p_w), axis=1))
     if len(frames) < 5:
@@ -197,7 +198,7 @@ def joint_from_hand(p_w: np.ndarray, tol: float, min_travel: float, min_swing: f
         rms_circle = np.sqrt(np.mean(_circle_distance(Q, circle) ** 2))
         rms_line = np.sqrt(np.mean(_line_distance(Q, _line(Q)) ** 2))
         swing = np.ptp(_circle_angles(Q, circle))
-        if (swing >= min_swing and rms_line > 2 * rms_circle) or PRISMATIC not in found:
+        if (swing >= min_swing and rms_line > LINE_RATIO * rms_circle) or PRISMATIC not in found:
             kind = REVOLUTE
     model, run = found[kind]
     if kind == PRISMATIC and REVOLUTE in found and len(found[REVOLUTE][1]) > len(run):

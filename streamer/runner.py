@@ -160,11 +160,11 @@ class Runner:
     def run(self) -> RunOutput:
         """The whole stream, then the results (written when asked). After Ctrl-C or SIGTERM the results of
         the segments finished so far are written and the sink closed, then the interrupt is raised again."""
-        self.sink.start(self.source)
         t_start = time.perf_counter()
         bar = tqdm(total=len(self.playback.indices), unit="frame", disable=True if self.options.quiet else None,
                    desc=self.source.name)
         try:
+            self.sink.start(self.source)  # inside: a signal while the viewer starts still closes it
             for item in self.playback:
                 bar.update(1)
                 if isinstance(item, Skipped):

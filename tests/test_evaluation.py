@@ -67,6 +67,20 @@ def test_score_and_summary_against_hand_computed_errors():
     assert s["failure_causes"]["difficulty"] == {"missed: no_segment": {"EASY": 1}, "wrong_type": {"HARD": 1}}
 
 
+def test_estimates_are_grouped_by_what_they_came_from():
+    """The report splits the estimates into those from the part's tracks and those from the hand cue."""
+    gt = _one_door((10, 50), (100, 150))
+    results = {"sequence": "s", "articulations": [
+        {**_art((12, 52), "revolute", [0, 0, 1.0], [1.0, 0, 0], id=0), "evidence": "tracks"},
+        {**_art((100, 150), "revolute", [0, np.sin(0.1), np.cos(0.1)], [1.0, 0, 0], id=1), "evidence": "hand"},
+    ]}
+    rows, _ = score_sequence(results, gt)
+    assert [r.evidence for r in rows] == ["tracks", "hand"]
+    s = summarize(rows)
+    assert s["by_evidence"]["tracks"]["revolute"]["theta_err_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert s["by_evidence"]["hand"]["revolute"]["theta_err_deg"] == pytest.approx(np.degrees(0.1))
+
+
 def _one_door(*segments):
     door = GtAxis("door", np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), "revolute", "EASY")
     return GroundTruth(axes={"door": door}, segments=[GtSegment(a, b, "door") for a, b in segments])

@@ -118,6 +118,7 @@ class Interaction:
     pred_end: int = -1
     iou: float = float("nan")
     pred_type: str | None = None  # None unless estimated
+    evidence: str | None = None  # what the estimate came from: "tracks" or "hand" (the hand cue)
     theta_err_deg: float = float("nan")
     d_m: float = float("nan")  # revolute only
     axis_sigma_deg: float = float("nan")
@@ -205,7 +206,7 @@ def score_sequence(results: dict, gt: GroundTruth, scene: str = "",
         row.theta_err_deg = float(np.degrees(axis_angle_error(axis, axis_gt.axis)))
         if axis_gt.type == "revolute":
             row.d_m = float(axis_distance(origin, axis, axis_gt.position, axis_gt.axis))
-        row.pred_type = art["type"]
+        row.pred_type, row.evidence = art["type"], art.get("evidence") or "tracks"
         row.axis_sigma_deg = float(art["axis_sigma_deg"]) if art.get("axis_sigma_deg") is not None else np.nan
         right = axis_gt.type is None or art["type"] == axis_gt.type
         row.outcome = Outcome.ESTIMATED if right else Outcome.WRONG_TYPE

@@ -87,6 +87,8 @@ def summarize(rows: list[Interaction]) -> dict:
         "by_scene": {s: [r for r in rows if r.scene == s] for s in sorted({r.scene for r in rows})},
         "by_material": {m: [r for r in rows if r.material == m]
                         for m in sorted({r.material for r in rows if r.material})},
+        "by_evidence": {e: [r for r in rows if r.evidence == e]
+                        for e in sorted({r.evidence for r in rows if r.evidence})},
     }
     out = {"overall": joint_table(rows), "detection": detection(rows), "yield": yield_of(rows)}
     for name, parts in groups.items():
@@ -216,6 +218,12 @@ def report_markdown(summary: dict, settings: dict, broken: dict[str, str], plots
         lines += ["", "## Per front material", "", TABLE1_HEAD + det_head, "|---" * 10 + "|"]
         for name, g in s["by_material"].items():
             lines.append(_table1_rows(name, g, g["detection"], g["yield"]))
+    if s.get("by_evidence"):
+        lines += ["", "## Per evidence", "",
+                  "The estimates by what they came from: the part's tracks, or the hand's trajectory where the "
+                  "part gave no usable track (the hand cue).", "", TABLE1_HEAD, "|---" * 7 + "|"]
+        for name, g in s["by_evidence"].items():
+            lines.append(_table1_rows(name, g, None, None))
     fc = s["failure_causes"]
     lines += ["", "## Failure causes", "",
               "Every true interaction without a correct estimate, by what happened: `missed` (no segment "
@@ -266,7 +274,7 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, float]:
     return out
 
 
-COMPARED = ("overall", "detection", "yield", "by_difficulty", "by_scene", "by_material")
+COMPARED = ("overall", "detection", "yield", "by_difficulty", "by_scene", "by_material", "by_evidence")
 
 
 def compare(a: dict, b: dict) -> list[tuple[str, float | None, float | None]]:

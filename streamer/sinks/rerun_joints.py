@@ -11,7 +11,7 @@ import numpy as np
 
 from estimator.geometry import so3_exp
 from estimator.metrics import axis_angle_error, axis_distance
-from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, JointEstimate, WorldTracks
+from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, Evidence, JointEstimate, WorldTracks
 from streamer.sinks import blueprint as bp
 from streamer.sinks.rerun_style import (
     AXIS_LENGTH,
@@ -240,8 +240,10 @@ class ArticulationDrawing:
         label += self._gt_plots(j, gt, root)
         self._draw_joint(res.id, j, anchor, label)
         ax = ", ".join(f"{x:+.2f}" for x in j.axis)
+        source = "from the hand's trajectory (the part gave no usable track)" if res.evidence == Evidence.HAND \
+            else f"{res.num_tracks} tracks"
         self._text(
             f"joint estimated: segment {res.id} [{res.segment[0]}–{res.segment[1]}] {label}, "
-            f"axis ({ax}), {res.num_tracks} tracks",
+            f"axis ({ax}), {source}",
             "INFO",
         )
