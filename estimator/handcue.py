@@ -23,6 +23,7 @@ TIP_SHARE = 0.2  # of the hand's pixels, furthest from the forearm's entry: the 
 RANSAC_ITERATIONS = 300
 MAX_GAP = 3  # frames of a stretch that the model may miss in a row (a noisy frame, a frame without depth)
 RADIUS_RANGE = (0.15, 2.0)  # m: a handle sits near a door's or flap's far edge, within a cabinet's size
+LINE_SPREAD = 0.1  # a prismatic grasp's spread across its line, relative to along it, at most
 LINE_RATIO = 1.8  # a line's RMS residual over the circle's above which the grasp swings (revolute)
 REST_FRAMES = 4  # frames the hand must be still to count as at rest (a grasp)
 
@@ -176,7 +177,8 @@ def joint_from_hand(p_w: np.ndarray, tol: float, min_travel: float, min_swing: f
 
     Type: a circle always explains a line's stretch too (with a wide radius), so the circle's stretch is
     typed revolute only when it swings at least `min_swing` rad and a line leaves residuals over
-    LINE_RATIO times the circle's on it."""
+    LINE_RATIO times the circle's on it. A prismatic grasp whose points spread across the line by more
+    than LINE_SPREAD of their spread along it gives None."""
     p_w = np.asarray(p_w, dtype=float)
     frames = np.flatnonzero(np.all(np.isfinite(p_w), axis=1))
     if len(frames) < 5:
@@ -206,6 +208,9 @@ def joint_from_hand(p_w: np.ndarray, tol: float, min_travel: float, min_swing: f
         model = _line(P[run])
     Q = P[run]
     if kind == PRISMATIC:
+        spread = np.linalg.svd(Q - Q.mean(0), compute_uv=False)
+        if spread[1] > LINE_SPREAD * spread[0]:
+            return None  # the hand did not move along a line: no joint it can tell
         axis = model[1]
         theta_run = (Q - Q[0]) @ axis
     else:

@@ -34,6 +34,7 @@ from estimator.types import PRISMATIC, REVOLUTE, Failure, JointEstimate, WorldTr
 # prismatic one cannot; a consistent frame's whitened 6-D residual has norm ≈ √6 ≈ 2.4, so 3 leaves
 # those quadratic.
 FRAME_HUBER = 3.0
+PREFIX_SHARES = (0.5,)  # the early parts of a segment whose fits also start the final LM
 ALTERNATIONS = 4  # landmark ↔ pose passes of the bundle adjustment; outliers are flagged in all but the last
 
 
@@ -85,16 +86,18 @@ def refine_segment(
                        huber_k=FRAME_HUBER)
     fits = {}
     frames = np.array(sel)
-    half = max(cfg.min_frames, len(sel) // 2)
+    prefixes = sorted({max(cfg.min_frames, int(share * len(sel))) for share in PREFIX_SHARES})
     for kind in (REVOLUTE, PRISMATIC):
-        # From the closed form on the whole segment, and from the fit of its first half (1e-5 relative
-        # change in χ² is far below what moves the axis by a hundredth of a degree). Both: the closed
-        # form of a door's whole swing can start LM in a basin of its own, while the first half's fit,
-        # as the online pass saw it, is the better start on short segments.
+        # From the closed form on the whole segment, and from the fits of its first part(s) (1e-5
+        # relative change in χ² is far below what moves the axis by a hundredth of a degree). Both: the
+        # closed form of a door's whole swing can start LM in a basin of its own, while an early part's
+        # fit, as the online pass saw it, is the better start on short segments.
         fits[kind] = fit_model(kind, frames, Z, Lam, a_idx, np.zeros(3), noise, max_iterations=20,
                                rel_tol=1e-5, with_covariance=False)
-        if a_idx < half < len(sel):
-            early = fit_model(kind, frames[:half], Z[:half], Lam[:half], a_idx, np.zeros(3), noise,
+        for n in prefixes:
+            if not a_idx < n < len(sel):
+                continue
+            early = fit_model(kind, frames[:n], Z[:n], Lam[:n], a_idx, np.zeros(3), noise,
                               max_iterations=10, rel_tol=1e-5, with_covariance=False)
             warm = fit_model(kind, frames, Z, Lam, a_idx, np.zeros(3), noise, init=early.params,
                              max_iterations=10, rel_tol=1e-5, with_covariance=False)
