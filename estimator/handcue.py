@@ -3,8 +3,8 @@
 While the hand grasps, its grasp point moves with the part: along a line for a prismatic joint, on a
 circle about the hinge for a revolute one. Real depth sensors return nothing on black, glossy and glass
 fronts, so the part's own tracks may have no 3-D point at all, while the hand (skin) returns depth
-well. The hand's trajectory — per frame the median of its mask's 3-D points — then still gives the
-joint. The hand also reaches and leaves: a grasp begins when the hand comes to rest on the handle, so
+well. The hand's trajectory — per frame the median 3-D point of its mask's tip — then still gives
+the joint. The hand also reaches and leaves: a grasp begins when the hand comes to rest on the handle, so
 the part's motion is looked for between the hand's first rest that follows a motion and its next rest
 (the release), as the stretch of the trajectory from the grasp that one line or one circle explains
 (RANSAC), and the joint is fitted to that stretch alone.
