@@ -54,7 +54,7 @@ class _Rec:
     depth_mm: np.ndarray  # (H, W) uint16
     K: np.ndarray
     T_wc: np.ndarray | None
-    hand_w: np.ndarray  # (3,) the hand's median 3-D point in the world (NaN: none), for the hand cue
+    hand_w: np.ndarray  # (3,) the hand's grasp point in the world (NaN: none or hand cue off)
 
 
 @dataclass
@@ -180,7 +180,7 @@ class FrontEnd:
         depth_mm, K = _depth_mm(f.depth), np.asarray(f.K, dtype=float)
         T_wc = None if f.T_wc is None else np.asarray(f.T_wc, dtype=float)
         hand_w = np.full(3, np.nan)
-        if T_wc is not None and pre.hand.any():
+        if self.cfg.graph.hand_cue and T_wc is not None and pre.hand.any():
             hand_w = hand_point(pre.hand, depth_mm, K, T_wc, self.cfg.depth.min, self.cfg.depth.max)
         seg.recs.append(_Rec(f.index, depth_mm, K, T_wc, hand_w))
         occ = cv2.dilate(pre.hand.astype(np.uint8), self._dilate).astype(bool) if pre.hand.any() else None

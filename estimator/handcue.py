@@ -17,6 +17,8 @@ import numpy as np
 from estimator.lifting import backproject, transform
 from estimator.types import PRISMATIC, REVOLUTE, JointEstimate
 
+TOL = 0.015  # m: the hand's trajectory within this of one line or circle is one grasp's motion
+MIN_TRAVEL = 0.05  # m: less is a hand resting on the part, not operating it
 MAX_PIXELS = 4000  # hand pixels sampled per frame: the tip's median needs no more
 MIN_PIXELS = 30  # fewer hand pixels with valid depth give no point
 TIP_SHARE = 0.2  # of the hand's pixels, furthest from the forearm's entry: the grasp point
@@ -169,7 +171,7 @@ def _grasp(P: np.ndarray, still: float) -> slice:
     return slice(start, moved + int(np.argmax(rest[moved:])) + n)
 
 
-def joint_from_hand(p_w: np.ndarray, tol: float, min_travel: float, min_swing: float,
+def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_travel: float = MIN_TRAVEL,
                     seed: int = 0) -> JointEstimate | None:
     """The joint the hand's trajectory p_w (T, 3) (NaN rows: no hand point) traces while it grasps, with
     θ for all T frames (held at the stretch's ends outside it); None when no stretch of one model

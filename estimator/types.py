@@ -53,7 +53,7 @@ class WorldTracks:
     visible: np.ndarray  # (T, N) bool: tracked, not occluded and with valid depth
     track_ids: np.ndarray  # (N,) int, stable within the segment
     dynamic: np.ndarray  # (N,) bool
-    hand_w: np.ndarray | None = None  # (T, 3) the hand's median 3-D point per frame (NaN: none), for the hand cue
+    hand_w: np.ndarray | None = None  # (T, 3) the hand's grasp point per frame (NaN: none), for the hand cue
 
 
 @dataclass

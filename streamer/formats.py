@@ -55,7 +55,7 @@ def parse_yaml(text: str, where) -> Any:
             context = getattr(e, "context", None)
             detail = f"line {mark.line + 1}, column {mark.column + 1}: {problem}" + (f", {context}" if context else "")
         raise InputError(f"{where}: not valid YAML ({detail})") from None
-    except Exception as e:  # PyYAML lets others through: ValueError (`2001-13-01`), IndexError (`!!float`), ...
+    except Exception as e:  # PyYAML lets others through: ValueError (an impossible date), IndexError (`!!float`), ...
         raise InputError(f"{where}: not valid YAML (cannot construct a value: {e!r})") from None
 
 

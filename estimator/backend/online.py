@@ -40,8 +40,6 @@ REBUILD_EVERY = 3  # re-summarising every row costs O(frames): at most every thi
 REBUILD_SHARE = 0.03  # ... and once new outlier tracks carry this share of the graphs' point weight
 # The part's tracks failed for lack of evidence, not because the part did not move: the hand may tell.
 HAND_CUE_FAILURES = (Failure.TOO_FEW_TRACKS, Failure.NO_DEPTH, Failure.TOO_FEW_FRAMES)
-HAND_TOL = 0.015  # m: the hand's trajectory within this of one line or circle is one grasp's motion
-HAND_MIN_TRAVEL = 0.05  # m: less is a hand resting on the part, not operating it
 
 
 def _theta_guess(kind: str, params: JointParams, Z: np.ndarray) -> np.ndarray:
@@ -317,10 +315,9 @@ class SegmentEstimator:
         res.num_tracks = n_tracks
         evidence = Evidence.TRACKS
         if joint is None and failure in HAND_CUE_FAILURES and self.cfg.hand_cue and tracks.hand_w is not None:
-            joint = joint_from_hand(tracks.hand_w, HAND_TOL, HAND_MIN_TRAVEL,
-                                    np.radians(self.cfg.min_revolute_swing_deg))
-            evidence = Evidence.HAND
-            reason += "; the hand's trajectory traces no joint either"
+            joint, evidence = joint_from_hand(tracks.hand_w, np.radians(self.cfg.min_revolute_swing_deg)), Evidence.HAND
+            if joint is None:
+                reason += "; the hand's trajectory traces no joint either"
         if joint is None:
             res.status, res.failure = f"failed: {reason}", failure
             return res
