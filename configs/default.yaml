@@ -72,6 +72,7 @@ viz:
   points_stride: 8      # px: pixel stride of the logged point cloud
   jpeg_quality: 75      # RGB compression
   trail: 10             # frames of 2-D / 3-D track trails
+  scene_mesh: true      # show the sequence's compressed_mesh.ply (or compressed_point_cloud.ply) as the static world
 odometry:
   voxel_size: 0.03              # m: KISS-ICP map voxel
   max_range: 3.0                # m: odometry max range (depth noise grows with z²)

@@ -18,7 +18,7 @@ from estimator.frame import Frame
 from estimator.frontend import FrontEnd
 from estimator.hands import make_hand_detector
 from estimator.tracking import make_tracker
-from estimator.types import ArticulationResult, BackEndOutput, FrontEndOutput, StepOutput
+from estimator.types import ArticulationResult, BackEndOutput, FrontEndOutput, JointEstimate, StepOutput
 
 REGION_MEMORY = 3  # frames
 
@@ -29,13 +29,17 @@ class ArtiStream:
         self.frontend = frontend
         self.fusion = ObjectFusion(cfg.fusion)
         self.results: list[ArticulationResult] = []
+        self.estimate: JointEstimate | None = None  # the open segment's latest live estimate
         self._live: dict[int, SegmentEstimator] = {}
         self._last: FrontEndOutput | None = None
         self._last_frame: Frame | None = None
         self._region: tuple[int | None, int, np.ndarray] | None = None  # (segment, frame, part region)
 
     @classmethod
-    def from_config(cls, cfg: EstimatorConfig, has_hand_masks: bool = False) -> ArtiStream:
+    def from_config(cls, cfg: EstimatorConfig | None = None, has_hand_masks: bool = False) -> ArtiStream:
+        """The estimator `cfg` describes (default: the shipped defaults); `has_hand_masks`: frames carry
+        ground-truth hand masks, which `hands.detector=auto` then uses."""
+        cfg = cfg or EstimatorConfig()
         hands = make_hand_detector(cfg.hands.detector, has_hand_masks)
         return cls(cfg, FrontEnd(cfg, hands, make_tracker(cfg.tracking)))
 
@@ -89,11 +93,14 @@ class ArtiStream:
         for event in front.events:
             if event.kind == "discarded":
                 self._live.pop(event.segment_id, None)
+            if event.kind in ("discarded", "opened"):
+                self.estimate = None
         if front.world is not None:
             sid = front.world.segment_id
             if sid not in self._live:
                 self._live[sid] = SegmentEstimator(self.cfg.graph, sid)
             estimate = self._live[sid].update(front.world, front.frame)
+            self.estimate = estimate or self.estimate
         if front.closed_tracks is not None:
             sid = front.closed_tracks.segment_id
             estimator = self._live.pop(sid, None) or SegmentEstimator(self.cfg.graph, sid)
@@ -101,5 +108,5 @@ class ArtiStream:
             if result.failure is None:
                 self.fusion.add(result)
             self.results.append(result)
-            results = (result,)
+            self.estimate, results = None, (result,)
         return BackEndOutput(estimate, results, (time.perf_counter() - t0) * 1e3)

@@ -41,6 +41,8 @@ class VizConfig:
     points_stride: int = _f(8, min=1, help="pixel stride of the logged point cloud")
     jpeg_quality: int = _f(75, min=1, max=100, help="RGB compression")
     trail: int = _f(10, min=0, help="frames of 2-D/3-D track trails")
+    scene_mesh: bool = _f(True, help="show the sequence's compressed_mesh.ply (else compressed_point_cloud.ply), "
+                          "when it has one, as the static world")
 
 
 @dataclass

@@ -126,3 +126,62 @@ def test_compare_prints_the_difference_of_two_folders(root, tmp_path, capsys):
     line = next(ln for ln in text.splitlines() if ln.startswith("overall.revolute.theta_err_deg "))
     assert float(line.split()[-1]) == pytest.approx(delta, rel=1e-3, abs=1e-4)
     assert "overall.revolute.n " not in text  # unchanged figures left out
+
+
+def release_from(seq, root):
+    """`seq` (generated, unflipped) rewritten as the Arti4D release ships it: ROOT/raw/SCENE/SEQUENCE with
+    the images rotated by 180°, the calibration in ROOT/meta/calibration/ (no `flipped` key),
+    ROOT/raw/metadata.yaml, and DROID-SLAM's cam_trajectory.csv (scalar-first quaternions, in its own map)
+    with registration_matrix.json. The authors' loader takes M · T_droid · Rz(180°) as the camera pose."""
+    import shutil
+
+    import cv2
+    from scipy.spatial.transform import Rotation
+
+    from estimator.geometry import se3_exp
+    from streamer.formats import read_camera_info
+    from streamer.sources import open_source
+
+    src = open_source(seq)
+    out = root / "raw" / seq.parent.name / seq.name
+    shutil.copytree(seq, out, ignore=shutil.ignore_patterns("labels", ".artistream-manifest", "azure_tf.json",
+                                                            "metadata.yaml"))
+    for sub in ("rgb", "depth", "hand_masks"):
+        for png in (out / sub).glob("*.*g"):
+            cv2.imwrite(str(png), cv2.imread(str(png), cv2.IMREAD_UNCHANGED)[::-1, ::-1])
+    cam = read_camera_info(seq / "rgb" / "camera_info.txt")
+    text = (seq / "rgb" / "camera_info.txt").read_text()
+    K = cam.K.copy()
+    K[0, 2], K[1, 2] = cam.width - 1 - K[0, 2], cam.height - 1 - K[1, 2]
+    line = next(x for x in text.splitlines() if x.startswith("K:"))
+    text = text.replace(line, "K: (" + ", ".join(repr(float(v)) for v in K.ravel()) + ")")
+    for sub in ("rgb", "depth"):
+        (out / sub / "camera_info.txt").write_text(text)
+    calib = json.loads((seq / "azure_tf.json").read_text())
+    del calib["flipped"]
+    (root / "meta" / "calibration").mkdir(parents=True)
+    (root / "meta" / "calibration" / "azure_tf.json").write_text(json.dumps(calib))
+    shutil.copy(seq / "metadata.yaml", root / "raw" / "metadata.yaml")
+    M = se3_exp(np.r_[0.1, -0.2, 0.7, 1.0, -0.5, 0.2])  # DROID-SLAM's map → the world
+    rows = ["timestamp,x,y,z,qx,qy,qz,qw"]  # the header DROID-SLAM writes; the columns hold w, x, y, z
+    for stamp, T_wc in zip(src._stamps, src.gt.T_wc, strict=True):
+        T = np.linalg.inv(M) @ T_wc  # the unflipped camera: · Rz(180°) gives the flipped images' camera
+        x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+        rows.append(f"{stamp},{T[0, 3]},{T[1, 3]},{T[2, 3]},{w},{x},{y},{z}")
+    (out / "cam_trajectory.csv").write_text("\n".join(rows) + "\n")
+    (out / "registration_matrix.json").write_text(json.dumps({"transformation_matrix": M.ravel().tolist()}))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("poses", ["gt", "droid"])
+def test_evaluate_the_release_layout_from_its_root(root, tmp_path, poses):
+    """Pointing at the release's root finds the sequence under raw/, its calibration in meta/, its object
+    types in raw/metadata.yaml, and reads its flipped images; the DROID-SLAM poses are the ground truth
+    written in DROID-SLAM's own map, so both score as the unflipped sequence does (< 3°)."""
+    release = tmp_path / "arti4d"
+    release_from(root / "kitchen" / "door", release)
+    m = _metrics(release, tmp_path / poses, "--poses", poses)
+    assert m["detection"]["recall"] == 1.0
+    rev = m["overall"]["revolute"]
+    assert rev["n"] == 1 and rev["type_accuracy"] == 1.0 and rev["theta_err_deg"] < 3.0

@@ -651,3 +651,41 @@ def test_depth_and_cloud_can_be_switched_off(tmp_path):
     rows = read_rrd(path)
     assert bp.RGB in rows
     assert bp.DEPTH not in rows and bp.CLOUD not in rows and bp.TRAILS_2D not in rows
+
+
+# -- the sequence's reconstruction ----------------------------------------------------------------
+
+
+def _box_mesh() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    V = np.array([[x, y, z] for x in (0.0, 1) for y in (0.0, 2) for z in (0.0, 0.5)])
+    F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    return V, F, np.full((8, 3), 200, np.uint8)
+
+
+@pytest.mark.parametrize("kind", ["mesh", "cloud"])
+def test_scene_model_logged_once_as_static_world(tmp_path, kind):
+    import open3d as o3d
+
+    from streamer.synth.writer import write_ply
+
+    V, F, C = _box_mesh()
+    ply = tmp_path / ("compressed_mesh.ply" if kind == "mesh" else "compressed_point_cloud.ply")
+    if kind == "mesh":
+        write_ply(ply, V, F, C)
+    else:
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(V))
+        cloud.colors = o3d.utility.Vector3dVector(C / 255.0)
+        o3d.io.write_point_cloud(str(ply), cloud)
+    source, pairs = fake_sequence(n=12)
+    source.scene_model = ply
+    run_sink(f"save:{tmp_path / 'a.rrd'}", source, pairs)
+    rows = read_rrd(tmp_path / "a.rrd")[bp.SCENE]
+    assert len(rows) == 1 and rows[0].get("frame") is None  # static: no time
+    if kind == "mesh":
+        assert np.array(rows[0]["Mesh3D:vertex_positions"]) == pytest.approx(V)
+        assert np.array(rows[0]["Mesh3D:triangle_indices"]).tolist() == F.tolist()
+    else:
+        assert np.array(rows[0]["Points3D:positions"]) == pytest.approx(V)
+    run_sink(f"save:{tmp_path / 'b.rrd'}", source, pairs, VizConfig(scene_mesh=False))
+    assert bp.SCENE not in read_rrd(tmp_path / "b.rrd")

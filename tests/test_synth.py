@@ -54,7 +54,12 @@ def test_layout_is_spec5(seq):
     with open(seq / "odom" / f"{name}.csv") as f:
         rows = list(csv.reader(f))
     assert rows[0] == ["timestamp", "x", "y", "z", "qx", "qy", "qz", "qw"]
-    assert [int(r[0]) for r in rows[1:]] == ts
+    # The authors' loader reads `timestamp` as float seconds and takes, for each image, the row nearest to
+    # the name's nanoseconds read as seconds (its first 10 digits, a point, the rest): that is the image's own.
+    odom_s = np.array([float(r[0]) for r in rows[1:]])
+    image_s = np.array([float(str(t)[:10] + "." + str(t)[10:]) for t in ts])
+    assert np.argmin(np.abs(odom_s[None] - image_s[:, None]), axis=1).tolist() == list(range(FRAMES))
+    assert np.abs(odom_s - image_s).max() < 1e-6
     tf = json.loads((seq / "azure_tf.json").read_text())
     assert tf["flipped"] is False and set(tf) == {"depth_T_rgb", "base_T_depth", "flipped"}
     # the calibration is not the identity, so the reader's composition is exercised
@@ -71,6 +76,24 @@ def test_layout_is_spec5(seq):
         assert o["type"] == axes[name_]["type"] and o["difficulty"] in ("EASY", "HARD")
     truth = load_truth(seq)
     assert truth.theta.shape == (FRAMES, len(axes)) and truth.names == list(axes)
+
+
+def test_scene_mesh_is_what_the_first_frame_sees(seq, reader):
+    """compressed_mesh.ply is the scene at the first frame's configuration, in the world of the poses:
+    frame 0's depth, back-projected with its ground-truth pose, lies on it (the sensor's noise aside)."""
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(seq / "compressed_mesh.ply"))
+    assert len(mesh.triangles) > 100 and mesh.has_vertex_colors()
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    f = reader[0]
+    v, u = np.nonzero((f.depth > 0) & ~f.hand_mask)
+    z = f.depth[v, u]
+    p_c = np.c_[(u - f.K[0, 2]) * z / f.K[0, 0], (v - f.K[1, 2]) * z / f.K[1, 1], z]
+    p_w = p_c @ f.T_wc[:3, :3].T + f.T_wc[:3, 3]
+    d = scene.compute_distance(o3d.core.Tensor(p_w.astype(np.float32))).numpy()
+    assert np.median(d) < 0.01 and np.quantile(d, 0.9) < 0.03
 
 
 def test_reader_reads_synthetic_sequence(seq, reader):

@@ -29,7 +29,7 @@ def _at_least(low: int):
 
 def add_arguments(p) -> None:
     p.add_argument("seq", metavar="SEQ", help="sequence directory (Arti4D raw layout or TUM RGB-D)")
-    p.add_argument("--poses", default="gt", help="gt | kiss-icp | open3d | PATH to a trajectory file "
+    p.add_argument("--poses", default="gt", help="gt | droid | kiss-icp | open3d | PATH to a trajectory file "
                    "(TUM, Arti4D odom CSV, DROID-SLAM cam_trajectory.csv)")
     p.add_argument("--hands", choices=("auto", "oracle", "skin"), help="hand detector (config hands.detector)")
     p.add_argument("--tracker", choices=("lk", "cotracker3"), help="point tracker (config tracking.backend)")

@@ -17,7 +17,7 @@ from pathlib import Path
 from streamer.errors import InputError
 from streamer.poses.base import NO_EXCLUSION, Exclusion, PoseEstimate, PoseProvider
 
-METHODS = ("gt", "kiss-icp", "open3d")
+METHODS = ("gt", "droid", "kiss-icp", "open3d")
 
 
 def _odometry_config(cfg):
@@ -29,8 +29,9 @@ def _odometry_config(cfg):
 
 
 def make_pose_provider(spec: str, source=None, cfg=None) -> PoseProvider:
-    """A provider for `spec`: 'gt', 'kiss-icp', 'open3d' or the path of a trajectory file (TUM,
-    Arti4D odom CSV, DROID-SLAM cam_trajectory.csv). cfg: the whole `Config` or its `odometry` section.
+    """A provider for `spec`: 'gt', 'droid' (the sequence's own DROID-SLAM `cam_trajectory.csv`, as the
+    Arti4D release ships it), 'kiss-icp', 'open3d' or the path of a trajectory file (TUM, Arti4D odom
+    CSV, DROID-SLAM cam_trajectory.csv). cfg: the whole `Config` or its `odometry` section.
     Raises InputError (exit 2) for an unknown spec, a missing file or ground truth the source lacks."""
     spec = str(spec)
     if spec == "gt":
@@ -51,13 +52,19 @@ def make_pose_provider(spec: str, source=None, cfg=None) -> PoseProvider:
 
         return Open3dPoses(Open3dOdometryConfig.from_config(_odometry_config(cfg)))
     path = Path(spec)
-    if path.suffix or path.exists() or "/" in spec:
+    if spec == "droid":
+        path = Path(getattr(source, "path", ".")) / "cam_trajectory.csv"
+        if not path.is_file():
+            raise InputError(f"{path}: --poses droid needs the sequence's DROID-SLAM trajectory (cam_trajectory.csv, "
+                             "with registration_matrix.json beside it)")
+    if spec == "droid" or path.suffix or path.exists() or "/" in spec:
         from streamer.poses.file import TrajectoryFilePoses
 
         if source is None:
             raise InputError(f"{spec}: a trajectory file needs the sequence's frame timestamps")
         calib = getattr(source, "calibration", None)
-        return TrajectoryFilePoses(path, source.timestamps, base_T_cam=getattr(calib, "base_T_cam", None))
+        return TrajectoryFilePoses(path, source.timestamps, base_T_cam=getattr(calib, "base_T_cam", None),
+                                   flipped=getattr(calib, "flipped", False))
     raise InputError(f"--poses {spec!r}: expected one of {', '.join(METHODS)} or a trajectory file path")
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from estimator.frame import Frame
 from streamer.errors import InputError
-from streamer.formats import Trajectory, read_trajectory
+from streamer.formats import Trajectory, read_trajectory, rot_z_180
 from streamer.poses.base import NO_EXCLUSION, Exclusion, PoseEstimate
 
 log = logging.getLogger(__name__)
@@ -44,7 +44,9 @@ class TrajectoryFilePoses:
 
     path: TUM (`t x y z qx qy qz qw`, camera poses), Arti4D `odom/<SEQ>.csv` (tracker base in the
     world: composed with `base_T_cam`, the calibration's base → colour camera, flip included) or
-    DROID-SLAM `cam_trajectory.csv` (its `registration_matrix.json` beside it is applied on the left).
+    DROID-SLAM `cam_trajectory.csv` (its `registration_matrix.json` beside it is applied on the left;
+    `flipped`: the images are stored rotated by 180°, so the pose is composed with Rz(180°) as the
+    authors' loader does).
     timestamps: (N,) seconds of the sequence's frames; `frame.index` looks its pose up.
     tolerance: s, the largest time difference accepted (default: `default_tolerance`).
     """
@@ -57,6 +59,7 @@ class TrajectoryFilePoses:
         timestamps: np.ndarray,
         tolerance: float | None = None,
         base_T_cam: np.ndarray | None = None,
+        flipped: bool = False,
     ):
         self.path = Path(path)
         self.name = f"file:{self.path}"
@@ -70,6 +73,8 @@ class TrajectoryFilePoses:
                             "(azure_tf.json) was given; using the base pose as the camera pose", self.path)
             else:
                 traj.T = traj.T @ np.asarray(base_T_cam, dtype=float)
+        elif self.kind == "droid" and flipped:
+            traj.T = traj.T @ rot_z_180()
         self.tolerance = default_tolerance(traj) if tolerance is None else float(tolerance)
         self.timestamps = np.asarray(timestamps, dtype=float)
         idx, dt = traj.nearest(self.timestamps)

@@ -15,6 +15,7 @@ the estimator's output, and all of them share the sink's throttling state.
 
 from __future__ import annotations
 
+import logging
 import math
 import subprocess
 import sys
@@ -47,6 +48,8 @@ from streamer.sources.base import GroundTruth, Source
 
 MAX_PATH_POINTS = 500  # a growing camera path is decimated to at most this many vertices
 PATH_EVERY = 5  # frames between updates of the growing camera paths
+
+log = logging.getLogger(__name__)
 
 
 class RerunSink(ArticulationDrawing):
@@ -109,6 +112,8 @@ class RerunSink(ArticulationDrawing):
             static=True,
         )
         self._series_styles()
+        if self.cfg.scene_mesh and getattr(source, "scene_model", None) is not None:
+            self._scene_model(source.scene_model)
 
         T = self.gt.T_wc
         self._gt_ok = (np.all(np.isfinite(T.reshape(len(T), -1)), axis=1) if T is not None and len(T)
@@ -228,6 +233,25 @@ class RerunSink(ArticulationDrawing):
             ),
             static=True,
         )
+
+    def _scene_model(self, path) -> None:
+        """The sequence's reconstruction (a PLY mesh, or a point cloud), once, as the static world."""
+        import open3d as o3d
+
+        mesh = o3d.io.read_triangle_mesh(str(path))
+        if len(mesh.triangles):
+            colors = np.asarray(mesh.vertex_colors) if mesh.has_vertex_colors() else None
+            self.rec.log(bp.SCENE, self.rr.Mesh3D(vertex_positions=np.asarray(mesh.vertices, np.float32),
+                                                  triangle_indices=np.asarray(mesh.triangles, np.uint32),
+                                                  vertex_colors=colors), static=True)
+            return
+        cloud = o3d.io.read_point_cloud(str(path))
+        if not len(cloud.points):
+            log.warning("%s: no triangles or points read; the scene model is not shown", path)
+            return
+        colors = np.asarray(cloud.colors) if cloud.has_colors() else None
+        self.rec.log(bp.SCENE, self.rr.Points3D(np.asarray(cloud.points, np.float32), colors=colors,
+                                                radii=self.rr.Radius.ui_points(1.0)), static=True)
 
     def _gt_segment_curve(self, n_frames: int | None) -> None:
         """The ground-truth intervals as a 0/1 curve (one sample at each edge: cheap and exact)."""

@@ -54,6 +54,9 @@ def find_calibration(seq: Path) -> Path | None:
     return None
 
 
+SCENE_MODELS = ("compressed_mesh.ply", "compressed_point_cloud.ply")  # the release's TSDF reconstructions
+
+
 def _find_up(seq: Path, name: str) -> Path | None:
     for folder in [seq, *seq.parents][:3]:
         if (folder / name).is_file():
@@ -81,6 +84,8 @@ class Arti4DSequence:
             self.calibration = Calibration(np.eye(4), np.eye(4), flipped=False)
         else:
             self.calibration = read_calibration(calib)
+        # the static scene the viewer shows, in the world of the ground-truth poses
+        self.scene_model = next((self.path / n for n in SCENE_MODELS if (self.path / n).is_file()), None)
         axes = self._axes()
         self.gt = GroundTruth(
             T_wc=self._gt_poses(pose_tolerance),

@@ -11,7 +11,7 @@ from streamer.outputs import writing
 
 from . import HARD_RULE
 from .camera import intrinsics, trajectory
-from .geometry import HAND, inv
+from .geometry import HAND, apply, inv
 from .hand import hand_pieces, hand_track, shoulder_and_bend
 from .render import Renderer
 from .scene import build_scene
@@ -99,9 +99,28 @@ def _render(out: Path, style: str, preset: str, seed: int, frames: int, size, fp
             out.name, style, preset, seed, frames, size, fps, scene, script, obj_parts, stats, hand_px
         )
         writer.finish(T_wc, objects, cues, script.theta[:, obj_parts], meta)
+        writer.mesh(*scene_mesh(scene, script.theta[0]))
     finally:
         writer.pool.shutdown()  # the frames still being encoded land before `writing` lists the files
     return out
+
+
+def scene_mesh(scene, thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The room and its furniture as one triangle mesh in the world, each part at `thetas` (K,), each
+    vertex coloured with its material's mean texture colour: (V, F, colours)."""
+    a = scene.atlas
+    V, F, C, n = [], [], [], 0
+    for piece in scene.pieces:
+        if piece.owner == HAND:
+            continue
+        v = piece.V if piece.owner < 0 else apply(scene.parts[piece.owner].T(thetas[piece.owner]), piece.V)
+        x, y = a.origins[scene.materials[piece.material].tex].astype(int)
+        color = a.image[y:y + a.size, x:x + a.size].reshape(-1, 3).mean(0)
+        V.append(v)
+        F.append(piece.F.astype(np.int64) + n)
+        C.append(np.broadcast_to(color.round().astype(np.uint8), v.shape))
+        n += len(v)
+    return np.concatenate(V), np.concatenate(F), np.concatenate(C)
 
 
 def _metadata(name, style, preset, seed, frames, size, fps, scene, script, obj_parts, stats, hand_px) -> dict:

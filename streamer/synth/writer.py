@@ -4,7 +4,8 @@ OUT/ (sequence NAME = OUT's name):
   rgb/NAME_<ts>.jpg, depth/NAME_<ts>.png (uint16 mm), hand_masks/NAME_<ts>.png (0/255),
   labels/NAME_<ts>.png (uint8: 0 static, k = 1..K the k-th object of NAME.json, 255 hand and arm),
   rgb/camera_info.txt, depth/camera_info.txt, odom/NAME.csv, azure_tf.json, NAME.json,
-  matched_cues.csv, metadata.yaml, joint_states.csv (frame,object,theta).
+  matched_cues.csv, metadata.yaml, joint_states.csv (frame,object,theta),
+  compressed_mesh.ply (the scene as at the first frame, like the release's TSDF mesh).
 """
 
 from __future__ import annotations
@@ -137,7 +138,8 @@ class SequenceWriter:
         for ts, T in zip(self.ts, T_wc, strict=True):
             B = T @ rgb_T_base
             q = Rotation.from_matrix(B[:3, :3]).as_quat()
-            lines.append(f"{ts}," + ",".join(f"{v:.9f}" for v in (*B[:3, 3], *q)))
+            # seconds, as the authors' loader compares them with the image names' seconds
+            lines.append(f"{ts // 10**9}.{ts % 10**9:09d}," + ",".join(f"{v:.9f}" for v in (*B[:3, 3], *q)))
         (self.out / "odom" / f"{self.name}.csv").write_text("\n".join(lines) + "\n")
         axes = {
             p.name: {
@@ -156,6 +158,28 @@ class SequenceWriter:
                 js.append(f"{i},{p.name},{thetas[i, k]:.9f}")
         (self.out / "joint_states.csv").write_text("\n".join(js) + "\n")
         (self.out / "metadata.yaml").write_text(yaml.safe_dump(metadata, sort_keys=False))
+
+    def mesh(self, V: np.ndarray, F: np.ndarray, colors: np.ndarray) -> None:
+        """`compressed_mesh.ply`: vertices (n, 3) in the world, faces (m, 3), vertex colours (n, 3) uint8."""
+        write_ply(self.out / "compressed_mesh.ply", V, F, colors)
+
+
+def write_ply(path: Path, V: np.ndarray, F: np.ndarray, colors: np.ndarray) -> None:
+    """A binary little-endian PLY triangle mesh with vertex colours (what Open3D and Rerun read)."""
+    vertex = np.empty(len(V), dtype=[("p", "<f4", 3), ("c", "u1", 3)])
+    vertex["p"], vertex["c"] = V, colors
+    face = np.empty(len(F), dtype=[("n", "u1"), ("i", "<i4", 3)])
+    face["n"], face["i"] = 3, F
+    header = "\n".join([
+        "ply", "format binary_little_endian 1.0", f"element vertex {len(V)}",
+        "property float x", "property float y", "property float z",
+        "property uchar red", "property uchar green", "property uchar blue",
+        f"element face {len(F)}", "property list uchar int vertex_indices", "end_header", "",
+    ])
+    with open(path, "wb") as f:
+        f.write(header.encode("ascii"))
+        f.write(vertex.tobytes())
+        f.write(face.tobytes())
 
 
 def _imwrite(path: Path, img: np.ndarray, params) -> None:
