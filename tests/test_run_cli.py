@@ -234,3 +234,22 @@ def test_bench_quick_writes_every_figure(tmp_path, capsys):
     assert 0 < fe["per_stage_ms"]["frontend"]["median"] < fe["per_stage_ms"]["frontend"]["p95"] * 1.0001
     assert fig["peak_rss_mb"] is None and fig["backend"]
     assert "front-end per frame in interactions, 300 tracks: median" in capsys.readouterr().out
+
+
+def test_the_sequences_scene_mesh_is_in_the_recording(small_seq, tmp_path):
+    """A generated sequence has compressed_mesh.ply; the recording of its run holds it once, static."""
+    import numpy as np
+    import open3d as o3d
+    from rerun.chunk import RrdReader
+
+    from streamer.sinks import blueprint as bp
+
+    rrd = tmp_path / "run.rrd"
+    assert main(["--quiet", "run", str(small_seq), "--frames", "20", "--rerun", f"save:{rrd}"]) == 0
+    chunks = [c for c in RrdReader(rrd).stream() if c.entity_path.lstrip("/") == bp.SCENE]
+    assert len(chunks) == 1 and chunks[0].num_rows == 1
+    batch = chunks[0].to_record_batch()
+    assert "frame" not in batch.schema.names  # static
+    vertices = np.array(batch.column("Mesh3D:vertex_positions").to_pylist()[0])
+    mesh = o3d.io.read_triangle_mesh(str(small_seq / "compressed_mesh.ply"))
+    assert vertices == pytest.approx(np.asarray(mesh.vertices), abs=1e-6)
