@@ -102,6 +102,10 @@ class ArticulationResult:
             "origin": j.origin.tolist() if j else nan3,
             "twist": j.twist.tolist() if j else [float("nan")] * 6,
             "theta_range": list(j.theta_range) if j else [0.0, 0.0],
+            # θ at the segment's first and last frame, in theta_range's reference: a later interaction
+            # with the same object starts where this one ended (streamer/export.py chains them)
+            "theta_start": float(j.thetas[0]) if j and len(j.thetas) else 0.0,
+            "theta_end": float(j.thetas[-1]) if j and len(j.thetas) else 0.0,
             "num_tracks": int(self.num_tracks),
             "axis_sigma_deg": float(j.axis_sigma_deg) if j else float("nan"),
             "first_estimate_frame": int(self.first_estimate_frame),

@@ -17,6 +17,7 @@ COMMANDS = {
     "run": "the streaming estimator on one sequence",
     "odometry": "estimated camera trajectory (TUM format); ATE when ground truth exists",
     "fit-poses": "the articulation back-end alone on a pose trajectory; prints a JSON joint",
+    "export": "the estimated joints of a results JSON as a URDF model and/or a scene-graph JSON, for planners",
     "evaluate": "score every sequence under ROOT (Arti4D protocol): report, failure causes, CSV, plots",
     "bench": "throughput, latency, memory and incremental-vs-batch figures",
 }

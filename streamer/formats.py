@@ -292,8 +292,9 @@ def read_trajectory(path: str | Path) -> Trajectory:
 
 def read_json(path: Path):
     """The parsed JSON of a file; InputError naming it (and the line) when unreadable or invalid."""
+    text = read_text(path)  # its InputError (a ValueError) names the file already
     try:
-        return json.loads(read_text(path))
+        return json.loads(text)
     except json.JSONDecodeError as e:
         raise InputError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
     except (ValueError, RecursionError) as e:  # an integer of over 4300 digits; nesting too deep

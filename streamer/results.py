@@ -24,7 +24,7 @@ def _finite(x):
     return x
 
 
-def write_json_atomic(path: str | Path, data: dict) -> None:
+def write_text_atomic(path: str | Path, text: str) -> None:
     """Temp file in the same folder, fsync, rename: a reader never sees a half-written file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -32,14 +32,19 @@ def write_json_atomic(path: str | Path, data: dict) -> None:
     # 0o666 less the umask, as open() would make it (mkstemp's 0600 would hide the results from others)
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(_finite(data), f, indent=2)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_json_atomic(path: str | Path, data: dict) -> None:
+    """`data` as indented JSON (non-finite numbers as null), written atomically."""
+    write_text_atomic(path, json.dumps(_finite(data), indent=2))
 
 
 def stage_stats(samples: dict[str, list[float]]) -> dict[str, dict[str, float]]:

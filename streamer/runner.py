@@ -255,6 +255,9 @@ class Runner:
             "poses": self.options.poses,
             "articulations": [{**r.to_json(), "map": self.segment_maps.of_segment.get(r.id, 0)}
                               for r in self.estimator.results],
+            "objects": [{"object_id": o.object_id, "type": o.type, "axis": o.axis.tolist(),
+                         "origin": o.origin.tolist(), "segments": list(o.members)}
+                        for o in self.estimator.fusion.objects],
             "timing": {"fps": self.frames / wall if wall > 0 else 0.0, "per_stage_ms": stage_stats(self.stages)},
         }
         if self.interrupted is not None:

@@ -37,6 +37,8 @@ def test_results_schema(small_seq, tmp_path):
     assert r["sequence"] == "small" and r["frames"] == 150 and r["skipped_frames"] == 0 and r["poses"] == "gt"
     assert r["timing"]["fps"] > 0 and {"frame", "pose", "backend"} <= set(r["timing"]["per_stage_ms"])
     assert r["articulations"], "the generated interaction was not detected"
+    members = {sid: o["object_id"] for o in r["objects"] for sid in o["segments"]}
+    assert {a["id"]: a["object_id"] for a in r["articulations"] if a["object_id"] >= 0} == members
     for a in r["articulations"]:
         assert set(a) >= {"id", "object_id", "segment", "type", "axis", "origin", "twist", "theta_range",
                           "num_tracks", "axis_sigma_deg", "first_estimate_frame", "status", "map"}
