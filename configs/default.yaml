@@ -3,7 +3,9 @@
 #   artistream run SEQ hands.window=12 tracking.step=4
 # Typed schema with each key's rules: estimator/config.py (estimator), streamer/config.py (viz, odometry).
 hands:
-  detector: auto        # auto (oracle with hand masks, else skin) | oracle (ground-truth masks) | skin (classical, CPU)
+  detector: auto        # auto (oracle with hand masks, else deeplab with a checkpoint, else skin) | oracle | skin | deeplab
+  checkpoint: ""        # DeepLabV3 hand-segmentation checkpoint (.ckpt or state dict) for detector deeplab
+  cpu_stride: 5         # on CPU the hand model runs on every N-th frame, its mask held in between (CUDA: every frame)
   window: 6             # w_h: frames in the moving average of the hand signal d_t
   threshold: 0.5        # tau_h: a segment is open while the average is >= this
   dilate_kernel: 5      # px: dilation of the hand mask before its pixels are excluded
@@ -13,12 +15,13 @@ segments:
   min_frames: 30        # T_min: shorter segments are discarded
   max_frames: 90        # T_max: longer segments are discarded (as soon as they exceed it)
 queries:
-  mask_source: depth    # object masks near the hand: depth | mobilesam (not available yet)
+  mask_source: depth    # object masks near the hand: depth | mobilesam
   dist_thresh: 0.2      # m: object pixels lie within this depth of the hand
   max_feat_points: 30   # Shi-Tomasi corners per object mask and keyframe
   max_queries: 1500     # query points per segment
   keyframe_stride: 2    # frames between query keyframes
   prompt_points: 25     # 5x5 grid
+  sam_checkpoint: ""    # MobileSAM checkpoint (mobile_sam.pt) for mask_source mobilesam
 tracking:
   backend: lk           # lk | cotracker3
   window: 16            # frames per online chunk
@@ -86,3 +89,5 @@ odometry:
   open3d_relocalise: true       # Open3D: sparse ORB + PnP poses when the dense alignment fails
   exclude_part_plane: true      # odometry also ignores the part's plane region, not only the hull (docs/odometry.md)
   open3d_reset_after: 5         # Open3D: frames without a pose before a new map starts (0: never)
+models:
+  device: auto                  # learned models: auto (CUDA when there is one) | cpu | cuda | cuda:N

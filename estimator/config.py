@@ -1,7 +1,8 @@
 """Typed configuration of the estimator. Defaults are the paper's and the authors' release.
 
 Each section is a dataclass; `field(metadata=...)` carries the validation rules (`choices`, `min`,
-`max`) that `streamer.config` enforces when it reads YAML files and `key=value` overrides.
+`max`, a `pattern` a string must match and what it `means`) that `streamer.config` enforces when it
+reads YAML files and `key=value` overrides.
 """
 
 from __future__ import annotations
@@ -16,7 +17,13 @@ def _f(default, help="", **rules):  # noqa: A002 - `help` as in argparse
 
 @dataclass
 class HandsConfig:
-    detector: str = _f("auto", choices=("auto", "oracle", "skin"), help="hand detector backend")
+    detector: str = _f("auto", choices=("auto", "oracle", "skin", "deeplab"),
+                       help="hand detector: auto (ground-truth masks when the sequence has them, else deeplab "
+                       "when hands.checkpoint is set, else skin) | oracle | skin | deeplab")
+    checkpoint: str = _f("", help="DeepLabV3 hand-segmentation checkpoint (the authors' Lightning .ckpt or a "
+                         "plain state dict); empty: deeplab unavailable")
+    cpu_stride: int = _f(5, min=1, help="on CPU the learned hand model runs on every N-th frame, its mask held "
+                         "in between (on CUDA: every frame)")
     window: int = _f(6, min=1, help="w_h: moving-average window of the binary hand signal d_t")
     threshold: float = _f(0.5, min=0.0, max=1.0, help="tau_h: a segment is open while avg(d_t) >= tau_h")
     dilate_kernel: int = _f(5, min=1, help="dilation of the hand mask (px) before excluding hand pixels")
@@ -40,6 +47,7 @@ class QueriesConfig:
     max_queries: int = _f(1500, min=1, help="queries per segment")
     keyframe_stride: int = _f(2, min=1, help="frames between query keyframes")
     prompt_points: int = _f(25, min=1, help="prompt grid around the hand (a square number)")
+    sam_checkpoint: str = _f("", help="MobileSAM checkpoint (mobile_sam.pt) for mask_source mobilesam")
 
 
 @dataclass
@@ -119,6 +127,12 @@ class FusionConfig:
 
 
 @dataclass
+class ModelsConfig:
+    device: str = _f("auto", pattern=r"auto|cpu|cuda(:\d+)?", means="one of auto, cpu, cuda, cuda:N",
+                     help="where the learned models run: auto (CUDA when there is one) | cpu | cuda | cuda:N")
+
+
+@dataclass
 class EstimatorConfig:
     hands: HandsConfig = field(default_factory=HandsConfig)
     segments: SegmentsConfig = field(default_factory=SegmentsConfig)
@@ -128,3 +142,4 @@ class EstimatorConfig:
     depth: DepthConfig = field(default_factory=DepthConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
+    models: ModelsConfig = field(default_factory=ModelsConfig)

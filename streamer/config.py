@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import re
 import typing
 from dataclasses import dataclass, field
 from importlib import resources
@@ -125,6 +126,8 @@ def _coerce(key: str, value: Any, typ: type, meta: dict, where: str) -> Any:
         value = "" if value is None else str(value)
     if "choices" in meta and value not in meta["choices"]:
         raise ConfigError(f"{bad}{value!r} is not one of {', '.join(meta['choices'])}")
+    if "pattern" in meta and not re.fullmatch(meta["pattern"], value):
+        raise ConfigError(f"{bad}{value!r} is not {meta['means']}")
     return value
 
 

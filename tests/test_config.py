@@ -47,6 +47,7 @@ def test_overlay_then_overrides(tmp_path):
     ("tracking.backward=maybe", "expected true or false"),
     ("depth.min=nan", "NaN"),
     ("hands.window", "expected key=value"),
+    ("models.device=gpu", "models.device: 'gpu' is not one of auto, cpu, cuda, cuda:N"),
     ("segments.max_frames=10", "segments.max_frames must be >= segments.min_frames"),
 ])
 def test_bad_overrides(override, words):
@@ -92,6 +93,8 @@ def _another_valid_value(value, meta):
         return not value
     if "choices" in meta:
         return next(c for c in meta["choices"] if c != value)
+    if "pattern" in meta:
+        return next(v for v in ("cpu", "cuda", "cuda:1") if v != value)
     if isinstance(value, str):
         return "elsewhere"
     lo, hi = meta.get("min"), meta.get("max")
