@@ -15,6 +15,7 @@ COMMANDS = {
     "demo": "generate a synthetic sequence, run the estimator on it, save a .rrd, print the errors",
     "synth": "write a synthetic sequence in the Arti4D raw layout with ground truth, or the evaluation suite",
     "run": "the streaming estimator on one sequence",
+    "info": "what a sequence folder or ROS bag holds: topics and their roles, frames, poses, ground truth",
     "odometry": "estimated camera trajectory (TUM format); ATE when ground truth exists",
     "fit-poses": "the articulation back-end alone on a pose trajectory; prints a JSON joint",
     "export": "the estimated joints of a results JSON as a URDF model and/or a scene-graph JSON, for planners",

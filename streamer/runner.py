@@ -143,7 +143,7 @@ class Runner:
             if path:
                 check_writable(path, flag)
 
-        source = open_source(args.seq)
+        source = open_source(args.seq, topics=getattr(args, "topic", None), tf_chain=getattr(args, "tf_chain", None))
         if cfg.hands.detector == "oracle" and not source.gt.has_hand_masks:
             raise InputError(f"{args.seq}: --hands oracle needs ground-truth hand masks (hand_masks/), and this "
                              "sequence has none; use --hands skin or auto")

@@ -10,6 +10,7 @@ import argparse
 from streamer.cli import add_config_arguments
 from streamer.config import load_config
 from streamer.runner import Runner, RunOutput
+from streamer.sources import add_bag_arguments
 
 __all__ = ["RunOutput", "Runner", "add_arguments", "config_from_args", "main", "run_sequence"]
 
@@ -28,7 +29,8 @@ def _at_least(low: int):
 
 
 def add_arguments(p) -> None:
-    p.add_argument("seq", metavar="SEQ", help="sequence directory (Arti4D raw layout or TUM RGB-D)")
+    p.add_argument("seq", metavar="SEQ", help="sequence directory (Arti4D raw layout or TUM RGB-D), ROS 1 .bag "
+                   "file or ROS 2 bag folder")
     p.add_argument("--poses", default="gt", help="gt | droid | kiss-icp | open3d | PATH to a trajectory file "
                    "(TUM, Arti4D odom CSV, DROID-SLAM cam_trajectory.csv)")
     p.add_argument("--hands", choices=("auto", "oracle", "skin"), help="hand detector (config hands.detector)")
@@ -41,6 +43,7 @@ def add_arguments(p) -> None:
     p.add_argument("--strict", action="store_true", help="a corrupt or missing frame is fatal")
     p.add_argument("--record-exclusion", metavar="PATH.npz", help="save the mask of pixels each frame's "
                    "odometry was told to ignore (hand, moving part), for `odometry --exclude PATH.npz`")
+    add_bag_arguments(p)
     add_config_arguments(p)
 
 
