@@ -78,6 +78,37 @@ def test_layout_is_spec5(seq):
     assert truth.theta.shape == (FRAMES, len(axes)) and truth.names == list(axes)
 
 
+def test_the_authors_loader_rules_read_the_same_camera_poses(seq, reader):
+    """The published Arti4D loader's parsing, restated: images and depth paired by sorted file name; the
+    image's time is its name's nanoseconds read as seconds (10 digits, a point, the rest); the odometry row
+    nearest in `timestamp` (a float) is taken; pose = odom · base_T_depth · depth_T_rgb (rotations read
+    from the calibration's values in file order, x y z w); its flip comes from its own config (false here).
+    Those poses are the ones our reader gives."""
+    from scipy.spatial.transform import Rotation
+
+    rgb, depth = sorted((seq / "rgb").glob("*.jpg")), sorted((seq / "depth").glob("*.png"))
+    assert [p.stem for p in rgb] == [p.stem for p in depth]
+    tf = json.loads((seq / "azure_tf.json").read_text())
+
+    def transform(entry):
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_quat(list(entry["rotation"].values())).as_matrix()
+        T[:3, 3] = list(entry["translation"].values())
+        return T
+
+    with open(seq / "odom" / f"{seq.name}.csv") as f:
+        rows = [{k.strip(): float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    times = np.array([r["timestamp"] for r in rows])
+    for i in (0, FRAMES // 2, FRAMES - 1):
+        stamp = str(int(float(rgb[i].stem.split("_")[-1])))
+        r = rows[int(np.argmin(np.abs(times - float(stamp[:10] + "." + stamp[10:]))))]
+        odom = np.eye(4)
+        odom[:3, :3] = Rotation.from_quat([r["qx"], r["qy"], r["qz"], r["qw"]]).as_matrix()
+        odom[:3, 3] = [r["x"], r["y"], r["z"]]
+        T_wc = odom @ transform(tf["base_T_depth"]) @ transform(tf["depth_T_rgb"])
+        np.testing.assert_allclose(T_wc, reader.gt.T_wc[i], atol=1e-6)
+
+
 def test_scene_mesh_is_what_the_first_frame_sees(seq, reader):
     """compressed_mesh.ply is the scene at the first frame's configuration, in the world of the poses:
     frame 0's depth, back-projected with its ground-truth pose, lies on it (the sensor's noise aside)."""
