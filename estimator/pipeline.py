@@ -40,7 +40,7 @@ class ArtiStream:
         """The estimator `cfg` describes (default: the shipped defaults); `has_hand_masks`: frames carry
         ground-truth hand masks, which `hands.detector=auto` then uses."""
         cfg = cfg or EstimatorConfig()
-        hands = make_hand_detector(cfg.hands.detector, has_hand_masks)
+        hands = make_hand_detector(cfg.hands.detector, has_hand_masks, cfg=cfg)
         return cls(cfg, FrontEnd(cfg, hands, make_tracker(cfg.tracking)))
 
     def step(self, frame: Frame) -> StepOutput:

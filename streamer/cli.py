@@ -58,6 +58,7 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from estimator.hands import HandModelUnavailable  # light, as is the next
     from estimator.tracking.cotracker import CoTrackerUnavailable  # light: torch is imported lazily
     from streamer.allocator import keep_freed_memory
     from streamer.config import ConfigError
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _terminated) if on_main else None
     try:
         return int(args._module.main(args) or 0)
-    except (ConfigError, InputError, CoTrackerUnavailable) as e:
+    except (ConfigError, InputError, CoTrackerUnavailable, HandModelUnavailable) as e:
         print(f"artistream {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:

@@ -61,7 +61,7 @@ def bench_frontend(source=None, cfg: EstimatorConfig | None = None, tracks: int 
     size = None
     t0 = time.perf_counter()
     for rep in range(max(1, repeats)):
-        fe = FrontEnd(cfg, make_hand_detector(hands, source.gt.has_hand_masks), make_tracker(cfg.tracking))
+        fe = FrontEnd(cfg, make_hand_detector(hands, source.gt.has_hand_masks, cfg=cfg), make_tracker(cfg.tracking))
         for i in range(n):
             frame = frames[i] if frames is not None else source[i]
             size = frame.size
@@ -175,7 +175,7 @@ def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = 
         start()
 
     trk.start = snapshot_then_start
-    fe = FrontEnd(cfg, make_hand_detector(hands, src.gt.has_hand_masks), trk)
+    fe = FrontEnd(cfg, make_hand_detector(hands, src.gt.has_hand_masks, cfg=cfg), trk)
     closed = []
     for i in range(len(src)):
         out = fe.step(src[i])

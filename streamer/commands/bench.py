@@ -46,7 +46,7 @@ def _frontend(argv: list[str], args) -> int:
     ap.add_argument("mode", choices=("time", "eval"))
     ap.add_argument("args", nargs="*", metavar="SEQ|key=value",
                     help="sequence directories, and config overrides (tracking.lk_anchor_radius=10)")
-    ap.add_argument("--hands", default="oracle", choices=("oracle", "skin", "auto"),
+    ap.add_argument("--hands", default="oracle", choices=("oracle", "skin", "auto", "deeplab"),
                     help="hand masks: the sequence's ground truth (oracle, the default) or a detector")
     ap.add_argument("--config", action="append", default=[], metavar="FILE", help="YAML overlay (repeatable)")
     ap.add_argument("--repeats", type=int, default=1, help="time: per frame, the minimum over this many runs")

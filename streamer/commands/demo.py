@@ -20,7 +20,7 @@ def add_arguments(p) -> None:
     p.add_argument("--frames", type=int, default=450, help="length of the generated sequence")
     p.add_argument("--size", type=image_size, default=(640, 480), metavar="WxH", help="image size")
     p.add_argument("--poses", default="gt", help="gt | kiss-icp | open3d")
-    p.add_argument("--hands", choices=("auto", "oracle", "skin"))
+    p.add_argument("--hands", choices=("auto", "oracle", "skin", "deeplab"))
     p.add_argument("--tracker", choices=("lk", "cotracker3"))
     p.add_argument("--no-rerun", action="store_true", help="do not save a recording")
     add_config_arguments(p)

@@ -35,7 +35,7 @@ def add_arguments(p) -> None:
     p.add_argument("--engine", default="pool", help="pool (local processes, the default) | ray[:ADDRESS]")
     p.add_argument("--force", action="store_true", help="run every sequence again, even those already done")
     p.add_argument("--poses", default="gt", help="gt | droid | kiss-icp | open3d | PATH (as for run)")
-    p.add_argument("--hands", choices=("auto", "oracle", "skin"))
+    p.add_argument("--hands", choices=("auto", "oracle", "skin", "deeplab"))
     p.add_argument("--tracker", choices=("lk", "cotracker3"))
     add_config_arguments(p)
 
