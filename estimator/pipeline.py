@@ -41,7 +41,7 @@ class ArtiStream:
         ground-truth hand masks, which `hands.detector=auto` then uses."""
         cfg = cfg or EstimatorConfig()
         hands = make_hand_detector(cfg.hands.detector, has_hand_masks, cfg=cfg)
-        return cls(cfg, FrontEnd(cfg, hands, make_tracker(cfg.tracking)))
+        return cls(cfg, FrontEnd(cfg, hands, make_tracker(cfg.tracking, cfg.models.device)))
 
     def step(self, frame: Frame) -> StepOutput:
         front = self.frontend.step(frame)

@@ -9,8 +9,9 @@ from estimator.tracking.lk import LKTracker
 __all__ = ["LKTracker", "PointTracker", "TrackWindow", "make_tracker"]
 
 
-def make_tracker(cfg: TrackingConfig, device: str = "cpu") -> PointTracker:
-    """`tracking.backend`: lk | cotracker3 (needs the extra `artistream[cotracker]` and a checkpoint)."""
+def make_tracker(cfg: TrackingConfig, device: str = "auto") -> PointTracker:
+    """`tracking.backend`: lk | cotracker3 (needs the `cotracker` package and a checkpoint); `device` is
+    `models.device`, where cotracker3 runs (float32: its half-precision accuracy is not measured here)."""
     if cfg.backend == "lk":
         return LKTracker(window=cfg.window, step=cfg.step, backward=cfg.backward,
                          win_size=cfg.lk_win_size, max_level=cfg.lk_max_level, iters=cfg.lk_iters,

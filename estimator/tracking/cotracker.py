@@ -128,7 +128,7 @@ class CoTrackerTracker(TrackStore):
         window: int = 16,
         step: int = 8,
         backward: bool = True,
-        device: str = "cpu",
+        device: str = "auto",
         vis_thresh: float = 0.5,
         iters: int = 6,
         interp_shape: tuple[int, int] | None = None,
@@ -143,7 +143,7 @@ class CoTrackerTracker(TrackStore):
             raise ValueError(f"tracking: cotracker3 slides its window by half: step must be window/2, "
                              f"got window={window}, step={step}")
         self.window, self.step, self.backward = int(window), int(step), bool(backward)
-        self.device, self.vis_thresh, self.iters = device, float(vis_thresh), int(iters)
+        self.vis_thresh, self.iters = float(vis_thresh), int(iters)
         if model is None:
             self._torch, Predictor = _import_cotracker()
             if not checkpoint and not random_weights:
@@ -158,7 +158,13 @@ class CoTrackerTracker(TrackStore):
             import torch
 
             self._torch = torch
-        self.model = model.to(device).eval()
+        from estimator.device import DeviceUnavailable, resolve_device
+
+        try:
+            self.device = str(resolve_device(device))  # `models.device`: auto | cpu | cuda[:N]
+        except DeviceUnavailable as e:
+            raise CoTrackerUnavailable(str(e)) from None
+        self.model = model.to(self.device).eval()
         self.interp_shape = tuple(interp_shape or getattr(model, "model_resolution", (384, 512)))
         self.start()
 

@@ -61,7 +61,8 @@ def bench_frontend(source=None, cfg: EstimatorConfig | None = None, tracks: int 
     size = None
     t0 = time.perf_counter()
     for rep in range(max(1, repeats)):
-        fe = FrontEnd(cfg, make_hand_detector(hands, source.gt.has_hand_masks, cfg=cfg), make_tracker(cfg.tracking))
+        hand_detector = make_hand_detector(hands, source.gt.has_hand_masks, cfg=cfg)
+        fe = FrontEnd(cfg, hand_detector, make_tracker(cfg.tracking, cfg.models.device))
         for i in range(n):
             frame = frames[i] if frames is not None else source[i]
             size = frame.size
@@ -165,7 +166,7 @@ def eval_frontend(seq_dir, hands: str = "oracle", cfg: EstimatorConfig | None = 
     truth, axes = load_truth(seq_dir), load_axes(seq_dir)
     cues = read_cues(seq_dir)
     cfg = cfg or EstimatorConfig()
-    trk = make_tracker(cfg.tracking)
+    trk = make_tracker(cfg.tracking, cfg.models.device)
     snaps = []
     start = trk.start
 

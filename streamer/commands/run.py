@@ -33,7 +33,8 @@ def add_arguments(p) -> None:
                    "file or ROS 2 bag folder")
     p.add_argument("--poses", default="gt", help="gt | droid | kiss-icp | open3d | PATH to a trajectory file "
                    "(TUM, Arti4D odom CSV, DROID-SLAM cam_trajectory.csv)")
-    p.add_argument("--hands", choices=("auto", "oracle", "skin", "deeplab"), help="hand detector (config hands.detector)")
+    p.add_argument("--hands", choices=("auto", "oracle", "skin", "deeplab"),
+                   help="hand detector (config hands.detector)")
     p.add_argument("--tracker", choices=("lk", "cotracker3"), help="point tracker (config tracking.backend)")
     p.add_argument("--playback", default="fast", help="fast | realtime[:SPEED]")
     p.add_argument("--rerun", default="none", help="none | spawn | save:PATH | connect[:ADDR] | serve[:PORT]")
