@@ -289,7 +289,8 @@ def test_the_runs_fused_object_gives_the_joint(results):
     fused ones; the chaining follows the fused axis's direction. An entry of another type is ignored."""
     fused_axis = np.array([0.0, 0.02, 1.0]) / np.linalg.norm([0.0, 0.02, 1.0])
     results["objects"] = [
-        {"object_id": 0, "type": REVOLUTE, "axis": fused_axis.tolist(), "origin": [1.005, 2.0, 0.3], "segments": [0, 3]},
+        {"object_id": 0, "type": REVOLUTE, "axis": fused_axis.tolist(), "origin": [1.005, 2.0, 0.3],
+         "segments": [0, 3]},
         {"object_id": 1, "type": REVOLUTE, "axis": [1.0, 0, 0], "origin": [0.0, 0, 0], "segments": [2]},
     ]
     model = build(results)
