@@ -128,3 +128,27 @@ def test_bench_frontend_eval_takes_sequences_options_and_overrides_in_any_order(
     assert [(s, h) for s, h, _ in calls] == [("A", "skin"), ("B", "skin")]
     assert all(cfg.tracking.lk_anchor_every == 3 for _, _, cfg in calls)
     assert out["summary"] == {"sequences": 2} and out["config"]["tracking"]["lk_anchor_every"] == 3
+
+
+@pytest.mark.slow
+def test_bench_models_times_each_model_or_says_why_not(capsys):
+    """One timed call of the hand model at its paper size; a model whose package does not import here is
+    reported as skipped; an unknown model or an absent device is exit 2."""
+    import json
+
+    from streamer.cli import main
+
+    assert main(["bench", "models", "--only", "deeplab,cotracker3", "--repeats", "1", "models.device=cpu"]) == 0
+    fig = json.loads(capsys.readouterr().out)
+    assert fig["device"] == "cpu" and fig["half_precision"] is False
+    assert fig["deeplab"]["input"] == [256, 256] and fig["deeplab"]["median_ms"] > 0
+    cotracker = fig["cotracker3"]
+    assert "skipped" in cotracker or cotracker["median_ms"] > 0
+    with pytest.raises(SystemExit) as e:
+        main(["bench", "models", "--only", "raft"])
+    assert e.value.code == 2
+    import torch
+
+    if not torch.cuda.is_available():
+        assert main(["bench", "models", "--only", "deeplab", "models.device=cuda"]) == 2
+        assert "torch sees no CUDA device" in capsys.readouterr().err

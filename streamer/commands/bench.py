@@ -1,6 +1,7 @@
 """`artistream bench`: the speed, latency and memory figures, measured in one run on this machine, written as
-JSON; `--table` prints the README's table from such a JSON. Two tools measure one part alone:
-`artistream bench frontend time|eval SEQ...` and `artistream bench synth`. The code is in `streamer.bench`."""
+JSON; `--table` prints the README's table from such a JSON. Three tools measure one part alone:
+`artistream bench frontend time|eval SEQ...`, `artistream bench synth` and `artistream bench models` (the
+learned models' time per call). The code is in `streamer.bench`."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-TOOLS = ("frontend", "synth")
+TOOLS = ("frontend", "synth", "models")
 
 
 def _options(p) -> None:
@@ -31,7 +32,7 @@ def add_arguments(p) -> None:
     p.add_argument("overrides", nargs=argparse.REMAINDER, metavar="key=value | TOOL ...",
                    help="config overrides (hands.window=12), or a tool with its own --help: "
                         "`frontend time|eval SEQ...` (the front-end alone on given sequences), "
-                        "`synth` (the generator's throughput)")
+                        "`synth` (the generator's throughput), `models` (the learned models' time per call)")
 
 
 def _frontend(argv: list[str], args) -> int:
@@ -68,6 +69,32 @@ def _frontend(argv: list[str], args) -> int:
     return 0
 
 
+def _models(argv: list[str], args) -> int:
+    from streamer.bench.models import MODELS, bench_models
+    from streamer.config import load_config
+
+    ap = argparse.ArgumentParser(prog="artistream bench models",
+                                 description="the learned models' time per call at the paper's input sizes, "
+                                             "random weights, on models.device. Prints JSON.")
+    ap.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides (models.device=cuda)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed calls per model (after one warm-up)")
+    ap.add_argument("--only", default=",".join(MODELS), help=f"comma-separated subset of {', '.join(MODELS)}")
+    a = ap.parse_args(argv)
+    names = [n for n in a.only.split(",") if n]
+    if unknown := [n for n in names if n not in MODELS]:
+        ap.error(f"--only: unknown {', '.join(unknown)} (one of {', '.join(MODELS)})")
+    from estimator.device import DeviceUnavailable
+    from streamer.errors import InputError
+
+    cfg = load_config(args.config, a.overrides)
+    try:
+        figures = bench_models(cfg.models.device, a.repeats, names)
+    except DeviceUnavailable as e:
+        raise InputError(str(e)) from None
+    print(json.dumps(figures, indent=1))
+    return 0
+
+
 def _table(path: str) -> int:
     from streamer.bench.report import readme_table
     from streamer.errors import InputError
@@ -84,6 +111,8 @@ def main(args) -> int:
     rest = list(args.overrides)
     if rest and rest[0] == "frontend":
         return _frontend(rest[1:], args)
+    if rest and rest[0] == "models":
+        return _models(rest[1:], args)
     if rest and rest[0] == "synth":
         from streamer.bench.synth import main as synth_main
 
