@@ -86,8 +86,15 @@ def test_factory_gt_without_ground_truth_is_an_input_error():
 
 
 def test_factory_unknown_spec_is_an_input_error():
-    with pytest.raises(InputError, match="expected one of gt, kiss-icp, open3d"):
+    with pytest.raises(InputError, match="expected one of gt, droid, kiss-icp, open3d"):
         make_pose_provider("orb-slam", _Source(trajectory(3)))
+
+
+def test_droid_needs_the_sequences_trajectory(tmp_path):
+    src = _Source(trajectory(3))
+    src.path = tmp_path
+    with pytest.raises(InputError, match=r"cam_trajectory.csv.*--poses droid needs"):
+        make_pose_provider("droid", src)
 
 
 def test_factory_builds_each_method(tmp_path):
