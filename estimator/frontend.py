@@ -28,7 +28,7 @@ from estimator.frame import Frame
 from estimator.handcue import hand_point
 from estimator.hands import HandDetector, hand_signal
 from estimator.lifting import backproject, lift, project, sample_depth, transform
-from estimator.queries import MaskSource, QuerySelector
+from estimator.queries import MaskSource, QuerySelector, make_mask_source
 from estimator.segments import Segmenter
 from estimator.smoothing import smooth_tracks
 from estimator.tracking.base import PointTracker
@@ -87,6 +87,7 @@ class FrontEnd:
         self.tracker = tracker
         self.segmenter = Segmenter(cfg.hands.window, cfg.hands.threshold, cfg.segments.min_frames,
                                    cfg.segments.max_frames)
+        mask_source = mask_source or make_mask_source(cfg.queries, cfg.depth.min, cfg.depth.max, cfg.models.device)
         self.selector = QuerySelector(cfg.queries, cfg.hands.dilate_kernel, cfg.depth.min, cfg.depth.max,
                                       mask_source=mask_source)
         k = max(1, int(cfg.hands.dilate_kernel))

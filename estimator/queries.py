@@ -7,8 +7,9 @@
    whose depth lies within `dist_thresh` of the hand's depth (the object the hand touches is at the
    hand's depth; the far background is not), inside the neighbourhood of the hand, cut at depth
    discontinuities, split into connected regions; a region is an object mask when a prompt point falls
-   on it and it touches the hand's neighbourhood (within `touch` px of the hand's tip). MobileSAM
-   plugs in behind the same protocol (`mask_source: mobilesam`, a later issue).
+   on it and it touches the hand's neighbourhood (within `touch` px of the hand's tip). The paper's
+   MobileSAM, prompted with the same grid, plugs in behind the same protocol (`estimator.masks_sam`,
+   `queries.mask_source=mobilesam`).
 3. Shi–Tomasi (GFTT) corners inside each mask, hand (dilated by `hands.dilate_kernel`) excluded, at most
    `max_feat_points` per mask. Corners within `min_distance` of a point already tracked are dropped: the
    online tracker keeps old queries alive, so re-querying the same texture would only duplicate tracks.
@@ -179,14 +180,17 @@ class DepthMasks:
         return masks
 
 
-def make_mask_source(cfg: QueriesConfig, d_min: float, d_max: float) -> MaskSource:
+def make_mask_source(cfg: QueriesConfig, d_min: float, d_max: float, device: str = "auto") -> MaskSource:
+    """`queries.mask_source`: depth | mobilesam (the extra `artistream[mobilesam]` and queries.sam_checkpoint;
+    `device` is `models.device`)."""
     if cfg.mask_source == "depth":
         return DepthMasks(dist_thresh=cfg.dist_thresh, d_min=d_min, d_max=d_max)
     if cfg.mask_source == "mobilesam":
-        raise RuntimeError(
-            "queries.mask_source=mobilesam is not available yet: install the extra `artistream[mobilesam]` "
-            "and use a release with the MobileSAM mask source; use queries.mask_source=depth"
-        )
+        # Imported here: the source pulls in torch and the optional `mobile_sam` package.
+        from estimator.masks_sam import MaskFilter, SamMasks
+
+        return SamMasks(cfg.sam_checkpoint, device,
+                        MaskFilter(dist_thresh=cfg.dist_thresh, d_min=d_min, d_max=d_max))
     raise ValueError(f"queries.mask_source: unknown {cfg.mask_source!r} (depth | mobilesam)")
 
 

@@ -25,8 +25,11 @@ if [ -f "$stamp" ] && [ "$stamp" -nt pyproject.toml ]; then
 fi
 "$VENV/bin/python" -m pip install -q --upgrade pip
 # The CPU build of torch first: a bare `torch` requirement may pull a CUDA build of several GB.
-"$VENV/bin/python" -m pip install -q "torch==${TORCH_VERSION:-2.13.0}"
-"$VENV/bin/python" -m pip install -q -e ".[dev,ray]"
+TORCH=${TORCH_VERSION:-2.13.0}
+"$VENV/bin/python" -m pip install -q "torch==$TORCH"
+# MobileSAM's torchvision pinned to torch's release (torch 2.N pairs with torchvision 0.(N+15)): unpinned,
+# pip would replace torch by the CUDA build the newest torchvision asks for.
+"$VENV/bin/python" -m pip install -q -e ".[dev,ray,mobilesam]" "torchvision==0.$(($(cut -d. -f2 <<< "$TORCH") + 15)).*"
 "$VENV/bin/rerun" analytics disable >/dev/null 2>&1 || true
 touch "$stamp"
 echo "setup: .venv ready ($("$VENV/bin/python" --version))"

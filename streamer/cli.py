@@ -21,6 +21,7 @@ COMMANDS = {
     "export": "the estimated joints of a results JSON as a URDF model and/or a scene-graph JSON, for planners",
     "evaluate": "score every sequence under ROOT (Arti4D protocol): report, failure causes, CSV, plots",
     "bench": "throughput, latency, memory and incremental-vs-batch figures",
+    "doctor": "what this installation can run: optional packages, the configured checkpoints, the device",
 }
 
 
@@ -59,6 +60,7 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     from estimator.hands import HandModelUnavailable  # light, as is the next
+    from estimator.masks_sam import SamUnavailable
     from estimator.tracking.cotracker import CoTrackerUnavailable  # light: torch is imported lazily
     from streamer.allocator import keep_freed_memory
     from streamer.config import ConfigError
@@ -82,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _terminated) if on_main else None
     try:
         return int(args._module.main(args) or 0)
-    except (ConfigError, InputError, CoTrackerUnavailable, HandModelUnavailable) as e:
+    except (ConfigError, InputError, CoTrackerUnavailable, HandModelUnavailable, SamUnavailable) as e:
         print(f"artistream {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:

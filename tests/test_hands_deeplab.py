@@ -95,17 +95,16 @@ def test_network_has_exactly_the_published_keys_and_shapes():
     assert own == MANIFEST
 
 
-def test_same_output_as_torchvision(net, monkeypatch):
-    def unchanged(*args, **kwargs):  # torchvision's fake kernels need its compiled ops, absent here
-        return lambda f: f
+def test_same_output_as_torchvision(net):
+    from torchvision_cpu import torchvision_imported
 
-    monkeypatch.setattr(torch.library, "register_fake", unchanged)
-    if hasattr(torch.library, "impl_abstract"):
-        monkeypatch.setattr(torch.library, "impl_abstract", unchanged)
-    try:
-        from torchvision.models.segmentation import deeplabv3_resnet50
-    except Exception as e:  # not installed, or a build that does not load next to this torch
-        pytest.skip(f"torchvision does not import here: {type(e).__name__}: {e}")
+    with torchvision_imported("torchvision.models.segmentation") as (segmentation, why):
+        if segmentation is None:  # not installed, or a build that does not load next to this torch
+            pytest.skip(f"torchvision does not import here: {why}")
+        _compare_with_torchvision(net, segmentation.deeplabv3_resnet50)
+
+
+def _compare_with_torchvision(net, deeplabv3_resnet50):
     ref = deeplabv3_resnet50(weights=None, weights_backbone=None, num_classes=2, aux_loss=False).eval()
     ref.load_state_dict(net.state_dict(), strict=True)
     x = torch.randn(1, 3, 64, 64, generator=torch.Generator().manual_seed(1))

@@ -90,7 +90,10 @@ def test_gftt_in_mask_stays_inside():
     assert len(gftt_in_mask(g, np.zeros_like(m), 25)) == 0
 
 
-def test_mobilesam_source_names_the_extra():
+def test_mobilesam_source_names_the_extra(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "mobile_sam", None)  # not installed, whatever an earlier test imported
     with pytest.raises(RuntimeError, match=r"artistream\[mobilesam\]"):
         make_mask_source(QueriesConfig(mask_source="mobilesam"), 0.25, 3.0)
 

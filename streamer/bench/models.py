@@ -80,9 +80,12 @@ def bench_models(device_spec: str = "auto", repeats: int = 3, names=tuple(MODELS
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     out = {"device": str(device), "torch": torch.__version__, "threads": torch.get_num_threads(),
            "half_precision": half, "repeats": repeats}
+    from estimator.hands import HandModelUnavailable
+    from estimator.masks_sam import SamUnavailable
+
     for name in names:
         try:
             out[name] = MODELS[name](torch, device, half, repeats, sync)
-        except ImportError as e:
-            out[name] = {"skipped": f"does not import here: {e}"}
+        except (ImportError, SamUnavailable, HandModelUnavailable) as e:
+            out[name] = {"skipped": f"does not run here: {e}"}
     return out
