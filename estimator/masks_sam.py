@@ -30,8 +30,6 @@ classical path never loads them. The mask filter needs neither.
 
 from __future__ import annotations
 
-import pickle
-import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +37,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from estimator.checkpoints import key_problems, one_line, read_weights
 from estimator.frame import Frame
 
 INSTALL_HINT = "pip install 'artistream[mobilesam]'"
@@ -48,11 +47,6 @@ MODEL_TYPE = "vit_t"  # MobileSAM's registry name: SAM with the TinyViT image en
 class SamUnavailable(RuntimeError):
     """The MobileSAM mask source cannot run here (package, checkpoint or device missing or wrong); the
     message says why and what to do. Importing it does not import torch."""
-
-
-def _one_line(e: BaseException, limit: int = 200) -> str:
-    text = " ".join(str(e).split()) or type(e).__name__
-    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def import_mobile_sam():
@@ -69,7 +63,7 @@ def import_mobile_sam():
     except Exception as e:  # ImportError, or a torchvision whose compiled ops do not match torch (RuntimeError)
         raise SamUnavailable(
             f"queries.mask_source=mobilesam needs the `mobile_sam` package with timm and torchvision: "
-            f"{INSTALL_HINT} (import failed: {type(e).__name__}: {_one_line(e)}); "
+            f"{INSTALL_HINT} (import failed: {type(e).__name__}: {one_line(e)}); "
             f"or use queries.mask_source=depth") from None
     return torch, sam_model_registry, SamPredictor
 
@@ -90,58 +84,16 @@ def build_sam(checkpoint: str | None, device="cpu"):
     return predictor(model.to(device).eval())
 
 
-def _few(names: list[str], n: int = 3) -> str:
-    return ", ".join(names[:n]) + (f" (and {len(names) - n} more)" if len(names) > n else "")
-
-
 def load_checkpoint(model, path: str) -> None:
     """Load MobileSAM weights (a plain state dict: mobile_sam.pt) into `model`, weights only. A file
     that is missing, not a checkpoint or not this model's weights raises SamUnavailable naming it."""
-    import torch
-
-    where = f"queries.sam_checkpoint: {path}"
-    p = Path(path)
-    if p.is_dir():
-        raise SamUnavailable(f"{where}: is a directory; give the checkpoint file (mobile_sam.pt)")
-    if not p.exists():
-        raise SamUnavailable(f"{where}: no such file; give MobileSAM's mobile_sam.pt or use queries.mask_source=depth")
-    try:
-        state = torch.load(p, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as e:
-        # torch's message is a page of advice; the line that matters names the offending global.
-        found = re.search(r"Unsupported global: GLOBAL (\S+)", str(e))
-        if found:
-            raise SamUnavailable(f"{where}: not a weights-only checkpoint: it holds a pickled {found[1]}, "
-                                 "which is not loaded (only tensors are)") from None
-        found = re.search(r"WeightsUnpickler error: (.+)", str(e))
-        raise SamUnavailable(f"{where}: not a PyTorch checkpoint ({found[1] if found else _one_line(e)})") from None
-    except OSError as e:
-        raise SamUnavailable(f"{where}: cannot read ({e.strerror or e})") from None
-    except Exception as e:  # torch.load fails on garbage with EOFError, RuntimeError, KeyError, ...
-        raise SamUnavailable(f"{where}: not a PyTorch checkpoint ({type(e).__name__}: {_one_line(e)})") from None
-    if not isinstance(state, dict):
-        raise SamUnavailable(f"{where}: holds a {type(state).__name__}, not a state dict")
-    own = model.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [str(k) for k in state if k not in own]
-    shapes = [k for k in own if k in state and (not isinstance(state[k], torch.Tensor)
-                                                 or tuple(state[k].shape) != tuple(own[k].shape))]
-    problems = []
-    if missing:
-        problems.append(f"{len(missing)} missing key(s): {_few(missing)}")
-    if unexpected:
-        problems.append(f"{len(unexpected)} unexpected key(s): {_few(unexpected)}")
-    if shapes:
-        shown = [f"{k} {_shape(state[k])} (expected {list(own[k].shape)})" for k in shapes]
-        problems.append(f"{len(shapes)} shape mismatch(es): {_few(shown)}")
+    state = read_weights(path, "queries.sam_checkpoint", SamUnavailable,
+                         "MobileSAM's mobile_sam.pt, or use queries.mask_source=depth")
+    problems = key_problems(model.state_dict(), state)
     if problems:
-        raise SamUnavailable(f"{where}: not the MobileSAM ({MODEL_TYPE}) weights: {'; '.join(problems)}")
+        raise SamUnavailable(f"queries.sam_checkpoint: {path}: not the MobileSAM ({MODEL_TYPE}) weights: "
+                             f"{'; '.join(problems)}")
     model.load_state_dict(state, strict=True)
-
-
-def _shape(value) -> str:
-    shape = getattr(value, "shape", None)
-    return str(list(shape)) if shape is not None else f"a {type(value).__name__}"
 
 
 def hand_depth(hand: np.ndarray, depth: np.ndarray, prompts: np.ndarray, d_min: float, d_max: float,

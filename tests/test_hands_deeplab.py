@@ -176,7 +176,7 @@ def test_loader_refuses_what_is_not_the_weights(tmp_path, blank):
 
     torch.save({"state_dict": {"deeplab.classifier.4.bias": torch.zeros(2)}, "hparams": Opaque()},
                tmp_path / "pickled.ckpt")
-    assert "pickled objects" in refusal(tmp_path / "pickled.ckpt")
+    assert "weights-only checkpoint: it holds a pickled test_hands_deeplab.Opaque" in refusal(tmp_path / "pickled.ckpt")
     (tmp_path / "empty.ckpt").write_bytes(b"")
     assert "empty" in refusal(tmp_path / "empty.ckpt")
     (tmp_path / "notes.txt").write_text("these are not weights\n")

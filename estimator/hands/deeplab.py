@@ -19,15 +19,13 @@ This module imports torch; `estimator.hands` imports it only when `deeplab` is c
 
 from __future__ import annotations
 
-import pickle
-from pathlib import Path
-
 import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from estimator.checkpoints import key_problems, read_weights
 from estimator.device import DeviceUnavailable, half_precision, resolve_device
 from estimator.frame import Frame
 from estimator.hands import HandModelUnavailable
@@ -146,79 +144,27 @@ class DeepLabV3(nn.Module):
 
 
 # -- the checkpoint --------------------------------------------------------------------------------
-def _one_line(e: BaseException, limit: int = 200) -> str:
-    text = " ".join(str(e).split()) or type(e).__name__
-    return text if len(text) <= limit else text[:limit] + "..."
-
-
-def _few(names: list[str], prefix: str, n: int = 3) -> str:
-    shown = ", ".join(prefix + k for k in names[:n])
-    return shown + (f" (and {len(names) - n} more)" if len(names) > n else "")
-
-
 def read_state_dict(path: str) -> tuple[dict, str]:
     """The network's state dict in the checkpoint at `path` and the key prefix it had (`deeplab.` or
-    ""). Reads the authors' Lightning checkpoint (`{"state_dict": {"deeplab.…": tensor}}`) or a plain
-    state dict with or without the prefix, weights only: a file that would unpickle objects is refused.
-    Anything else raises HandModelUnavailable naming the file."""
-    where = f"hands.checkpoint: {path}"
-    p = Path(path)
-    if p.is_dir():
-        raise HandModelUnavailable(f"{where}: is a directory; give the checkpoint file (hands_checkpoint.ckpt)")
-    if not p.exists():
-        raise HandModelUnavailable(f"{where}: no such file")
-    if p.stat().st_size == 0:
-        raise HandModelUnavailable(f"{where}: is empty, not a PyTorch checkpoint")
-    try:
-        obj = torch.load(p, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as e:
-        if "weights only load failed" in str(e).lower():
-            raise HandModelUnavailable(f"{where}: holds pickled objects besides tensors, which are not loaded "
-                                       f"(weights_only): {_one_line(e)}") from None
-        raise HandModelUnavailable(f"{where}: not a PyTorch checkpoint ({_one_line(e)})") from None
-    except OSError as e:
-        raise HandModelUnavailable(f"{where}: cannot read ({e.strerror or e})") from None
-    except Exception as e:  # torch.load fails on garbage with EOFError, RuntimeError, KeyError, ...
-        raise HandModelUnavailable(f"{where}: not a PyTorch checkpoint ({type(e).__name__}: {_one_line(e)})") from None
-    if isinstance(obj, dict) and isinstance(obj.get("state_dict"), dict):
-        obj = obj["state_dict"]  # Lightning
-    if not isinstance(obj, dict):
-        raise HandModelUnavailable(f"{where}: holds a {type(obj).__name__}, not a state dict")
-    if any(str(k).startswith(PREFIX) for k in obj):
+    ""): the authors' Lightning checkpoint (`{"state_dict": {"deeplab.…": tensor}}`) or a plain state
+    dict with or without the prefix, weights only. Anything else raises HandModelUnavailable."""
+    state = read_weights(path, "hands.checkpoint", HandModelUnavailable, "hands_checkpoint.ckpt")
+    if any(str(k).startswith(PREFIX) for k in state):
         # The LightningModule's other members (a loss, metrics) are not the network's.
-        return {k[len(PREFIX):]: v for k, v in obj.items() if str(k).startswith(PREFIX)}, PREFIX
-    return dict(obj), ""
+        return {k[len(PREFIX):]: v for k, v in state.items() if str(k).startswith(PREFIX)}, PREFIX
+    return dict(state), ""
 
 
 def load_checkpoint(model: nn.Module, path: str) -> None:
-    """Load the hand-segmentation weights at `path` into `model` (strict). Missing and unexpected keys
-    and shape mismatches are reported by name, with the file's key prefix."""
+    """Load the hand-segmentation weights at `path` into `model` (strict); what does not fit is named."""
     state, prefix = read_state_dict(path)
-    own = model.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [str(k) for k in state if k not in own]
-    shapes = [k for k in own if k in state and (not isinstance(state[k], torch.Tensor)
-                                                 or tuple(state[k].shape) != tuple(own[k].shape))]
-    problems = []
-    if missing:
-        problems.append(f"{len(missing)} missing key(s): {_few(missing, prefix)}")
-    if unexpected:
-        problems.append(f"{len(unexpected)} unexpected key(s): {_few(unexpected, prefix)}")
-    if shapes:
-        shown = [f"{prefix}{k} {_shape(state[k])} (expected {list(own[k].shape)})" for k in shapes[:3]]
-        more = f" (and {len(shapes) - 3} more)" if len(shapes) > 3 else ""
-        problems.append(f"{len(shapes)} shape mismatch(es): {', '.join(shown)}{more}")
+    problems = key_problems(model.state_dict(), state, prefix)
     if problems:
         raise HandModelUnavailable(f"hands.checkpoint: {path}: not the DeepLabV3-ResNet50 hand weights "
                                    f"(2 classes, no aux head): {'; '.join(problems)}")
     model.load_state_dict(state, strict=True)
 
 
-def _shape(value) -> str:
-    return str(list(value.shape)) if isinstance(value, torch.Tensor) else f"a {type(value).__name__}"
-
-
-# -- the detector ----------------------------------------------------------------------------------
 def preprocess(rgb: np.ndarray, size: int = INPUT_SIZE) -> np.ndarray:
     """(H, W, 3) uint8 RGB → (3, size, size) float32, normalised with the ImageNet mean and std.
     Shrinking averages pixels (INTER_AREA), as an antialiased resize does."""

@@ -45,11 +45,11 @@ The `cotracker` package (not on PyPI) is imported lazily; weights load from `che
 from __future__ import annotations
 
 import copy
-import pickle
 from dataclasses import dataclass
 
 import numpy as np
 
+from estimator.checkpoints import key_problems, read_weights
 from estimator.tracking.base import MotionPrior, TrackStore, TrackWindow
 
 INSTALL_HINT = "pip install 'cotracker @ git+https://github.com/facebookresearch/co-tracker'"
@@ -70,39 +70,18 @@ def _import_cotracker():
     return torch, CoTrackerOnlinePredictor
 
 
-def _one_line(e: BaseException, limit: int = 200) -> str:
-    text = " ".join(str(e).split()) or type(e).__name__
-    return text if len(text) <= limit else text[:limit] + "..."
-
-
 def load_checkpoint(model, path: str, device: str = "cpu") -> None:
-    """Load CoTracker3 online weights (a state dict, or {"model": state dict}) into `model`, without
-    unpickling arbitrary objects (weights_only). A file that is missing, not a checkpoint or not this
-    model's weights raises CoTrackerUnavailable naming it."""
-    import torch
-
-    try:
-        state = torch.load(path, map_location=device, weights_only=True)
-    except FileNotFoundError:
-        raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: no such file; use tracking.backend=lk "
-                                   "or give the CoTracker3 online checkpoint (scaled_online.pth)") from None
-    except pickle.UnpicklingError as e:
-        raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: not a weights-only checkpoint "
-                                   f"(a state dict of tensors): {e}") from None
-    except OSError as e:
-        raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: cannot read ({e.strerror or e})") from None
-    except Exception as e:  # torch.load fails on garbage with KeyError, EOFError, RuntimeError, ...
-        raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: not a PyTorch checkpoint "
-                                   f"({type(e).__name__}: {_one_line(e)})") from None
-    if isinstance(state, dict) and "model" in state and isinstance(state["model"], dict):
-        state = state["model"]
-    if not isinstance(state, dict):
-        raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: holds a {type(state).__name__}, not a state dict")
-    try:
-        model.load_state_dict(state)
-    except (RuntimeError, TypeError, KeyError, ValueError) as e:
-        raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: not the CoTracker3 online weights "
-                                   f"({_one_line(e)})") from None
+    """Load CoTracker3 online weights (a state dict, or {"model": state dict}) into `model`, weights
+    only. A file that is missing, not a checkpoint or not this model's weights raises
+    CoTrackerUnavailable naming it."""
+    state = read_weights(path, "tracking.checkpoint", CoTrackerUnavailable,
+                         "the CoTracker3 online checkpoint (scaled_online.pth), or use tracking.backend=lk")
+    problems = key_problems(model.state_dict(), state)
+    if problems:
+        raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: not the CoTracker3 online weights: "
+                                   f"{'; '.join(problems)}")
+    model.load_state_dict(state)
+    model.to(device)
 
 
 @dataclass
