@@ -230,6 +230,18 @@ def test_run_on_a_bag_gives_the_folders_results(seq, folder_results, tmp_path, c
     assert ("tf world → base_link → " + CAMERA) in text if poses == "tf" else "/odom" in text
 
 
+def test_realtime_playback_of_a_bag_drops_what_it_cannot_keep_up_with(seq, tmp_path):
+    """At 30× the camera's rate the estimator cannot keep up: frames are dropped, every frame is either
+    processed or dropped, and the stream reads on through the bag past the dropped ones."""
+    bag = write_bag(seq, tmp_path / "fast.bag")
+    out = tmp_path / "r.json"
+    assert main(["--quiet", "run", str(bag), "--hands", "skin", "--playback", "realtime:30", "--results",
+                 str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["dropped_frames"] > 0 and r["frames"] > 0
+    assert r["frames"] + r["dropped_frames"] + r["skipped_frames"] == 150
+
+
 def test_frames_equal_the_folders_in_any_order(seq, tmp_path):
     """Pixels, depth, K and poses as the folder reader gives them, read forwards, backwards and skipping
     (the stream through the bag restarts)."""
