@@ -76,7 +76,18 @@ def test_evaluate_registers_each_map_of_a_trajectory_on_its_own(root, tmp_path):
 
 @pytest.mark.slow
 def test_evaluate_with_open3d_odometry(root, tmp_path):
-    m = _metrics(root, tmp_path / "o3d", "--poses", "open3d")
+    """Open3D's multi-threaded sums are not deterministic, and on a loaded machine a run of this sequence
+    once lost the dense alignment's basin (ATE 3.7 % against 0.55 % usually): the evaluation runs in a
+    process with one OpenMP thread, which gives the same poses every time."""
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "o3d"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "RERUN_ANALYTICS": "0"}
+    subprocess.run([sys.executable, "-m", "streamer.cli", "--quiet", "evaluate", str(root), "--out", str(out),
+                    "--poses", "open3d"], env=env, check=True)
+    m = json.loads((out / "metrics.json").read_text())
     assert m["settings"]["poses"] == "open3d" and m["detection"]["recall"] == 1.0
     (odo,) = m["odometry"]["kitchen/door"]["maps"]
     assert odo["ate_percent"] < 2.0, odo
