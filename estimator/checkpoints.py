@@ -76,3 +76,13 @@ def key_problems(own: dict, state: dict, prefix: str = "") -> list[str]:
         shown = [f"{prefix}{k} {_shape(state[k])} (expected {list(own[k].shape)})" for k in shapes]
         problems.append(f"{len(shapes)} shape mismatch(es): {few(shown)}")
     return problems
+
+
+def load_weights(model, state: dict, path: str, key: str, error: type[Exception], what: str,
+                 prefix: str = "") -> None:
+    """`state` into `model`, strictly; `error` naming the file and every key that does not fit, when some
+    do not (`what` the weights expected, `prefix` the file's key prefix, for the names)."""
+    problems = key_problems(model.state_dict(), state, prefix)
+    if problems:
+        raise error(f"{key}: {path}: not {what}: {'; '.join(problems)}")
+    model.load_state_dict(state, strict=True)

@@ -37,7 +37,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from estimator.checkpoints import key_problems, one_line, read_weights
+from estimator.checkpoints import load_weights, one_line, read_weights
 from estimator.frame import Frame
 
 INSTALL_HINT = "pip install 'artistream[mobilesam]'"
@@ -87,13 +87,9 @@ def build_sam(checkpoint: str | None, device="cpu"):
 def load_checkpoint(model, path: str) -> None:
     """Load MobileSAM weights (a plain state dict: mobile_sam.pt) into `model`, weights only. A file
     that is missing, not a checkpoint or not this model's weights raises SamUnavailable naming it."""
-    state = read_weights(path, "queries.sam_checkpoint", SamUnavailable,
-                         "MobileSAM's mobile_sam.pt, or use queries.mask_source=depth")
-    problems = key_problems(model.state_dict(), state)
-    if problems:
-        raise SamUnavailable(f"queries.sam_checkpoint: {path}: not the MobileSAM ({MODEL_TYPE}) weights: "
-                             f"{'; '.join(problems)}")
-    model.load_state_dict(state, strict=True)
+    key = "queries.sam_checkpoint"
+    state = read_weights(path, key, SamUnavailable, "MobileSAM's mobile_sam.pt, or use queries.mask_source=depth")
+    load_weights(model, state, path, key, SamUnavailable, f"the MobileSAM ({MODEL_TYPE}) weights")
 
 
 def hand_depth(hand: np.ndarray, depth: np.ndarray, prompts: np.ndarray, d_min: float, d_max: float,

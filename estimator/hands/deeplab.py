@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from estimator.checkpoints import key_problems, read_weights
+from estimator.checkpoints import load_weights, read_weights
 from estimator.device import DeviceUnavailable, half_precision, resolve_device
 from estimator.frame import Frame
 from estimator.hands import HandModelUnavailable
@@ -158,11 +158,8 @@ def read_state_dict(path: str) -> tuple[dict, str]:
 def load_checkpoint(model: nn.Module, path: str) -> None:
     """Load the hand-segmentation weights at `path` into `model` (strict); what does not fit is named."""
     state, prefix = read_state_dict(path)
-    problems = key_problems(model.state_dict(), state, prefix)
-    if problems:
-        raise HandModelUnavailable(f"hands.checkpoint: {path}: not the DeepLabV3-ResNet50 hand weights "
-                                   f"(2 classes, no aux head): {'; '.join(problems)}")
-    model.load_state_dict(state, strict=True)
+    load_weights(model, state, path, "hands.checkpoint", HandModelUnavailable,
+                 "the DeepLabV3-ResNet50 hand weights (2 classes, no aux head)", prefix)
 
 
 def preprocess(rgb: np.ndarray, size: int = INPUT_SIZE) -> np.ndarray:

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimator.checkpoints import key_problems, read_weights
+from estimator.checkpoints import load_weights, read_weights
 from estimator.tracking.base import MotionPrior, TrackStore, TrackWindow
 
 INSTALL_HINT = "pip install 'cotracker @ git+https://github.com/facebookresearch/co-tracker'"
@@ -74,13 +74,10 @@ def load_checkpoint(model, path: str, device: str = "cpu") -> None:
     """Load CoTracker3 online weights (a state dict, or {"model": state dict}) into `model`, weights
     only. A file that is missing, not a checkpoint or not this model's weights raises
     CoTrackerUnavailable naming it."""
-    state = read_weights(path, "tracking.checkpoint", CoTrackerUnavailable,
+    key = "tracking.checkpoint"
+    state = read_weights(path, key, CoTrackerUnavailable,
                          "the CoTracker3 online checkpoint (scaled_online.pth), or use tracking.backend=lk")
-    problems = key_problems(model.state_dict(), state)
-    if problems:
-        raise CoTrackerUnavailable(f"tracking.checkpoint: {path}: not the CoTracker3 online weights: "
-                                   f"{'; '.join(problems)}")
-    model.load_state_dict(state)
+    load_weights(model, state, path, key, CoTrackerUnavailable, "the CoTracker3 online weights")
     model.to(device)
 
 
