@@ -184,9 +184,8 @@ class SamMasks:
     device: str = "auto"
     filter: MaskFilter = field(default_factory=MaskFilter)
     multimask: bool = True  # SAM's three candidates per prompt, the best-scored kept
-    # Prompts per decoder call on a CPU (on CUDA: all at once). A batch repeats the 64×64 image embedding
-    # per prompt; on a 2-core machine 25 prompts took 2.5 s in batches of 5 against 4.2 s in one batch
-    # when idle, and 9 s against 21 s one at a time when loaded.
+    # Prompts per decoder call on a CPU (on CUDA: all at once): a batch repeats the image embedding per
+    # prompt, so small batches beat both one large batch and one prompt at a time there.
     cpu_batch: int = 5
     model: object = None
 

@@ -76,9 +76,9 @@ def test_evaluate_registers_each_map_of_a_trajectory_on_its_own(root, tmp_path):
 
 @pytest.mark.slow
 def test_evaluate_with_open3d_odometry(root, tmp_path):
-    """Open3D's multi-threaded sums are not deterministic, and on a loaded machine a run of this sequence
-    once lost the dense alignment's basin (ATE 3.7 % against 0.55 % usually): the evaluation runs in a
-    process with one OpenMP thread, which gives the same poses every time."""
+    """Open3D's multi-threaded sums are not deterministic, and on a loaded machine they can cost the dense
+    alignment its basin on this sequence: the evaluation runs in a process with one OpenMP thread, which
+    gives the same poses every time."""
     import os
     import subprocess
     import sys
