@@ -53,7 +53,6 @@ depth:
   min: 0.25             # m: nearer depth is invalid
   max: 3.0              # m: farther depth is invalid
 graph:
-  pose_sigma: 0.1               # fit-poses: initial pose noise
   point_sigma: 0.1              # m: largest point noise of the pose summaries
   twist_sigma: 0.1              # prior on the joint's line frame / direction (regularises short motions)
   theta_prior_sigma_deg: 25.0   # deg: prior on each frame's theta about its initial value

@@ -99,7 +99,6 @@ class DepthConfig:
 
 @dataclass
 class GraphConfig:
-    pose_sigma: float = _f(0.1, min=0.0, help="relative part-pose noise")
     point_sigma: float = _f(0.1, min=0.0, help="m: point factor noise")
     twist_sigma: float = _f(0.1, min=0.0, help="twist prior noise")
     theta_prior_sigma_deg: float = _f(25.0, min=0.0, help="deg: prior on each theta_m")

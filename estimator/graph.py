@@ -172,10 +172,16 @@ def batch_log(T: np.ndarray) -> np.ndarray:
     w = 0.5 * f[:, None] * sk
     half = 0.5 * safe_th
     D = np.where(small, 1.0 / 12.0, (1.0 - half * np.cos(half) / np.sin(half)) / safe_th**2)
-    Wt = np.cross(w, t)
-    WWt = np.cross(w, Wt)
+    Wt = _cross(w, t)
+    WWt = _cross(w, Wt)
     v = t - 0.5 * Wt + D[:, None] * WWt
     return np.concatenate([w, v], 1)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a × b of (M, 3) arrays (np.cross costs more than the rest of batch_log together)."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], 1)
 
 
 def residuals(params: JointParams, Z: np.ndarray, Z_inv: np.ndarray | None = None) -> np.ndarray:

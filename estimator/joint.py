@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from estimator import batch_lm
 from estimator.config import GraphConfig
 from estimator.geometry import se3_inv, so3_log
 from estimator.graph import GraphNoise, JointGraph, JointParams, residuals
@@ -207,10 +208,11 @@ def fit_poses(T_wp: np.ndarray, cfg: GraphConfig | None = None) -> JointEstimate
     """The articulation of a part-pose trajectory T_wp (N,4,4); axis, origin and twist in the input frame.
 
     θ is relative to the first pose; the origin is the point on the axis nearest the first position.
-    Pose noise starts at cfg.pose_sigma and is then re-estimated separately for rotation and translation
-    from the better model's residuals (the relative weighting decides the accuracy on real data), with
-    Huber kernels on the pose factors against outlier poses. Raises ValueError on too few poses or no
-    motion.
+    Pose noise is estimated separately for rotation and translation from the better model's residuals,
+    first of the closed-form fits, then of each pass's (the relative weighting decides the accuracy on
+    real data), with Huber kernels on the pose factors against outlier poses. Both models are solved by
+    `batch_lm`, the graph's cost without GTSAM's per-factor Python calls. Raises ValueError on too few
+    poses or no motion.
     """
     cfg = cfg or GraphConfig()
     T = np.asarray(T_wp, dtype=float)
@@ -232,23 +234,17 @@ def fit_poses(T_wp: np.ndarray, cfg: GraphConfig | None = None) -> JointEstimate
     noise = GraphNoise(
         twist_sigma=None, theta_sigma=np.deg2rad(cfg.theta_prior_sigma_deg), huber_k=cfg.huber_k
     )
-    sig_r = sig_t = cfg.pose_sigma
+    # The first weighting from the closed-form fits' residuals: the LM passes then start near the noise
+    # level they settle at, and the second one usually confirms it.
+    inits = {k: _closed_form_params(k, T, anchor, frames) for k in (REVOLUTE, PRISMATIC)}
+    sig_r, sig_t = _noise_scales([residuals(p, T) for p in inits.values()])
     fits: dict[str, ModelFit] = {}
     for _ in range(NOISE_PASSES):
         Lam = _pose_information(sig_r, sig_t, M)
         # A revolute model on a drawer walks off towards an infinite radius (its χ² only approaches
         # the prismatic one): a bounded number of LM steps is enough for the comparison.
-        fits = {k: fit_model(k, frames, T, Lam, 0, anchor, noise, init=fits[k].params if fits else None,
-                             max_iterations=MAX_LM_ITERATIONS)
-                for k in (REVOLUTE, PRISMATIC)}
-        # Each component's noise from the model that explains it best: under a poor weighting a
-        # revolute model trades translation residual for rotation residual, and taking both scales
-        # from it would tilt the comparison towards it. Floors keep the information finite on
-        # noise-free input; the clipped ratio bounds the weighting.
-        e = [residuals(f.params, T) for f in fits.values()]
-        new_r = min(_robust_sigma(x[:, :3], 1e-7) for x in e)
-        new_t = min(_robust_sigma(x[:, 3:], 1e-7) for x in e)
-        new_r = float(np.clip(new_r, new_t * 1e-2, new_t * 1e2))
+        fits = {k: _fit_batch(T, Lam, noise, fits[k].params if fits else inits[k]) for k in (REVOLUTE, PRISMATIC)}
+        new_r, new_t = _noise_scales([residuals(f.params, T) for f in fits.values()])
         if np.isclose(new_r, sig_r, rtol=0.05) and np.isclose(new_t, sig_t, rtol=0.05):
             break
         sig_r, sig_t = new_r, new_t
@@ -260,3 +256,27 @@ def fit_poses(T_wp: np.ndarray, cfg: GraphConfig | None = None) -> JointEstimate
         f.rho2 *= dof
     kind = select(fits, n, np.radians(cfg.min_revolute_swing_deg), centre=anchor, swing_radius=cfg.swing_prior_radius)
     return to_estimate(fits[kind], anchor)
+
+
+def _fit_batch(T: np.ndarray, Lam: np.ndarray, noise: GraphNoise, init: JointParams) -> ModelFit:
+    """One joint type fitted to the poses T from `init` (batch_lm: the graph's cost, vectorised)."""
+    J0 = init.L if init.kind == REVOLUTE else init.d
+    p = batch_lm.solve(init.kind, T, Lam, init.thetas, J0, init.B, 0, noise.theta_sigma, noise.huber_k,
+                       max_iterations=MAX_LM_ITERATIONS, rel_tol=1e-5)
+    return ModelFit(init.kind, p, robust_chi2(residuals(p, T), Lam, noise.huber_k), num_params(init.kind, len(T)))
+
+
+def _closed_form_params(kind: str, T: np.ndarray, anchor: np.ndarray, frames: np.ndarray) -> JointParams:
+    J0, B0, th0 = closed_form(kind, T, 0, anchor)
+    L, d = (J0, None) if kind == REVOLUTE else (None, J0)
+    return JointParams(kind, L, d, B0, frames, th0)
+
+
+def _noise_scales(e: list[np.ndarray]) -> tuple[float, float]:
+    """(σ_rot, σ_trans) of pose residuals (M, 6), each component's from the model that explains it best:
+    under a poor weighting a revolute model trades translation residual for rotation residual, and
+    taking both scales from it would tilt the comparison towards it. Floors keep the information finite
+    on noise-free input; the clipped ratio bounds the weighting."""
+    new_r = min(_robust_sigma(x[:, :3], 1e-7) for x in e)
+    new_t = min(_robust_sigma(x[:, 3:], 1e-7) for x in e)
+    return float(np.clip(new_r, new_t * 1e-2, new_t * 1e2)), new_t
