@@ -29,7 +29,9 @@ def test_a_spawned_process_does_not_report_its_parents_peak():
 FIG = {
     "machine": {"cpus": 2}, "sequence": "out/bench-data/bench_kitchen", "frames": 450,
     "frontend": {"size": [640, 480]},
-    "realtime_factor": {"gt": 2.346, "gt_rerun": 1.5, "kiss_icp": 0.981},
+    "realtime_factor": {"gt": 2.346, "gt_rerun": 1.5, "file": 2.3, "kiss_icp": 1.61, "open3d": 1.35},
+    "pose_stage_ms": {"gt": {"median": 0.03, "p95": 0.05}, "file": {"median": 0.04, "p95": 0.06},
+                      "kiss_icp": {"median": 14.21, "p95": 20.0}, "open3d": {"median": 30.04, "p95": 41.26}},
     "first_estimate_frames": [14, 12, 17], "close_latency_s": 0.0834,
     "backend": {"update_ms": {"median": 3.14, "p95": 6.0, "cpu_median": 2.71, "cpu_p95": 5.0}},
     "peak_rss_mb": 812.4, "rss_growth_mb": 12.34,
@@ -50,8 +52,10 @@ def test_table_rows_carry_each_figure_with_its_target():
                                   "by artistream bench --table out/bench.json -->")
     assert "2 CPUs: 450 frames of `bench_kitchen` at 640×480." in md and "--quick" not in md
     assert _rows(md) == [
-        ["real-time factor: ground-truth poses, no viewer / saving a recording / KISS-ICP",
-         "2.35 / 1.50 / 0.98", "≥ 2 / ≥ 1.3 / ≥ 1"],
+        ["real-time factor: ground-truth poses, no viewer / saving a recording", "2.35 / 1.50", "≥ 2 / ≥ 1.3"],
+        ["real-time factor, other poses: TUM file / KISS-ICP / Open3D", "2.30 / 1.61 / 1.35", "≥ 2 / ≥ 1.5 / ≥ 1.3"],
+        ["pose stage per frame, median (p95): TUM file / KISS-ICP / Open3D",
+         "0.0 (0.1) / 14.2 (20.0) / 30.0 (41.3) ms", "open3d ≤ 35 ms median"],
         ["latency: first estimate after a segment opens / final result after it closes",
          "12–17 frames / 0.083 s", "≤ 15 frames / ≤ 0.25 s"],
         ["iSAM2 update, 60 points, median", "3.1 ms (CPU 2.7 ms)", "≤ 5 ms"],
@@ -83,10 +87,10 @@ def test_bench_table_reads_the_json_and_runs_nothing(tmp_path, monkeypatch, caps
     path = tmp_path / "bench.json"
     path.write_text(json.dumps(FIG))
     assert main(["bench", "--table", str(path), "--data", str(tmp_path / "data")]) == 0
-    assert len(_rows(capsys.readouterr().out)) == 4
+    assert len(_rows(capsys.readouterr().out)) == 6
     assert not (tmp_path / "data").exists()
     assert main(["bench", "--out", str(path), "--table"]) == 0  # no path: the JSON --out names
-    assert len(_rows(capsys.readouterr().out)) == 4
+    assert len(_rows(capsys.readouterr().out)) == 6
     assert main(["bench", "--table", str(tmp_path / "missing.json")]) == 2
 
 
@@ -152,3 +156,24 @@ def test_bench_models_times_each_model_or_says_why_not(capsys):
     if not torch.cuda.is_available():
         assert main(["bench", "models", "--only", "deeplab", "models.device=cuda"]) == 2
         assert "torch sees no CUDA device" in capsys.readouterr().err
+
+
+def test_bench_fit_poses_times_generated_problems_and_saves_them(tmp_path, capsys):
+    """`artistream bench fit-poses`: every generated problem fitted (with the right type, at this noise),
+    and the same problems written for another estimator."""
+    import json
+
+    import numpy as np
+
+    from streamer.bench.poses import make_problems
+    from streamer.cli import main
+
+    out = tmp_path / "problems.npz"
+    assert main(["bench", "fit-poses", "--problems", "6", "--seed", "3", "--save", str(out)]) == 0
+    fig = json.loads(capsys.readouterr().out)
+    assert fig["problems"] == 6 and 0 < fig["median_ms"] <= fig["p95_ms"]
+    assert fig["type_accuracy"] == 1.0 and fig["axis_err_deg_mean"] < 3.0
+    saved, again = np.load(out), make_problems(6, 3)
+    assert list(saved["kinds"]) == [p.kind for p in again]
+    assert all(10 <= len(saved[f"T_wp_{i}"]) <= 60 for i in range(6))
+    np.testing.assert_array_equal(saved["T_wp_5"], again[5].T_wp)

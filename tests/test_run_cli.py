@@ -230,7 +230,10 @@ def test_bench_quick_writes_every_figure(tmp_path, capsys):
                  "--out", str(out), "tracking.lk_anchor_radius=10"]) == 0
     fig = json.loads(out.read_text())
     assert fig["frames"] == 150 and fig["decode"]["fps"] > 0 and fig["config"]["tracking"]["lk_anchor_radius"] == 10
+    assert set(fig["realtime_factor"]) == {"gt", "gt_rerun", "file", "kiss_icp", "open3d"}
     assert all(v > 0 for v in fig["realtime_factor"].values())
+    assert set(fig["pose_stage_ms"]) == {"gt", "file", "kiss_icp", "open3d"}
+    assert all(0 < p["median"] <= p["p95"] for p in fig["pose_stage_ms"].values())
     fe = fig["frontend"]
     assert fe["frames"] == 150 and fe["frames_in_segments"] > 0 and fe["tracks_median"] > 0 and fe["repeats"] > 1
     assert 0 < fe["per_stage_ms"]["frontend"]["median"] < fe["per_stage_ms"]["frontend"]["p95"] * 1.0001

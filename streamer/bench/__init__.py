@@ -8,6 +8,7 @@ them all (docs/benchmarks.md lists the steps); the pieces:
     backend    iSAM2 per chunk vs a batch re-solve, on synthetic world tracks
     memory     RSS now and at peak, the long looped sequence
     sink_cost  what saving a Rerun recording costs per frame
+    poses      `fit_poses` on generated pose problems (time per problem, accuracy)
     synth      the generator's throughput against a bare ray cast
     report     the printed summary and the README's table, from the JSON
 
@@ -25,6 +26,20 @@ from pathlib import Path
 FRONTEND_REPEATS = 3
 
 
+def pose_providers(seq: Path, data: Path) -> list[tuple[str, str]]:
+    """(figure key, --poses value) of the providers timed besides ground truth: a TUM file of the
+    sequence's own poses, KISS-ICP and Open3D."""
+    import numpy as np
+
+    from streamer.formats import write_tum
+    from streamer.sources.arti4d import Arti4DSequence
+
+    src = Arti4DSequence(seq)
+    tum = data / f"{seq.name}_gt.tum"
+    write_tum(tum, np.asarray(src.timestamps), np.asarray(src.gt.T_wc))
+    return [("file", str(tum)), ("kiss_icp", "kiss-icp"), ("open3d", "open3d")]
+
+
 def run_bench(cfg, data: Path, frames: int = 450, preset: str = "easy", quick: bool = False,
               config_files: list[str] = (), overrides: list[str] = (),
               say: Callable[..., None] = lambda *a: None, progress: bool = False) -> dict:
@@ -37,6 +52,7 @@ def run_bench(cfg, data: Path, frames: int = 450, preset: str = "easy", quick: b
     from streamer.bench.frontend import bench_frontend
     from streamer.bench.memory import loop_sequence
     from streamer.bench.pipeline import RecordingSink, decode_bench, memory_run, run_once
+    from streamer.bench.poses import bench_fit_poses
     from streamer.config import to_dict
     from streamer.sources.arti4d import Arti4DSequence
     from streamer.synth import generate
@@ -65,16 +81,21 @@ def run_bench(cfg, data: Path, frames: int = 450, preset: str = "easy", quick: b
 
     say("estimator, ground-truth poses, saving a Rerun recording")
     res_rr, wall_rr = run_once(seq, cfg, rerun=f"save:{data / 'bench.rrd'}")
-    say("estimator, KISS-ICP odometry")
-    res_kiss, wall_kiss = run_once(seq, cfg, poses="kiss-icp")
-    fig["realtime_factor"] = {"gt": fps_gt / 15, "gt_rerun": res_rr["frames"] / wall_rr / 15,
-                              "kiss_icp": res_kiss["frames"] / wall_kiss / 15}
+    fig["realtime_factor"] = {"gt": fps_gt / 15, "gt_rerun": res_rr["frames"] / wall_rr / 15}
+    fig["pose_stage_ms"] = {"gt": fig["per_stage_ms"]["pose"]}
+    for key, poses in pose_providers(seq, data):
+        say(f"estimator, --poses {poses if key != 'file' else 'FILE.tum'}")
+        res, wall = run_once(seq, cfg, poses=poses)
+        fig["realtime_factor"][key] = res["frames"] / wall / 15
+        fig["pose_stage_ms"][key] = res["timing"]["per_stage_ms"]["pose"]
     say("realtime playback at 15 Hz")
     res_live, _ = run_once(seq, cfg, playback="realtime")
     fig["realtime_dropped_frames"] = res_live["dropped_frames"]
 
     say("back-end: incremental iSAM2 vs batch re-solve per chunk")
     fig["backend"] = backend_bench()
+    say("fit_poses on 120 generated pose problems")
+    fig["fit_poses"] = bench_fit_poses(cfg=cfg.graph)
 
     fig["peak_rss_mb"] = fig["rss_growth_mb"] = None
     if not quick:

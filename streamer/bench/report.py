@@ -10,9 +10,12 @@ def summary(fig: dict, out: str | Path) -> list[str]:
     """The lines printed at the end of a run; `out` is where the JSON went."""
     rt = fig["realtime_factor"]
     fe = fig["frontend"]["per_stage_ms"]["frontend"]
+    pose = fig.get("pose_stage_ms") or {}
     lines = [
-        f"real-time factor: gt {rt['gt']:.2f}, gt+rerun {rt['gt_rerun']:.2f}, kiss-icp {rt['kiss_icp']:.2f} "
-        f"(targets 2, 1.3, 1); realtime playback dropped {fig['realtime_dropped_frames']} frames",
+        f"real-time factor: gt {rt['gt']:.2f}, gt+rerun {rt['gt_rerun']:.2f} (targets 2, 1.3); "
+        f"realtime playback dropped {fig['realtime_dropped_frames']} frames",
+        "per pose provider, real-time factor and pose stage median/p95: " + ", ".join(
+            f"{k} {rt[k]:.2f} ({pose[k]['median']:.1f}/{pose[k]['p95']:.1f} ms)" for k in PROVIDERS if k in pose),
         f"front-end per frame in interactions, 300 tracks: median {fe['median']:.1f} ms, p95 {fe['p95']:.1f} ms "
         f"(target: median 15 ms; each frame's fastest of {fig['frontend']['repeats']} runs)",
         f"decode+associate {fig['decode']['fps']:.0f} frames/s; first estimate after "
@@ -26,6 +29,9 @@ def summary(fig: dict, out: str | Path) -> list[str]:
     return lines
 
 
+PROVIDERS = ("gt", "file", "kiss_icp", "open3d")  # the JSON's keys, in the order printed
+NAMES = {"file": "TUM file", "kiss_icp": "KISS-ICP", "open3d": "Open3D"}
+TARGETS = {"file": "≥ 2", "kiss_icp": "≥ 1.5", "open3d": "≥ 1.3"}
 NONE = "–"  # a figure the JSON does not hold (e.g. the memory run under --quick)
 
 
@@ -48,10 +54,16 @@ def table_rows(fig: dict) -> list[tuple[str, str, str]]:
     isam = _num(upd.get("median"), ".1f", " ms")
     if upd.get("cpu_median") is not None:
         isam += f" (CPU {upd['cpu_median']:.1f} ms)"
+    pose = fig.get("pose_stage_ms") or {}
+    odometry = [k for k in PROVIDERS[1:] if k in rt]
     return [
-        ("real-time factor: ground-truth poses, no viewer / saving a recording / KISS-ICP",
-         " / ".join(_num(rt.get(k), ".2f") for k in ("gt", "gt_rerun", "kiss_icp")),
-         "≥ 2 / ≥ 1.3 / ≥ 1"),
+        ("real-time factor: ground-truth poses, no viewer / saving a recording",
+         " / ".join(_num(rt.get(k), ".2f") for k in ("gt", "gt_rerun")), "≥ 2 / ≥ 1.3"),
+        ("real-time factor, other poses: " + " / ".join(NAMES[k] for k in odometry),
+         " / ".join(_num(rt.get(k), ".2f") for k in odometry), " / ".join(TARGETS[k] for k in odometry)),
+        ("pose stage per frame, median (p95): " + " / ".join(NAMES[k] for k in odometry),
+         " / ".join(f"{_num((pose.get(k) or {}).get('median'), '.1f')} ({_num((pose.get(k) or {}).get('p95'), '.1f')})"
+                    for k in odometry) + " ms", "open3d ≤ 35 ms median"),
         ("latency: first estimate after a segment opens / final result after it closes",
          f"{_frames(fig.get('first_estimate_frames'))} / {_num(fig.get('close_latency_s'), '.3f', ' s')}",
          "≤ 15 frames / ≤ 0.25 s"),

@@ -1,7 +1,7 @@
 """`artistream bench`: the speed, latency and memory figures, measured in one run on this machine, written as
-JSON; `--table` prints the README's table from such a JSON. Three tools measure one part alone:
-`artistream bench frontend time|eval SEQ...`, `artistream bench synth` and `artistream bench models` (the
-learned models' time per call). The code is in `streamer.bench`."""
+JSON; `--table` prints the README's table from such a JSON. Four tools measure one part alone:
+`artistream bench frontend time|eval SEQ...`, `artistream bench synth`, `artistream bench models` (the
+learned models' time per call) and `artistream bench fit-poses` (the pose-level back-end). The code is in `streamer.bench`."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-TOOLS = ("frontend", "synth", "models")
+TOOLS = ("frontend", "synth", "models", "fit-poses")
 
 
 def _options(p) -> None:
@@ -32,7 +32,8 @@ def add_arguments(p) -> None:
     p.add_argument("overrides", nargs=argparse.REMAINDER, metavar="key=value | TOOL ...",
                    help="config overrides (hands.window=12), or a tool with its own --help: "
                         "`frontend time|eval SEQ...` (the front-end alone on given sequences), "
-                        "`synth` (the generator's throughput), `models` (the learned models' time per call)")
+                        "`synth` (the generator's throughput), `models` (the learned models' time per call), "
+                        "`fit-poses` (the pose-level back-end on generated problems)")
 
 
 def _frontend(argv: list[str], args) -> int:
@@ -95,6 +96,25 @@ def _models(argv: list[str], args) -> int:
     return 0
 
 
+def _fit_poses(argv: list[str], args) -> int:
+    from streamer.bench.poses import bench_fit_poses, make_problems, save_problems
+    from streamer.config import load_config
+
+    ap = argparse.ArgumentParser(prog="artistream bench fit-poses",
+                                 description="fit_poses on generated part-pose problems (10-60 poses, 2°/5 mm "
+                                             "noise): time per problem and accuracy. Prints JSON.")
+    ap.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides (graph.huber_k=2)")
+    ap.add_argument("--problems", type=int, default=120, help="how many problems")
+    ap.add_argument("--seed", type=int, default=0, help="the generator's seed")
+    ap.add_argument("--save", metavar="NPZ", help="also write the problems here, for another estimator")
+    a = ap.parse_args(argv)
+    cfg = load_config(args.config, a.overrides)
+    if a.save:
+        save_problems(a.save, make_problems(a.problems, a.seed))
+    print(json.dumps(bench_fit_poses(a.problems, a.seed, cfg.graph), indent=1))
+    return 0
+
+
 def _table(path: str) -> int:
     from streamer.bench.report import readme_table
     from streamer.errors import InputError
@@ -113,6 +133,8 @@ def main(args) -> int:
         return _frontend(rest[1:], args)
     if rest and rest[0] == "models":
         return _models(rest[1:], args)
+    if rest and rest[0] == "fit-poses":
+        return _fit_poses(rest[1:], args)
     if rest and rest[0] == "synth":
         from streamer.bench.synth import main as synth_main
 
