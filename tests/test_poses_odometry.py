@@ -88,6 +88,21 @@ def test_open3d_tracks_a_generated_sequence(seq):
     assert ate(T, seq.gt.T_wc, align=False).rmse < 0.05
 
 
+def test_open3d_tracks_a_vga_sequence_at_half_resolution(tmp_path):
+    """640×480: frames are tracked on the 160×120 images, the full 320×240 alignment is the exception
+    (keyframes are refined by it)."""
+    from streamer.sources.arti4d import Arti4DSequence
+    from streamer.synth import generate
+
+    vga = Arti4DSequence(generate(tmp_path / "vga", scene="kitchen", preset="easy", seed=5, frames=N,
+                                  size=(640, 480), progress=False))
+    p = Open3dPoses()
+    T = run(p, vga)
+    assert p.aligner.coarse and np.asarray(vga[0].depth).shape == (480, 640)
+    assert p.full_resolution <= N // 6, p.full_resolution
+    assert ate(T, vga.gt.T_wc).percent < 2.0 and ate(T, vga.gt.T_wc, align=False).rmse < 0.01
+
+
 def test_masking_everything_but_a_sliver_degrades_gracefully(seq):
     """Odometry must not crash or return garbage transforms when the exclusion leaves little depth."""
     exclude = np.ones(seq[0].depth.shape, bool)

@@ -13,10 +13,16 @@ A view is a frame at reduced resolution (`downscale`), with the pixels odometry 
 by zeroing their depth, which takes them out of both terms, and its gain normalised so that
 auto-exposure changes are not read as motion. Open3D's fitness counts geometric inliers, which a slide
 along a plane keeps, so results are compared by their photometric disagreement instead (`score`).
+
+Cost: each `compute_rgbd_odometry` call rebuilds both images' pyramids, which at 320×240 costs about
+as much as its iterations; at half that resolution a call is 3–4× cheaper. So a view also holds a
+half-resolution image (`coarse`), which tracking aligns on first (provider.py says when the full one
+is used), and the two starts of a frame run on two threads (Open3D releases the GIL while it aligns).
 """
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -27,6 +33,7 @@ from estimator.geometry import project_to_so3, so3_log
 from streamer.poses.open3d.config import Open3dOdometryConfig
 
 MIN_PIXELS = 500  # valid depth pixels a view needs to be aligned at all
+COARSE_MIN_WIDTH = 160  # px: the half-resolution tracking images are at least this wide, or not used
 
 
 def load_open3d():
@@ -50,6 +57,8 @@ class View:
     gray: np.ndarray
     depth: np.ndarray
     gain: float
+    coarse: object = None  # the RGB-D image at half the view's resolution, for tracking
+    n_coarse: int = 0
     features: tuple | None = None  # (pixels (n, 2), ORB descriptors) once the relocaliser computed them
 
 
@@ -69,14 +78,16 @@ class Aligner:
         odo = self.o3d.pipelines.odometry
         self._jacobian = odo.RGBDOdometryJacobianFromHybridTerm()
         # Open3D reads the iteration counts coarse to fine, like `iterations`.
-        self.option = odo.OdometryOption(
-            iteration_number_per_pyramid_level=self.o3d.utility.IntVector([int(n) for n in cfg.iterations]),
+        self.option, self.option_coarse = (odo.OdometryOption(
+            iteration_number_per_pyramid_level=self.o3d.utility.IntVector([int(n) for n in its]),
             depth_diff_max=cfg.depth_outlier,
             depth_min=cfg.min_range,
             depth_max=cfg.max_range,
-        )
+        ) for its in (cfg.iterations, cfg.coarse_iterations))
+        self.coarse = bool(cfg.coarse_iterations)
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="open3d-align")
         self.Ks = None  # the reduced views' intrinsics
-        self._intrinsic = None
+        self._intrinsic = self._intrinsic_coarse = None
 
     def reduced(self, image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """A full-resolution mask or image sampled like a view's depth, cropped to `shape`."""
@@ -105,6 +116,11 @@ class Aligner:
                                 [0.0, K[1, 1] / s, (K[1, 2] + 0.5) / s - 0.5], [0.0, 0.0, 1.0]])
             self._intrinsic = self.o3d.camera.PinholeCameraIntrinsic(
                 w, h, self.Ks[0, 0], self.Ks[1, 1], self.Ks[0, 2], self.Ks[1, 2])
+            # Below 160×120 the coarsest levels hold too few pixels to track on (a 320×240 input at
+            # downscale 2 tracks at full resolution, which then costs what a 640×480 one does coarse).
+            self.coarse = self.coarse and w // 2 >= COARSE_MIN_WIDTH
+            fx, fy, cx, cy = self.Ks[0, 0] / 2, self.Ks[1, 1] / 2, (self.Ks[0, 2] + 0.5) / 2 - 0.5, (self.Ks[1, 2] + 0.5) / 2 - 0.5
+            self._intrinsic_coarse = self.o3d.camera.PinholeCameraIntrinsic(w // 2, h // 2, fx, fy, cx, cy)
         if gray is None:
             rgb = np.asarray(frame.rgb)
             if s > 1:
@@ -119,10 +135,19 @@ class Aligner:
         # Auto-exposure rescales the whole image as the hand or a dark part enters the view, which the
         # photometric term would read as motion: normalise the gain by the mean over the pixels used.
         gain = 0.5 / max(float(gray[valid].mean()) if valid.any() else float(gray.mean()), 1.0)
-        rgbd = o3d.geometry.RGBDImage()
-        rgbd.color = o3d.geometry.Image(np.ascontiguousarray(gray * gain))
-        rgbd.depth = o3d.geometry.Image(depth)
-        return View(rgbd, int(valid.sum()), gray, depth, gain)
+        view = View(self._rgbd(gray * gain, depth), int(valid.sum()), gray, depth, gain)
+        if self.coarse:
+            h, w = depth.shape[0] // 2, depth.shape[1] // 2
+            depth_c = np.ascontiguousarray(depth[1::2, 1::2][:h, :w])
+            view.coarse = self._rgbd(cv2.resize(gray * gain, (w, h), interpolation=cv2.INTER_AREA), depth_c)
+            view.n_coarse = int((depth_c > 0).sum())
+        return view
+
+    def _rgbd(self, gray: np.ndarray, depth: np.ndarray):
+        rgbd = self.o3d.geometry.RGBDImage()
+        rgbd.color = self.o3d.geometry.Image(np.ascontiguousarray(gray, dtype=np.float32))
+        rgbd.depth = self.o3d.geometry.Image(np.ascontiguousarray(depth, dtype=np.float32))
+        return rgbd
 
     def project(self, cur: View, kf: View, T_k_c: np.ndarray):
         """Move `cur`'s valid pixels into `kf` by T_k_c: their pixel (v, u) in cur, their depth z_k in the
@@ -156,12 +181,14 @@ class Aligner:
         err = np.where(agree, np.abs(g_cur - g_kf), 0.5)
         return float(err.mean())
 
-    def align(self, source: View, target: View, T_init: np.ndarray) -> tuple[np.ndarray, float]:
+    def align(self, source: View, target: View, T_init: np.ndarray, coarse: bool = False) -> tuple[np.ndarray, float]:
         """T_target_source and its fitness: the fraction of the target's valid pixels with a
-        correspondence (0 when the alignment failed)."""
+        correspondence (0 when the alignment failed). `coarse`: on the half-resolution images."""
+        coarse = coarse and self.coarse
         ok, T, info = self.o3d.pipelines.odometry.compute_rgbd_odometry(
-            source.rgbd, target.rgbd, self._intrinsic, np.asarray(T_init, dtype=float),
-            self._jacobian, self.option,
+            source.coarse if coarse else source.rgbd, target.coarse if coarse else target.rgbd,
+            self._intrinsic_coarse if coarse else self._intrinsic, np.asarray(T_init, dtype=float),
+            self._jacobian, self.option_coarse if coarse else self.option,
         )
         T = np.array(T, dtype=float)
         if not ok or not np.isfinite(T).all():
@@ -172,20 +199,25 @@ class Aligner:
         T[:3, :3] = project_to_so3(T[:3, :3])
         # The information matrix is Σ GᵀG over the correspondences, with a 1 in the z-translation
         # entry of one row per correspondence: entry (5, 5) counts them.
-        return T, float(np.asarray(info)[5, 5]) / max(target.n, 1)
+        return T, float(np.asarray(info)[5, 5]) / max(target.n_coarse if coarse else target.n, 1)
+
+    def align_each(self, jobs: list[tuple[View, View, np.ndarray]], coarse: bool = False) -> list[tuple[np.ndarray, float]]:
+        """`align(source, target, T_init, coarse)` for each job, concurrently: Open3D releases the GIL while
+        it aligns, so on two cores two starts cost about one."""
+        later = [self._pool.submit(self.align, *job, coarse) for job in jobs[1:]]
+        return [self.align(*jobs[0], coarse), *(f.result() for f in later)]
 
     def align_two_starts(self, cur: View, ref: View, T_r_prev: np.ndarray, velocity: np.ndarray,
-                         min_fit: float) -> tuple[np.ndarray, float]:
+                         min_fit: float, coarse: bool = False) -> tuple[np.ndarray, float]:
         """T_ref_cur from two starts, the constant-velocity prediction (`T_r_prev`, the previous frame in
         `ref`, times `velocity`) and "no motion since the previous frame": the hybrid cost has shallow
         local minima near the truth on planar, repetitively textured views, and handheld motion is too
         jerky for either start to be always the nearer. The photometric disagreement of each result
         (`score`) picks the basin."""
-        T_r_c, fitness = self.align(cur, ref, T_r_prev @ velocity)
-        if self.two_starts:
-            T_r_c2, fitness2 = self.align(cur, ref, T_r_prev)
-            if fitness2 >= min_fit and (
-                    fitness < min_fit
-                    or self.score(cur, ref, T_r_c2) < self.score(cur, ref, T_r_c)):
-                T_r_c, fitness = T_r_c2, fitness2
+        if not self.two_starts:
+            return self.align(cur, ref, T_r_prev @ velocity, coarse)
+        (T_r_c, fitness), (T_r_c2, fitness2) = self.align_each(
+            [(cur, ref, T_r_prev @ velocity), (cur, ref, T_r_prev)], coarse)
+        if fitness2 >= min_fit and (fitness < min_fit or self.score(cur, ref, T_r_c2) < self.score(cur, ref, T_r_c)):
+            T_r_c, fitness = T_r_c2, fitness2
         return T_r_c, fitness

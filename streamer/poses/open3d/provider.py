@@ -2,8 +2,9 @@
 
 Per frame:
 
-1. Align to the keyframe, from two starts (alignment.py). When the whole exclusion leaves too little to
-   align on, its core alone is excluded: the part's drag is the lesser harm than losing track.
+1. Align to the keyframe, from two starts (alignment.py), at half resolution; at full resolution when
+   that fails or jumps. When the whole exclusion leaves too little to align on, its core alone is
+   excluded: the part's drag is the lesser harm than losing track.
 2. Accept, or recover. A result below `min_fitness`, or more than the jump bounds from the
    constant-velocity prediction, is distrusted: the frame is re-solved against the previous frame (from
    the prediction and from rest) and relocalised (relocalisation.py); the photometric disagreement picks
@@ -12,7 +13,9 @@ Per frame:
    `reset_after` frames, starts a new map (maps.py).
 3. While a part is operated, drop what moved since the static scene was seen and re-solve; keep the
    frame's view for later frames to align to (static_scene.py).
-4. Far enough from the keyframe: revisit a kept one, else this frame becomes the keyframe (keyframes.py).
+4. Far enough from the keyframe: the alignment is refined at full resolution (every later pose builds
+   on a keyframe's), then a kept keyframe is revisited, else this frame becomes the keyframe
+   (keyframes.py).
 5. In a map started after losing track, try to join an older one (maps.py).
 
 After frames without a pose (a covered view, a transit too fast for the pyramid) only a keyframe-grade
@@ -47,7 +50,8 @@ class Open3dPoses:
     cfg: the settings (`Open3dOdometryConfig`, or the `odometry` config section they are built from;
     None: the defaults); T_w_c0: the first frame's pose in the world (None: the first frame's own `T_wc`
     — its ground truth — when it has one, else identity). The intrinsics are the first frame's.
-    Counters: `keyframes`, `revisits`, `recoveries` (of which `relocalisations` not dense), `core_only`
+    Counters: `keyframes`, `revisits`, `recoveries` (of which `relocalisations` not dense), `full_resolution`
+    (frames whose tracking fell back from the half-resolution alignment), `core_only`
     (frames aligned excluding only the exclusion's core), `moving_pixels` (removed by the static-scene
     check from the last frame it changed), and `maps.resets` / `maps.joins`.
     """
@@ -79,6 +83,7 @@ class Open3dPoses:
         self.recoveries = 0
         self.relocalisations = 0
         self.core_only = 0
+        self.full_resolution = 0
         self.moving_pixels = 0
 
     def __call__(self, frame: Frame, exclusion: Exclusion = NO_EXCLUSION) -> PoseEstimate:
@@ -110,6 +115,8 @@ class Open3dPoses:
                 cur, exclude, self._clean, self._kf[0], T_w_k, T_k_c, fitness)
             if moved is not None:
                 self.moving_pixels = int(moved.sum())
+        if self.store.outgrown(T_k_c, fitness):
+            T_k_c, fitness = self._refined(cur, T_k_c, fitness)
         T_w_c = T_w_k @ T_k_c
         ref = self.static.reference(frame, cur, exclude, core, moved, T_w_c, self._clean)
         self._velocity = se3_inv(self._prev[1]) @ T_w_c if self._lost == 0 else np.eye(4)
@@ -128,18 +135,35 @@ class Open3dPoses:
         its core (the plane region of a part, with the static surfaces coplanar with it) may leave too
         little to align on: the core alone is excluded then."""
         kf_view = self._kf[0]
-        T_k_c, fitness = self._two_starts(cur, kf_view, min_fit) if cur.n >= MIN_PIXELS else (self._T_k_prev, 0.0)
+        T_k_c, fitness = self._track(cur, kf_view, min_fit) if cur.n >= MIN_PIXELS else (self._T_k_prev, 0.0)
         if fitness < min_fit and core is not None and self._lost == 0:
             cur2 = self.aligner.view(frame, core, cur.gray) if not np.array_equal(core, exclude) else None
             if cur2 is not None and cur2.n >= MIN_PIXELS:
-                T2, fit2 = self._two_starts(cur2, kf_view, min_fit)
+                T2, fit2 = self._track(cur2, kf_view, min_fit)
                 if fit2 > fitness:
                     cur, exclude, T_k_c, fitness = cur2, core, T2, fit2
                     self.core_only += 1
         return cur, exclude, T_k_c, fitness
 
-    def _two_starts(self, cur: View, ref: View, min_fit: float) -> tuple[np.ndarray, float]:
+    def _track(self, cur: View, ref: View, min_fit: float) -> tuple[np.ndarray, float]:
+        """T_ref_cur from two starts at half resolution; at full resolution when that fails or jumps."""
+        if self.aligner.coarse:
+            T_r_c, fitness = self.aligner.align_two_starts(cur, ref, self._T_k_prev, self._velocity, min_fit, coarse=True)
+            if fitness >= min_fit and self._plausible(se3_inv(self._T_k_prev) @ T_r_c):
+                return T_r_c, fitness
+            self.full_resolution += 1
         return self.aligner.align_two_starts(cur, ref, self._T_k_prev, self._velocity, min_fit)
+
+    def _refined(self, cur: View, T_k_c: np.ndarray, fitness: float) -> tuple[np.ndarray, float]:
+        """T_k_c at full resolution, for a frame about to become the keyframe: its pose then carries
+        every later one. Kept as it was if the full alignment fails or moves it by more than a jump."""
+        if not self.aligner.coarse:
+            return T_k_c, fitness
+        T2, fit2 = self.aligner.align(cur, self._kf[0], T_k_c)
+        t, r = motion(se3_inv(T_k_c) @ T2)
+        if fit2 < self.cfg.min_fitness or t > self.jump_translation or r > self.jump_rotation:
+            return T_k_c, fitness
+        return T2, fit2
 
     def _plausible(self, step: np.ndarray) -> bool:
         """Is `step` (T_prev_c) within the jump bounds of the constant-velocity prediction?"""
@@ -153,11 +177,8 @@ class Open3dPoses:
         wrong basin whose geometry still fits, e.g. sliding along a wall). The photometric disagreement
         picks among them; the winner's reference becomes the keyframe. None: no candidate."""
         m = self.maps.current
-        candidates = []
-        for init in (self._velocity, np.eye(4)):
-            T_p_c, fit = self.aligner.align(cur, self._prev[0], init)
-            if fit >= min_fit:
-                candidates.append(Candidate(self._prev, T_p_c, fit, "dense", m))
+        candidates = [Candidate(self._prev, T_p_c, fit, "dense", m) for T_p_c, fit in self.aligner.align_each(
+            [(cur, self._prev[0], init) for init in (self._velocity, np.eye(4))]) if fit >= min_fit]
         if self.cfg.relocalise:
             candidates += self.reloc.candidates(cur, self._prev, self._kf, self._lost, self.store.kept, m)
         # A handheld camera does not move more than `max_step` between frames (30 cm, 30° at 15 Hz: the

@@ -83,7 +83,7 @@ class StaticScene:
         still = self.aligner.view_of(cur.gray, depth)
         if still.n < MIN_PIXELS:
             return cur, T_k_c, fitness, None
-        T2, fit2 = self.aligner.align(still, kf, T_k_c)
+        T2, fit2 = self.aligner.align(still, kf, T_k_c, coarse=True)
         # A re-solve that jumps further than a part's step has lost its basin on the reduced view (seen
         # in some runs only: Open3D's multi-threaded sums are not always deterministic).
         t, r = motion(se3_inv(T_k_c) @ T2)
