@@ -149,10 +149,12 @@ class Aligner:
         rgbd.depth = self.o3d.geometry.Image(np.ascontiguousarray(depth, dtype=np.float32))
         return rgbd
 
-    def project(self, cur: View, kf: View, T_k_c: np.ndarray):
-        """Move `cur`'s valid pixels into `kf` by T_k_c: their pixel (v, u) in cur, their depth z_k in the
-        keyframe's camera, the keyframe's depth and pixel where they land (0 / -1 where outside)."""
-        v, u = np.nonzero(cur.depth > 0)
+    def project(self, cur: View, kf: View, T_k_c: np.ndarray, step: int = 1):
+        """Move `cur`'s valid pixels (every `step`-th row and column) into `kf` by T_k_c: their pixel
+        (v, u) in cur, their depth z_k in the keyframe's camera, the keyframe's depth and pixel where
+        they land (0 / -1 where outside)."""
+        v, u = np.nonzero(cur.depth[::step, ::step] > 0)
+        v, u = v * step, u * step
         z = cur.depth[v, u].astype(np.float64)
         Ks = self.Ks
         p_c = np.stack([(u - Ks[0, 2]) / Ks[0, 0] * z, (v - Ks[1, 2]) / Ks[1, 1] * z, z], 1)
@@ -171,8 +173,9 @@ class Aligner:
         """Photometric disagreement of an alignment (lower is better): the mean absolute difference of
         gain-normalised intensity over the pixels whose geometry agrees, with pixels that leave the
         keyframe counted as a full mismatch. Unlike the fitness (a geometric inlier count), this
-        separates the right answer from one slid along a plane."""
-        v, u, z, z_kf, vk, uk = self.project(cur, kf, T_k_c)
+        separates the right answer from one slid along a plane. A mean: every other row and column is
+        enough."""
+        v, u, z, z_kf, vk, uk = self.project(cur, kf, T_k_c, step=2)
         if len(z) == 0:
             return np.inf
         agree = (z_kf > 0) & (np.abs(z - z_kf) < self.option.depth_diff_max)
