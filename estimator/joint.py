@@ -24,7 +24,7 @@ from estimator.graph import GraphNoise, JointGraph, JointParams, residuals
 from estimator.types import PRISMATIC, REVOLUTE, JointEstimate
 
 _MIN_POSES = 3
-MAX_LM_ITERATIONS = 15
+MAX_LM_ITERATIONS = 10
 NOISE_PASSES = 5  # fit ↔ re-estimate the rotation / translation noise, until it settles
 
 
