@@ -13,7 +13,8 @@ from estimator.types import PRISMATIC, REVOLUTE
 from tests.test_joint import random_problem
 
 
-def _information(M, sig_r=np.radians(2.0), sig_t=0.005):
+def _information(M, sig_r=0.035, sig_t=0.005):
+    """2° and 5 mm of pose noise."""
     return np.tile(np.diag([sig_r**-2] * 3 + [sig_t**-2] * 3), (M, 1, 1))
 
 

@@ -73,7 +73,9 @@ def axis_error_deg(kind: str, axis: np.ndarray, origin: np.ndarray, p: PoseProbl
         return err, 0.0
     c = np.cross(axis, p.axis)
     d = origin - p.origin
-    dist = abs(float(d @ c)) / np.linalg.norm(c) if np.linalg.norm(c) > 1e-6 else float(np.linalg.norm(np.cross(d, p.axis)))
+    if np.linalg.norm(c) < 1e-6:  # parallel lines
+        return err, float(np.linalg.norm(np.cross(d, p.axis)))
+    dist = abs(float(d @ c)) / np.linalg.norm(c)
     return err, dist
 
 

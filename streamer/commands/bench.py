@@ -1,7 +1,8 @@
 """`artistream bench`: the speed, latency and memory figures, measured in one run on this machine, written as
 JSON; `--table` prints the README's table from such a JSON. Four tools measure one part alone:
 `artistream bench frontend time|eval SEQ...`, `artistream bench synth`, `artistream bench models` (the
-learned models' time per call) and `artistream bench fit-poses` (the pose-level back-end). The code is in `streamer.bench`."""
+learned models' time per call) and `artistream bench fit-poses` (the pose-level back-end). The code is in
+`streamer.bench`."""
 
 from __future__ import annotations
 

@@ -119,8 +119,9 @@ class Aligner:
             # Below 160×120 the coarsest levels hold too few pixels to track on (a 320×240 input at
             # downscale 2 tracks at full resolution, which then costs what a 640×480 one does coarse).
             self.coarse = self.coarse and w // 2 >= COARSE_MIN_WIDTH
-            fx, fy, cx, cy = self.Ks[0, 0] / 2, self.Ks[1, 1] / 2, (self.Ks[0, 2] + 0.5) / 2 - 0.5, (self.Ks[1, 2] + 0.5) / 2 - 0.5
-            self._intrinsic_coarse = self.o3d.camera.PinholeCameraIntrinsic(w // 2, h // 2, fx, fy, cx, cy)
+            c = (self.Ks[:2, 2] + 0.5) / 2 - 0.5
+            self._intrinsic_coarse = self.o3d.camera.PinholeCameraIntrinsic(
+                w // 2, h // 2, self.Ks[0, 0] / 2, self.Ks[1, 1] / 2, c[0], c[1])
         if gray is None:
             rgb = np.asarray(frame.rgb)
             if s > 1:
@@ -130,7 +131,6 @@ class Aligner:
 
     def view_of(self, gray: np.ndarray, depth: np.ndarray) -> View:
         """A view from reduced intensity and depth (0: not used)."""
-        o3d = self.o3d
         valid = depth > 0
         # Auto-exposure rescales the whole image as the hand or a dark part enters the view, which the
         # photometric term would read as motion: normalise the gain by the mean over the pixels used.
@@ -204,7 +204,8 @@ class Aligner:
         # entry of one row per correspondence: entry (5, 5) counts them.
         return T, float(np.asarray(info)[5, 5]) / max(target.n_coarse if coarse else target.n, 1)
 
-    def align_each(self, jobs: list[tuple[View, View, np.ndarray]], coarse: bool = False) -> list[tuple[np.ndarray, float]]:
+    def align_each(self, jobs: list[tuple[View, View, np.ndarray]],
+                   coarse: bool = False) -> list[tuple[np.ndarray, float]]:
         """`align(source, target, T_init, coarse)` for each job, concurrently: Open3D releases the GIL while
         it aligns, so on two cores two starts cost about one."""
         later = [self._pool.submit(self.align, *job, coarse) for job in jobs[1:]]

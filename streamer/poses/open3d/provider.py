@@ -148,7 +148,8 @@ class Open3dPoses:
     def _track(self, cur: View, ref: View, min_fit: float) -> tuple[np.ndarray, float]:
         """T_ref_cur from two starts at half resolution; at full resolution when that fails or jumps."""
         if self.aligner.coarse:
-            T_r_c, fitness = self.aligner.align_two_starts(cur, ref, self._T_k_prev, self._velocity, min_fit, coarse=True)
+            T_r_c, fitness = self.aligner.align_two_starts(cur, ref, self._T_k_prev, self._velocity, min_fit,
+                                                           coarse=True)
             if fitness >= min_fit and self._plausible(se3_inv(self._T_k_prev) @ T_r_c):
                 return T_r_c, fitness
             self.full_resolution += 1
