@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     from estimator.tracking.cotracker import CoTrackerUnavailable  # light: torch is imported lazily
     from streamer.allocator import keep_freed_memory
     from streamer.config import ConfigError
-    from streamer.errors import InputError
+    from streamer.errors import InputError, interruption
 
     os.environ.setdefault("RERUN_ANALYTICS", "0")
     keep_freed_memory()  # frame-sized buffers reused, not faulted in anew every frame
@@ -87,7 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, InputError, CoTrackerUnavailable, HandModelUnavailable, SamUnavailable) as e:
         print(f"artistream {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt as e:
+    except (KeyboardInterrupt, ImportError) as caught:
+        e = interruption(caught)
+        if e is None:
+            raise
         stopped = "terminated" if isinstance(e, Terminated) else "interrupted"
         print(f"artistream {args.command}: {stopped}", file=sys.stderr)
         return getattr(e, "status", 128 + signal.SIGINT)

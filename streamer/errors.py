@@ -1,4 +1,5 @@
-"""Errors the CLI turns into exit status 2: bad input files or configuration."""
+"""Errors the CLI turns into exit status 2: bad input files or configuration; and `interruption`, the
+Ctrl-C or SIGTERM behind an exception."""
 
 
 class InputError(ValueError):
@@ -14,3 +15,11 @@ class FrameError(InputError):
     def __init__(self, message: str, kind: str = "corrupt"):
         super().__init__(message)
         self.kind = kind
+
+
+def interruption(e: BaseException | None) -> KeyboardInterrupt | None:
+    """The Ctrl-C or SIGTERM behind `e`: `e` itself, or the cause of the ImportError it becomes when it
+    arrives while a C extension initialises (pybind11 reports "initialization failed"); None if neither."""
+    while e is not None and not isinstance(e, KeyboardInterrupt):
+        e = e.__cause__ if isinstance(e, ImportError) else None
+    return e

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from estimator.frame import Frame
 from estimator.types import StepOutput
-from streamer.errors import FrameError, InputError
+from streamer.errors import FrameError, InputError, interruption
 from streamer.formats import MaskRecording
 from streamer.outputs import check_writable
 from streamer.playback import Playback, Skipped, parse_playback
@@ -178,13 +178,13 @@ class Runner:
                 self._log(frame, out, t0)
                 self.frames += 1
             self._end_of_stream()
-        except KeyboardInterrupt as e:
-            self.interrupted = e
+        except BaseException as e:
+            self.interrupted = interruption(e)
+            if self.interrupted is None:
+                bar.close()
+                self.sink.close()
+                raise
             log.warning("interrupted: writing the results of the segments finished so far")
-        except BaseException:
-            bar.close()
-            self.sink.close()
-            raise
         bar.close()
         return self._close(self.results(time.perf_counter() - t_start))
 

@@ -326,3 +326,34 @@ def _state(pid: int) -> str:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
     except OSError:
         return "gone"
+
+
+def test_a_signal_during_an_extensions_import_ends_the_run_as_that_signal(seq, tmp_path, monkeypatch, capsys):
+    """SIGTERM while the viewer sink imports Open3D for the scene mesh: pybind11 turns it into
+    "ImportError: initialization failed" caused by the signal's exception. The run still ends as
+    terminated (exit 143, the results file marked interrupted), not with a traceback."""
+    from streamer.cli import Terminated
+    from streamer.sinks.rerun_sink import RerunSink
+
+    def importing_open3d(self, path):
+        try:
+            raise Terminated
+        except Terminated as e:
+            raise ImportError("initialization failed") from e
+
+    monkeypatch.setattr(RerunSink, "_scene_model", importing_open3d)
+    out = tmp_path / "r.json"
+    assert main(["-q", "run", str(seq), "--rerun", f"save:{tmp_path / 'r.rrd'}", "--results", str(out)]) == 143
+    assert capsys.readouterr().err.strip().splitlines()[-1] == "artistream run: terminated"
+    assert json.loads(out.read_text())["interrupted"] is True
+
+
+def test_an_import_error_of_its_own_is_not_taken_for_a_signal(seq, tmp_path, monkeypatch):
+    from streamer.sinks.rerun_sink import RerunSink
+
+    def broken(self, path):
+        raise ImportError("no module named open3d")
+
+    monkeypatch.setattr(RerunSink, "_scene_model", broken)
+    with pytest.raises(ImportError, match="no module named open3d"):
+        main(["-q", "run", str(seq), "--rerun", f"save:{tmp_path / 'r.rrd'}"])
