@@ -25,7 +25,7 @@ import numpy as np
 from estimator.config import EstimatorConfig
 from estimator.filtering import filter_tracks
 from estimator.frame import Frame
-from estimator.handcue import hand_point
+from estimator.handcue import grasp_face, hand_point
 from estimator.hands import HandDetector, hand_signal
 from estimator.lifting import backproject, lift, project, sample_depth, transform
 from estimator.queries import MaskSource, QuerySelector, make_mask_source
@@ -271,8 +271,13 @@ class FrontEnd:
                                            fcfg.lambda_jerk)
         seg.dynamic = keep
         self._timing["filtering"] += (time.perf_counter() - tf) * 1e3
+        hand_w = np.array([r.hand_w for r in seg.recs])
+        face = None
+        if final and self.cfg.graph.hand_cue:
+            face = grasp_face(hand_w, [(r.depth_mm, r.K, r.T_wc) for r in seg.recs], self.cfg.depth.min,
+                              self.cfg.depth.max)
         seg.world = WorldTracks(seg.id, np.array([r.index for r in seg.recs]), out_p, seg.vis3.copy(),
-                                np.arange(N), keep.copy(), np.array([r.hand_w for r in seg.recs]))
+                                np.arange(N), keep.copy(), hand_w, face)
         return seg.world
 
     def _current(self, index: int) -> dict[str, np.ndarray]:

@@ -28,6 +28,11 @@ RADIUS_RANGE = (0.15, 2.0)  # m: a handle sits near a door's or flap's far edge,
 LINE_SPREAD = 0.1  # a prismatic grasp's spread across its line, relative to along it, at most
 LINE_RATIO = 1.8  # a line's RMS residual over the circle's above which the grasp swings (revolute)
 REST_FRAMES = 4  # frames the hand must be still to count as at rest (a grasp)
+PLANE_RADII = (0.15, 0.3)  # m around the grasp point: the face the part rests flush with, nearest first
+PLANE_TOL = 0.01  # m: depth within this of the plane is on it
+PLANE_MIN_POINTS = 200  # valid depth pixels on the plane, at least
+PLANE_SAMPLES = 2000  # depth pixels the plane is searched among
+PLANE_MAX_ANGLE = np.radians(30.0)  # a joint this close to the face's normal or plane is held to it
 
 
 def hand_point(mask: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, T_wc: np.ndarray,
@@ -54,6 +59,97 @@ def hand_point(mask: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, T_wc: np.n
     return transform(T_wc, p_c[None])[0]
 
 
+def rest_plane(depth_mm: np.ndarray, K: np.ndarray, T_wc: np.ndarray, p_w: np.ndarray, d_min: float,
+               d_max: float, seed: int = 0) -> np.ndarray | None:
+    """The face the part rests flush with before it moves, as (n_w, offset) (4,), n_w the unit normal
+    towards the camera, n_w·p + offset = 0: the dominant plane (RANSAC) of the valid depth within
+    PLANE_RADII of the grasp point p_w, the nearer radius first. A dark or glass front returns no depth
+    itself; the carcass and the fronts around it do. None when no plane holds PLANE_MIN_POINTS."""
+    T_cw = np.linalg.inv(T_wc)
+    p_c = T_cw[:3, :3] @ p_w + T_cw[:3, 3]
+    if not np.all(np.isfinite(p_c)) or p_c[2] <= d_min:
+        return None
+    u0, v0 = K[0, 0] * p_c[0] / p_c[2] + K[0, 2], K[1, 1] * p_c[1] / p_c[2] + K[1, 2]
+    rng = np.random.default_rng(seed)
+    for radius in PLANE_RADII:
+        face = _dominant_plane(depth_mm, K, p_c, (u0, v0), radius, d_min, d_max, rng)
+        if face is not None:
+            n, c = face
+            n_w = T_wc[:3, :3] @ n
+            return np.append(n_w, -n_w @ transform(T_wc, c[None])[0])
+    return None
+
+
+def _dominant_plane(depth_mm, K, p_c, uv, radius, d_min, d_max, rng):
+    """(normal towards the camera, a point) of the dominant plane of the depth within `radius` of p_c."""
+    H, W = depth_mm.shape
+    r_px = int(np.ceil(K[0, 0] * radius / p_c[2]))
+    u_lo, u_hi = max(int(uv[0]) - r_px, 0), min(int(uv[0]) + r_px + 1, W)
+    v_lo, v_hi = max(int(uv[1]) - r_px, 0), min(int(uv[1]) + r_px + 1, H)
+    if u_lo >= u_hi or v_lo >= v_hi:
+        return None
+    vv, uu = np.mgrid[v_lo:v_hi:2, u_lo:u_hi:2]
+    z = depth_mm[vv, uu].astype(float).ravel() * 1e-3
+    ok = (z >= d_min) & (z <= d_max)
+    P = backproject(np.stack([uu.ravel()[ok], vv.ravel()[ok]], axis=1).astype(float), z[ok], K)
+    P = P[np.linalg.norm(P - p_c, axis=1) <= radius]
+    if len(P) < PLANE_MIN_POINTS:
+        return None
+    if len(P) > PLANE_SAMPLES:
+        P = P[rng.choice(len(P), PLANE_SAMPLES, replace=False)]
+    a, b, c = (P[rng.integers(0, len(P), RANSAC_ITERATIONS)] for _ in range(3))
+    n = np.cross(b - a, c - a)
+    norm = np.linalg.norm(n, axis=1)
+    good = norm > 1e-9
+    if not good.any():
+        return None
+    n, a = n[good] / norm[good, None], a[good]
+    count = (np.abs(P @ n.T - np.einsum("ki,ki->k", a, n)) < PLANE_TOL).sum(0)
+    best = int(np.argmax(count))
+    if count[best] < PLANE_MIN_POINTS:
+        return None
+    Q = P[np.abs((P - a[best]) @ n[best]) < PLANE_TOL]
+    n = _principal(Q)[2]
+    n = -n if n @ Q.mean(0) > 0 else n  # towards the camera
+    return n, Q.mean(0)
+
+
+def grasp_face(hand_w: np.ndarray, frames: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]],
+               d_min: float, d_max: float) -> np.ndarray | None:
+    """The rest plane (`rest_plane`) around where the hand grasps: the grasp point is where the hand
+    first comes to rest (`_grasp`). The face is measured before the part moves, in the frame up to the
+    grasp where the hand is furthest from it (a hand left in view rests near the handle). `frames`
+    holds each frame's (depth_mm, K, T_wc); None without a grasp point."""
+    ok = np.flatnonzero(np.all(np.isfinite(hand_w), axis=1))
+    if len(ok) < 5:
+        return None
+    grasp = ok[_grasp(hand_w[ok], TOL).start]
+    away = np.linalg.norm(hand_w[: grasp + 1] - hand_w[grasp], axis=1)
+    away = np.where(np.isfinite(away), away, np.inf)  # no hand point: the hand is out of view
+    for m in np.argsort(-away, kind="stable"):
+        depth_mm, K, T_wc = frames[m]
+        if T_wc is not None:
+            return rest_plane(depth_mm, K, T_wc, hand_w[grasp], d_min, d_max)
+    return None
+
+
+def _held_to_face(kind: str, axis: np.ndarray, plane: np.ndarray | None) -> np.ndarray:
+    """The joint's axis held to the face it rests flush with, where it is already close: a drawer slides
+    along the face's normal, a sliding panel within the face, and a hinge lies in it. The hand's path
+    tilts its axis as the hand turns and slides on the handle; the face, measured in depth before the
+    part moves, does not. Unchanged when the axis is more than PLANE_MAX_ANGLE from both."""
+    if plane is None:
+        return axis
+    n = plane[:3]
+    off_plane = np.arcsin(min(abs(float(axis @ n)), 1.0))  # the axis' angle out of the face's plane
+    if kind == PRISMATIC and np.pi / 2 - off_plane <= PLANE_MAX_ANGLE:
+        return n * np.sign(axis @ n)
+    if off_plane <= PLANE_MAX_ANGLE:
+        a = axis - (axis @ n) * n
+        return a / np.linalg.norm(a)
+    return axis
+
+
 def _principal(X: np.ndarray) -> np.ndarray:
     return np.linalg.svd(X - X.mean(0), full_matrices=False)[2]
 
@@ -68,11 +164,16 @@ def _line_distance(P: np.ndarray, model) -> np.ndarray:
     return np.linalg.norm(r - np.outer(r @ d, d), axis=1)
 
 
-def _circle(P: np.ndarray):
-    """Centre, unit normal and radius of the circle through P (least squares: plane, then Kåsa fit)."""
+def _circle(P: np.ndarray, n: np.ndarray | None = None):
+    """Centre, unit normal and radius of the circle through P (least squares: plane, then Kåsa fit);
+    with `n`, the circle about that normal."""
     c = P.mean(0)
-    Vt = _principal(P)
-    e1, e2, n = Vt[0], Vt[1], Vt[2]
+    if n is None:
+        e1, e2, n = _principal(P)
+    else:
+        e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
     x, y = (P - c) @ e1, (P - c) @ e2
     A = np.stack([2 * x, 2 * y, np.ones_like(x)], axis=1)
     (a, b, k), *_ = np.linalg.lstsq(A, x * x + y * y, rcond=None)
@@ -172,10 +273,11 @@ def _grasp(P: np.ndarray, still: float) -> slice:
 
 
 def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_travel: float = MIN_TRAVEL,
-                    seed: int = 0) -> JointEstimate | None:
+                    seed: int = 0, plane: np.ndarray | None = None) -> JointEstimate | None:
     """The joint the hand's trajectory p_w (T, 3) (NaN rows: no hand point) traces while it grasps, with
     θ for all T frames (held at the stretch's ends outside it); None when no stretch of one model
-    travels `min_travel` metres.
+    travels `min_travel` metres. With the face the part rests flush with (`plane`, see `grasp_face`),
+    an axis close to it is held to it (`_held_to_face`).
 
     Type: a circle always explains a line's stretch too (with a wide radius), so the circle's stretch is
     typed revolute only when it swings at least `min_swing` rad and a line leaves residuals over
@@ -213,9 +315,11 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
         spread = np.linalg.svd(Q - Q.mean(0), compute_uv=False)
         if spread[1] > LINE_SPREAD * spread[0]:
             return None  # the hand did not move along a line: no joint it can tell
-        axis = model[1]
+        axis = _held_to_face(kind, model[1], plane)
         theta_run = (Q - Q[0]) @ axis
     else:
+        axis = _held_to_face(kind, model[1], plane)
+        model = _circle(Q, axis) or model
         centre, axis, _ = model
         theta_run = _circle_angles(Q, model)
         theta_run = theta_run - theta_run[0]

@@ -54,6 +54,7 @@ class WorldTracks:
     track_ids: np.ndarray  # (N,) int, stable within the segment
     dynamic: np.ndarray  # (N,) bool
     hand_w: np.ndarray | None = None  # (T, 3) the hand's grasp point per frame (NaN: none), for the hand cue
+    face: np.ndarray | None = None  # (4,) plane (n, offset) the part rests flush with, for the hand cue
 
 
 @dataclass

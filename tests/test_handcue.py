@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from estimator.handcue import hand_point, joint_from_hand
+from estimator.handcue import grasp_face, hand_point, joint_from_hand, rest_plane
 from estimator.metrics import axis_angle_error
 from estimator.types import PRISMATIC, REVOLUTE
 
@@ -99,3 +99,77 @@ def test_a_segment_without_depth_on_its_part_gets_the_hands_joint():
                     np.full((T, 3), 0.5) + rng.normal(0, 0.003, (T, 3))))
     assert still.joint is None and still.failure is Failure.NO_DEPTH
     assert "the hand's trajectory traces no joint either" in still.status
+
+
+def _face_depth(n_c, p0_c, K, shape, hole=None):
+    """Depth (mm) of the plane n·p = n·p0 in the camera, with no depth inside `hole` (v0, v1, u0, u1)."""
+    H, W = shape
+    v, u = np.mgrid[0:H, 0:W]
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones((H, W))], axis=-1)
+    z = (n_c @ p0_c) / (rays @ n_c)
+    depth = np.round(z * 1000).astype(np.uint16)
+    if hole is not None:
+        depth[hole[0]:hole[1], hole[2]:hole[3]] = 0
+    return depth
+
+
+def test_the_face_is_found_around_a_front_without_depth():
+    """A dark front returns no depth: the plane of the cabinet around it is the part's rest plane,
+    in the world, its normal towards the camera."""
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    n_c = np.array([0.2, -0.1, -1.0]) / np.linalg.norm([0.2, -0.1, -1.0])
+    p0_c = np.array([0.0, 0.0, 1.2])
+    depth = _face_depth(n_c, p0_c, K, (240, 320), hole=(70, 170, 100, 220))  # the front: 40 x 33 cm
+    T_wc = np.eye(4)
+    T_wc[:3, :3] = np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])  # a camera looking along +x
+    T_wc[:3, 3] = [0.5, 1.0, 1.4]
+    p_w = T_wc[:3, :3] @ p0_c + T_wc[:3, 3]
+    plane = rest_plane(depth, K, T_wc, p_w, 0.1, 8.0)
+    assert plane is not None
+    n_w = T_wc[:3, :3] @ n_c
+    assert np.degrees(np.arccos(plane[:3] @ n_w)) < 0.5  # the normal, towards the camera
+    assert abs(plane[:3] @ p_w + plane[3]) < 0.005  # the grasp point lies on it
+    # the face comes from the segment's first frame with a pose, around where the hand first rests
+    hand = np.concatenate([p_w + np.linspace(1, 0, 10)[:, None] * [0.0, 0.2, -0.3], np.repeat(p_w[None], 8, 0),
+                           p_w + np.linspace(0, 0.2, 10)[:, None] * n_w])
+    frames = [(depth, K, None)] + [(depth, K, T_wc)] * (len(hand) - 1)
+    face = grasp_face(hand, frames, 0.1, 8.0)
+    assert face is not None and np.allclose(face, plane)
+    assert rest_plane(np.zeros_like(depth), K, T_wc, p_w, 0.1, 8.0) is None
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_face_holds_a_hand_joint_that_is_close_to_it(seed):
+    """The hand's path tilts the joint (its grip slides and turns); the face the part rests flush with
+    does not: a drawer slides along its normal, a sliding panel within it, a hinge lies in it. An axis far
+    from both keeps its own direction."""
+    rng = np.random.default_rng(seed)
+    n = np.array([0.0, -1.0, 0.0])
+    face = np.append(n, 1.5)  # the cabinet's front at y = 1.5, facing -y
+    start = np.array([0.3, 1.5, 0.6])
+    tilted = np.array([0.15, -1.0, 0.1]) / np.linalg.norm([0.15, -1.0, 0.1])  # 10 deg off the normal
+    hand = _reach_move_leave(start + np.linspace(0, 0.3, 28)[:, None] * tilted, rng)
+    free = joint_from_hand(hand, np.deg2rad(8))
+    held = joint_from_hand(hand, np.deg2rad(8), plane=face)
+    assert free.type == held.type == PRISMATIC
+    assert np.degrees(axis_angle_error(free.axis, n)) > 7.0
+    assert np.degrees(axis_angle_error(held.axis, n)) < 1e-6 and held.axis @ tilted > 0
+    assert held.theta_range[1] == pytest.approx(0.3 * (tilted @ n), abs=0.03)
+    slide = np.array([1.0, -0.15, 0.0]) / np.linalg.norm([1.0, -0.15, 0.0])  # 8.5 deg out of the face
+    held = joint_from_hand(_reach_move_leave(start + np.linspace(0, 0.4, 28)[:, None] * slide,
+                                             np.random.default_rng(seed + 10)), np.deg2rad(8), plane=face)
+    assert held.type == PRISMATIC and abs(held.axis @ n) < 1e-9  # within the face
+    assert np.degrees(axis_angle_error(held.axis, [1.0, 0, 0])) < 2.0
+    pivot = np.array([0.4, 1.2, 0.9])
+    move, _ = _door([0.0, 0, 1], pivot, 0.45, 70)  # a door whose leaf starts along +y: its face is x = 0.4
+    door_face = np.array([-1.0, 0, 0, pivot[0]])
+    hand = _reach_move_leave(move, np.random.default_rng(seed))
+    free = joint_from_hand(hand, np.deg2rad(8))
+    held = joint_from_hand(hand, np.deg2rad(8), plane=door_face)
+    assert free.type == held.type == REVOLUTE and abs(held.axis @ door_face[:3]) < 1e-9  # in the face
+    assert axis_angle_error(held.axis, [0, 0, 1.0]) <= axis_angle_error(free.axis, [0, 0, 1.0]) + 1e-9
+    assert np.degrees(axis_angle_error(held.axis, [0, 0, 1.0])) < 4.0
+    far = np.array([0.0, -1.0, 1.0]) / np.sqrt(2)  # 45 deg from the normal and from the face: kept
+    held = joint_from_hand(_reach_move_leave(start + np.linspace(0, 0.3, 28)[:, None] * far,
+                                             np.random.default_rng(seed + 30)), np.deg2rad(8), plane=face)
+    assert np.degrees(axis_angle_error(held.axis, far)) < 4.0

@@ -315,7 +315,8 @@ class SegmentEstimator:
         res.num_tracks = n_tracks
         evidence = Evidence.TRACKS
         if joint is None and failure in HAND_CUE_FAILURES and self.cfg.hand_cue and tracks.hand_w is not None:
-            joint, evidence = joint_from_hand(tracks.hand_w, np.radians(self.cfg.min_revolute_swing_deg)), Evidence.HAND
+            joint = joint_from_hand(tracks.hand_w, np.radians(self.cfg.min_revolute_swing_deg), plane=tracks.face)
+            evidence = Evidence.HAND
             if joint is None:
                 reason += "; the hand's trajectory traces no joint either"
         if joint is None:
