@@ -57,6 +57,8 @@ def test_world_updates_every_step_and_closed_tracks(oracle_run):
     T, N = w.visible.shape
     assert w.frames.tolist() == list(range(17, 73)) and w.p_w.shape == (T, N, 3)
     assert w.dynamic.sum() >= 20
+    # The face the drawer rests flush with, for the hand cue: fronto-parallel, facing the camera.
+    assert w.face is not None and np.degrees(np.arccos(w.face[:3] @ [0.0, 0.0, -1.0])) < 2.0
     # The frame without a pose is tracked but not lifted.
     assert not outs[40].used_for_estimation and outs[41].used_for_estimation
     assert not w.visible[40 - 17].any() and w.visible[41 - 17].any()
