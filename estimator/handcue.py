@@ -319,7 +319,7 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
         theta_run = (Q - Q[0]) @ axis
     else:
         axis = _held_to_face(kind, model[1], plane)
-        model = _circle(Q, axis) or model
+        model = _circle(Q, axis) or (model[0], axis, model[2])
         centre, axis, _ = model
         theta_run = _circle_angles(Q, model)
         theta_run = theta_run - theta_run[0]
