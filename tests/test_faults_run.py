@@ -303,13 +303,12 @@ def test_sigterm_stops_evaluates_workers_at_once(tmp_path):
         assert workers, "no pool worker started"
         time.sleep(1.0)
         proc.send_signal(signal.SIGTERM)
-        t0 = time.monotonic()
         err = proc.communicate(timeout=30)[1].decode(errors="replace")
-        took = time.monotonic() - t0
     finally:
         proc.kill()
     assert proc.returncode == 143, err
-    assert took < 3, f"evaluate took {took:.1f} s to stop"  # before: until the running sequences were done (7 s here)
+    # Stopped, not finished: no sequence got its record (a run that waited for the workers wrote both).
+    assert not list(out.glob("runs/**/long.json"))
     time.sleep(0.5)
     assert not [p for p in workers if Path(f"/proc/{p}").exists() and _state(p) != "Z"]
 
