@@ -36,17 +36,19 @@ def _plane_tol(z: np.ndarray) -> np.ndarray:
     return PLANE_TOL + 3.0 * (0.0012 + 0.0019 * (z - 0.4) ** 2)
 
 
-def dominant_plane(p_c: np.ndarray, seed: int = 0) -> tuple[np.ndarray, float, np.ndarray] | None:
+def dominant_plane(p_c: np.ndarray, seed: int = 0, tol: float | None = None, min_share: float = MIN_PLANE_SHARE,
+                   iterations: int = RANSAC_ITERATIONS) -> tuple[np.ndarray, float, np.ndarray] | None:
     """The plane n·p + d = 0 (‖n‖ = 1) most of the points (M, 3) lie on, refined by least squares on its
-    inliers, and the inlier mask; None without a clear consensus. Seeded: the same points give the
-    same plane (odometry replays must be reproducible)."""
+    inliers, and the inlier mask; None without a consensus of `min_share`. Inliers lie within `tol` m
+    (default: PLANE_TOL plus the sensor's depth noise). Seeded: the same points give the same plane
+    (odometry replays must be reproducible)."""
     M = len(p_c)
     if M < MIN_PLANE_POINTS:
         return None
     rng = np.random.default_rng(seed)
-    tol = _plane_tol(p_c[:, 2])
-    # All hypotheses at once: the plane through each of RANSAC_ITERATIONS random triples.
-    a, b, c = (p_c[i] for i in rng.integers(0, M, (3, RANSAC_ITERATIONS)))
+    tol = _plane_tol(p_c[:, 2]) if tol is None else np.full(M, tol)
+    # All hypotheses at once: the plane through each of `iterations` random triples.
+    a, b, c = (p_c[i] for i in rng.integers(0, M, (3, iterations)))
     u, w = b - a, c - a
     n = np.stack([u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1], u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2],
                   u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]], 1)
@@ -57,7 +59,7 @@ def dominant_plane(p_c: np.ndarray, seed: int = 0) -> tuple[np.ndarray, float, n
     n = n[ok] / norm[ok, None]
     inliers = np.abs(p_c @ n.T - np.sum(n * a[ok], 1)) < tol[:, None]  # (M, hypotheses)
     best = inliers[:, np.argmax(inliers.sum(0))]
-    if best.sum() < max(MIN_PLANE_POINTS, MIN_PLANE_SHARE * M):
+    if best.sum() < max(MIN_PLANE_POINTS, min_share * M):
         return None
     q = p_c[best]
     c = q.mean(0)

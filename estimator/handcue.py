@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from estimator.lifting import backproject, transform
+from estimator.exclusion import dominant_plane
+from estimator.lifting import backproject, project, transform
 from estimator.types import PRISMATIC, REVOLUTE, JointEstimate
 
 TOL = 0.015  # m: the hand's trajectory within this of one line or circle is one grasp's motion
@@ -62,56 +63,40 @@ def hand_point(mask: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, T_wc: np.n
 def rest_plane(depth_mm: np.ndarray, K: np.ndarray, T_wc: np.ndarray, p_w: np.ndarray, d_min: float,
                d_max: float, seed: int = 0) -> np.ndarray | None:
     """The face the part rests flush with before it moves, as (n_w, offset) (4,), n_w the unit normal
-    towards the camera, n_w·p + offset = 0: the dominant plane (RANSAC) of the valid depth within
-    PLANE_RADII of the grasp point p_w, the nearer radius first. A dark or glass front returns no depth
-    itself; the carcass and the fronts around it do. None when no plane holds PLANE_MIN_POINTS."""
+    towards the camera, n_w·p + offset = 0: the dominant plane of the valid depth within PLANE_RADII of
+    the grasp point p_w, the nearer radius first. A dark or glass front returns no depth itself; the
+    carcass and the fronts around it do. None when no plane holds PLANE_MIN_POINTS."""
     T_cw = np.linalg.inv(T_wc)
-    p_c = T_cw[:3, :3] @ p_w + T_cw[:3, 3]
-    if not np.all(np.isfinite(p_c)) or p_c[2] <= d_min:
+    p_c = transform(T_cw, p_w[None])
+    if not np.all(np.isfinite(p_c)) or p_c[0, 2] <= d_min:
         return None
-    u0, v0 = K[0, 0] * p_c[0] / p_c[2] + K[0, 2], K[1, 1] * p_c[1] / p_c[2] + K[1, 2]
+    (u0, v0), z0 = project(K, p_c)[0][0], p_c[0, 2]
+    H, W = depth_mm.shape
     rng = np.random.default_rng(seed)
     for radius in PLANE_RADII:
-        face = _dominant_plane(depth_mm, K, p_c, (u0, v0), radius, d_min, d_max, rng)
-        if face is not None:
-            n, c = face
-            n_w = T_wc[:3, :3] @ n
-            return np.append(n_w, -n_w @ transform(T_wc, c[None])[0])
+        r_px = int(np.ceil(K[0, 0] * radius / z0))
+        u_lo, u_hi = max(int(u0) - r_px, 0), min(int(u0) + r_px + 1, W)
+        v_lo, v_hi = max(int(v0) - r_px, 0), min(int(v0) + r_px + 1, H)
+        if u_lo >= u_hi or v_lo >= v_hi:  # the grasp point is out of this frame's view
+            return None
+        vv, uu = np.mgrid[v_lo:v_hi:2, u_lo:u_hi:2]
+        z = depth_mm[vv, uu].astype(float).ravel() * 1e-3
+        ok = (z >= d_min) & (z <= d_max)
+        P = backproject(np.stack([uu.ravel()[ok], vv.ravel()[ok]], axis=1).astype(float), z[ok], K)
+        P = P[np.linalg.norm(P - p_c, axis=1) <= radius]
+        if len(P) > PLANE_SAMPLES:
+            P = P[rng.choice(len(P), PLANE_SAMPLES, replace=False)]
+        face = None
+        if len(P) >= PLANE_MIN_POINTS:
+            face = dominant_plane(P, seed, tol=PLANE_TOL, min_share=0.0, iterations=RANSAC_ITERATIONS)
+        if face is None or face[2].sum() < PLANE_MIN_POINTS:
+            continue
+        n, d, _ = face
+        if d < 0:  # towards the camera: the camera centre on the positive side
+            n, d = -n, -d
+        n_w = T_wc[:3, :3] @ n
+        return np.append(n_w, d - n_w @ T_wc[:3, 3])
     return None
-
-
-def _dominant_plane(depth_mm, K, p_c, uv, radius, d_min, d_max, rng):
-    """(normal towards the camera, a point) of the dominant plane of the depth within `radius` of p_c."""
-    H, W = depth_mm.shape
-    r_px = int(np.ceil(K[0, 0] * radius / p_c[2]))
-    u_lo, u_hi = max(int(uv[0]) - r_px, 0), min(int(uv[0]) + r_px + 1, W)
-    v_lo, v_hi = max(int(uv[1]) - r_px, 0), min(int(uv[1]) + r_px + 1, H)
-    if u_lo >= u_hi or v_lo >= v_hi:
-        return None
-    vv, uu = np.mgrid[v_lo:v_hi:2, u_lo:u_hi:2]
-    z = depth_mm[vv, uu].astype(float).ravel() * 1e-3
-    ok = (z >= d_min) & (z <= d_max)
-    P = backproject(np.stack([uu.ravel()[ok], vv.ravel()[ok]], axis=1).astype(float), z[ok], K)
-    P = P[np.linalg.norm(P - p_c, axis=1) <= radius]
-    if len(P) < PLANE_MIN_POINTS:
-        return None
-    if len(P) > PLANE_SAMPLES:
-        P = P[rng.choice(len(P), PLANE_SAMPLES, replace=False)]
-    a, b, c = (P[rng.integers(0, len(P), RANSAC_ITERATIONS)] for _ in range(3))
-    n = np.cross(b - a, c - a)
-    norm = np.linalg.norm(n, axis=1)
-    good = norm > 1e-9
-    if not good.any():
-        return None
-    n, a = n[good] / norm[good, None], a[good]
-    count = (np.abs(P @ n.T - np.einsum("ki,ki->k", a, n)) < PLANE_TOL).sum(0)
-    best = int(np.argmax(count))
-    if count[best] < PLANE_MIN_POINTS:
-        return None
-    Q = P[np.abs((P - a[best]) @ n[best]) < PLANE_TOL]
-    n = _principal(Q)[2]
-    n = -n if n @ Q.mean(0) > 0 else n  # towards the camera
-    return n, Q.mean(0)
 
 
 def grasp_face(hand_w: np.ndarray, frames: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]],

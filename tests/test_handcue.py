@@ -136,6 +136,7 @@ def test_the_face_is_found_around_a_front_without_depth():
     face = grasp_face(hand, frames, 0.1, 8.0)
     assert face is not None and np.allclose(face, plane)
     assert rest_plane(np.zeros_like(depth), K, T_wc, p_w, 0.1, 8.0) is None
+    assert rest_plane(depth, K, T_wc, p_w + T_wc[:3, :3] @ [3.0, 0, 0], 0.1, 8.0) is None  # out of view
 
 
 @pytest.mark.parametrize("seed", range(3))
