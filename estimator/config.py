@@ -37,6 +37,10 @@ class HandsConfig:
 class SegmentsConfig:
     min_frames: int = _f(30, min=1, help="T_min: shorter segments are discarded")
     max_frames: int = _f(90, min=2, help="T_max: longer segments are discarded")
+    mode: str = _f("contact", choices=("paper", "contact"),
+                   help="paper: a segment is the hand's visibility | contact: also split where the hand lets go "
+                   "of the part and stays in view, and wait for its next touch")
+    release: int = _f(10, min=1, help="contact mode: frames without contact after which a segment closes")
 
 
 @dataclass

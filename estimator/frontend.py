@@ -1,6 +1,6 @@
 """The online front-end: ArtiPoint's hands-to-tracks stages for one frame at a time.
 
-    frame → hand mask → d_t, d̄_t → segment events → (inside a segment) tracking, keyframe queries
+    frame → hand mask → d_t, d̄_t (and the contact c_t) → segment events → (inside a segment) tracking, keyframe queries
           → on chunk updates: lifting to the world, filters, smoothing → `FrontEndOutput.world`
           → on segment close: the final filtered and smoothed tracks → `FrontEndOutput.closed_tracks`
 
@@ -26,7 +26,7 @@ from estimator.config import EstimatorConfig
 from estimator.filtering import filter_tracks
 from estimator.frame import Frame
 from estimator.handcue import grasp_face, hand_point
-from estimator.hands import HandDetector, hand_signal
+from estimator.hands import HandDetector, hand_contact, hand_signal
 from estimator.lifting import backproject, lift, project, sample_depth, transform
 from estimator.queries import MaskSource, QuerySelector, make_mask_source
 from estimator.segments import Segmenter
@@ -86,7 +86,7 @@ class FrontEnd:
         self.hands = hands
         self.tracker = tracker
         self.segmenter = Segmenter(cfg.hands.window, cfg.hands.threshold, cfg.segments.min_frames,
-                                   cfg.segments.max_frames)
+                                   cfg.segments.max_frames, cfg.segments.mode, cfg.segments.release)
         mask_source = mask_source or make_mask_source(cfg.queries, cfg.depth.min, cfg.depth.max, cfg.models.device)
         self.selector = QuerySelector(cfg.queries, cfg.hands.dilate_kernel, cfg.depth.min, cfg.depth.max,
                                       mask_source=mask_source)
@@ -104,7 +104,10 @@ class FrontEnd:
         mask = np.asarray(self.hands(frame), dtype=bool)
         t1 = time.perf_counter()
         d_t = hand_signal(mask, self.cfg.hands.min_area, self.cfg.hands.min_reach)
-        st = self.segmenter.update(frame.index, d_t)
+        c_t = None
+        if d_t and self.cfg.segments.mode == "contact":
+            c_t = hand_contact(mask, frame.depth, frame.K, self.cfg.depth.min, self.cfg.depth.max)
+        st = self.segmenter.update(frame.index, d_t, c_t)
         t2 = time.perf_counter()
         self._timing["hands"] = (t1 - t0) * 1e3
         self._timing["segments"] = (t2 - t1) * 1e3
@@ -126,7 +129,7 @@ class FrontEnd:
         tracks = self._current(frame.index) if self._seg is not None else {}
         self._timing["frontend"] = (time.perf_counter() - t0) * 1e3
         return FrontEndOutput(frame=frame.index, timestamp=frame.timestamp, hand_mask=mask, hand_raw=float(d_t),
-                              hand_avg=float(st.avg), hand_threshold=self.cfg.hands.threshold,
+                              hand_avg=float(st.avg), hand_threshold=self.cfg.hands.threshold, hand_contact=c_t,
                               segment_id=st.segment_id, events=tuple(st.events), **tracks, world=world,
                               closed_tracks=closed, timings_ms=dict(self._timing),
                               used_for_estimation=frame.T_wc is not None)

@@ -15,14 +15,13 @@ from __future__ import annotations
 import numpy as np
 
 from estimator.exclusion import dominant_plane
+from estimator.hands.base import hand_tip
 from estimator.lifting import backproject, project, transform
 from estimator.types import PRISMATIC, REVOLUTE, JointEstimate
 
 TOL = 0.015  # m: the hand's trajectory within this of one line or circle is one grasp's motion
 MIN_TRAVEL = 0.05  # m: less is a hand resting on the part, not operating it
-MAX_PIXELS = 4000  # hand pixels sampled per frame: the tip's median needs no more
 MIN_PIXELS = 30  # fewer hand pixels with valid depth give no point
-TIP_SHARE = 0.2  # of the hand's pixels, furthest from the forearm's entry: the grasp point
 RANSAC_ITERATIONS = 300
 MAX_GAP = 3  # frames of a stretch that the model may miss in a row (a noisy frame, a frame without depth)
 RADIUS_RANGE = (0.15, 2.0)  # m: a handle sits near a door's or flap's far edge, within a cabinet's size
@@ -38,20 +37,11 @@ PLANE_MAX_ANGLE = np.radians(30.0)  # a joint this close to the face's normal or
 
 def hand_point(mask: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, T_wc: np.ndarray,
                d_min: float, d_max: float) -> np.ndarray:
-    """p_w (3,): the grasp point in the world — the median 3-D point of the hand's tip (NaN without
-    enough valid depth). A hand mask usually holds the forearm too, which enters at the image border
-    and pivots about the elbow: the tip is the TIP_SHARE of the mask's pixels furthest from where it
-    touches the border (the whole mask when it does not)."""
-    H, W = mask.shape
-    idx = np.flatnonzero(mask)
-    if len(idx) > MAX_PIXELS:
-        idx = idx[:: len(idx) // MAX_PIXELS]
+    """p_w (3,): the grasp point in the world — the median 3-D point of the hand's tip (`hand_tip`; NaN
+    without enough valid depth)."""
+    W = mask.shape[1]
+    idx = hand_tip(mask)
     u, v = idx % W, idx // W
-    border = (u <= 1) | (v <= 1) | (u >= W - 2) | (v >= H - 2)
-    if border.any():
-        far = np.hypot(u - u[border].mean(), v - v[border].mean())
-        tip = far >= np.quantile(far, 1.0 - TIP_SHARE)
-        idx, u, v = idx[tip], u[tip], v[tip]
     z = depth_mm.reshape(-1)[idx].astype(float) * 1e-3
     ok = (z >= d_min) & (z <= d_max)
     if ok.sum() < MIN_PIXELS:

@@ -129,6 +129,7 @@ class FrontEndOutput:
     hand_raw: float = 0.0  # d_t
     hand_avg: float = 0.0  # moving average over w_h
     hand_threshold: float = 0.5
+    hand_contact: bool | None = None  # c_t (contact mode; None: not told)
     segment_id: int | None = None  # the open segment, if any
     events: tuple[SegmentEvent, ...] = ()
     tracks_uv: np.ndarray | None = None  # (N, 2) pixels in this frame, for the open segment

@@ -2,7 +2,8 @@
 
 World = the camera frame of frame 0 (x right, y down, z forward). Three fronto-parallel layers, nearest
 wins: a textured wall (z = 1.5 m), a textured drawer front (z = 1.2 m) sliding along +x, and a
-skin-coloured hand (z = 1.1 m) that holds the drawer's handle while it is present. The camera translates
+skin-coloured hand (z = 1.1 m) that holds the drawer's handle while it is present (or, while it rests,
+hangs in view in free space at z = 0.5 m, the drawer still; the drawer may close again). The camera translates
 slowly, so every layer moves in the image. Everything is analytic: the world point under each pixel, its
 layer (labels: 0 wall, 1 drawer, 255 hand) and where a point of any layer is in any frame.
 """
@@ -16,7 +17,7 @@ import numpy as np
 
 from estimator.frame import Frame
 
-WALL_Z, DRAWER_Z, HAND_Z = 1.5, 1.2, 1.1
+WALL_Z, DRAWER_Z, HAND_Z, HAND_REST_Z = 1.5, 1.2, 1.1, 0.5
 SKIN_RGB = np.array([222.0, 170.0, 138.0])
 
 
@@ -40,6 +41,8 @@ class Scene:
     travel: float = 0.2  # m
     cam_speed: float = 0.002  # m/frame along x
     seed: int = 0
+    rest: tuple[int, int] | None = None  # frames the hand lets go and hangs in view, inclusive
+    move_back: tuple[int, int] | None = None  # frames over which the drawer closes again
 
     def __post_init__(self):
         f = 0.95 * self.W
@@ -50,9 +53,12 @@ class Scene:
 
     # -- ground truth -----------------------------------------------------------------------------
     def slide(self, t: int) -> float:
-        a, b = self.move
-        s = np.clip((t - a) / max(1, b - a), 0.0, 1.0)
-        return float(self.travel * (3 * s**2 - 2 * s**3))
+        def ramp(a, b):
+            s = np.clip((t - a) / max(1, b - a), 0.0, 1.0)
+            return 3 * s**2 - 2 * s**3
+
+        back = ramp(*self.move_back) if self.move_back else 0.0
+        return float(self.travel * (ramp(*self.move) - back))
 
     def T_wc(self, t: int) -> np.ndarray:
         T = np.eye(4)
@@ -63,7 +69,15 @@ class Scene:
     def hand_visible(self, t: int) -> bool:
         return self.hand_on[0] <= t <= self.hand_on[1]
 
+    def resting(self, t: int) -> bool:
+        return self.rest is not None and self.rest[0] <= t <= self.rest[1]
+
+    def hand_z(self, t: int) -> float:
+        return HAND_REST_Z if self.resting(t) else HAND_Z
+
     def hand_centre(self, t: int) -> np.ndarray:
+        if self.resting(t):  # below and right of the view's centre, clear of the border
+            return np.array([self.T_wc(t)[0, 3] + 0.1, 0.08])
         x0, y0, x1, y1 = self.drawer0
         s = self.slide(t)
         # Enter from the right and leave the same way: 5 frames of approach/retreat.
@@ -112,16 +126,16 @@ class Scene:
         labels[on] = 1
         P[on] = np.stack([dx, dy, np.full_like(dx, DRAWER_Z)], -1)[on]
         if self.hand_visible(t):
-            hx, hy = hit(HAND_Z)
+            hx, hy = hit(self.hand_z(t))
             cx, cy = self.hand_centre(t)
             r2 = ((hx - cx) / 0.07) ** 2 + ((hy - cy) / 0.045) ** 2
             arm = (hx > cx) & (np.abs(hy - cy) < 0.03)  # forearm out of the right edge
             hand = (r2 <= 1.0) | arm
             shade = 0.85 + 0.15 * np.clip(1 - r2, 0, 1)
             rgb[hand] = (SKIN_RGB[None] * shade[hand, None])
-            depth[hand] = HAND_Z - c[2]
+            depth[hand] = self.hand_z(t) - c[2]
             labels[hand] = 255
-            P[hand] = np.stack([hx, hy, np.full_like(hx, HAND_Z)], -1)[hand]
+            P[hand] = np.stack([hx, hy, np.full_like(hx, self.hand_z(t))], -1)[hand]
         rng = np.random.default_rng(1000 * self.seed + t)
         rgb = np.clip(rgb + rng.normal(0, 1.5, rgb.shape), 0, 255).astype(np.uint8)
         return rgb, depth.astype(np.float32), labels, P

@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 from frontend_scene import Scene
 
+from estimator.backend import SegmentEstimator
 from estimator.config import EstimatorConfig
 from estimator.frontend import STAGES, FrontEnd
 from estimator.hands import OracleHands, SkinHands
 from estimator.tracking import make_tracker
+from estimator.types import PRISMATIC
 
 
 def run(scene, cfg=None, hands=None, drop_pose=()):
@@ -176,3 +178,26 @@ def test_the_tracker_is_handed_the_camera_motion_and_outputs_are_frozen(oracle_r
     step = StepOutput(outs[50], BackEndOutput(ms=1.5))
     assert step.world is outs[50].world and step.estimate is None and step.results == ()
     assert list(step.timings_ms) == [*STAGES, "backend"] and step.timings_ms["backend"] == 1.5
+
+
+@pytest.mark.parametrize("mode", ["contact", "paper"])
+def test_two_interactions_with_the_hand_in_view_throughout(mode):
+    # The hand opens the drawer, lets go and hangs in view (in free space) for 46 frames, then closes
+    # the drawer: 170 frames in view. The paper's rule drops them past T_max; contact splits them.
+    sc = Scene(n=200, hand_on=(20, 189), move=(26, 64), rest=(75, 120), move_back=(135, 170))
+    cfg = EstimatorConfig()
+    cfg.segments = dataclasses.replace(cfg.segments, mode=mode)
+    fe, outs = run(sc, cfg)
+    events = [e for o in outs for e in o.events]
+    closed = [o.closed_tracks for o in outs if o.closed_tracks is not None]
+    if mode == "paper":
+        assert [e.kind for e in events] == ["opened", "discarded"] and not closed
+        return
+    assert [e.kind for e in events] == ["opened", "closed", "opened", "closed"]
+    assert [(e.start, e.end) for e in events if e.kind == "closed"] == [(17, 86), (118, 192)]
+    for w, travel in zip(closed, (sc.travel, -sc.travel), strict=True):
+        joint = SegmentEstimator(cfg.graph).finalize(w).joint
+        assert joint is not None and joint.type == PRISMATIC
+        assert np.degrees(np.arccos(min(1.0, abs(joint.axis[0])))) < 3.0  # the drawer slides along x
+        moved = w.p_w[-1, w.dynamic, 0] - w.p_w[0, w.dynamic, 0]
+        assert np.nanmedian(moved) == pytest.approx(travel, abs=0.03)

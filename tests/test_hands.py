@@ -5,7 +5,7 @@ import pytest
 from frontend_scene import SKIN_RGB, Scene
 
 from estimator.frame import Frame
-from estimator.hands import OracleHands, SkinHands, SkinParams, hand_signal, make_hand_detector
+from estimator.hands import OracleHands, SkinHands, SkinParams, hand_contact, hand_signal, make_hand_detector
 
 K = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
 
@@ -180,3 +180,39 @@ def test_colour_model_learns_to_drop_this_scenes_skin_coloured_surface():
     assert (det.colour_model_mask(hsv) > 0)[:, :80].all()
     det.reset()
     assert (det.colour_model_mask(hsv) == 255).all()
+
+
+def _hand_before_a_wall(hand_z, wall_z=1.0, wall_valid=True):
+    """A hand and forearm entering from the right border, at depth hand_z before a wall at wall_z."""
+    depth = np.full((240, 320), wall_z if wall_valid else 0.0, np.float32)
+    mask = np.zeros((240, 320), bool)
+    mask[100:140, 150:320] = True  # the forearm, out of the right border
+    mask[90:150, 120:180] = True  # the hand
+    depth[mask] = hand_z
+    return mask, depth
+
+
+@pytest.mark.parametrize("hand_z,wall_valid,expected", [
+    (0.93, True, True),  # on a handle, the front 7 cm behind the hand
+    (0.5, True, False),  # held in free space, the scene half a metre behind it
+    (0.93, False, None),  # a front without depth (glass, black): cannot be told
+])
+def test_hand_contact_is_the_depth_right_behind_the_hands_tip(hand_z, wall_valid, expected):
+    mask, depth = _hand_before_a_wall(hand_z, wall_valid=wall_valid)
+    assert hand_contact(mask, depth, K, 0.25, 3.0) is expected
+
+
+def test_hand_contact_looks_at_the_tip_not_the_forearm():
+    # The forearm lies on a counter (the depth behind it is the arm's), the hand's tip is in free space.
+    mask, depth = _hand_before_a_wall(0.5)
+    depth[95:145, 200:320] = 0.52
+    assert hand_contact(mask, depth, K, 0.25, 3.0) is False
+    assert hand_contact(np.zeros_like(mask), depth, K, 0.25, 3.0) is None
+
+
+def test_hand_contact_on_the_rendered_scene():
+    sc = Scene(n=120, hand_on=(20, 100), rest=(60, 80))
+    f_grasp, f_rest = sc.frame(40), sc.frame(70)
+    assert hand_contact(f_grasp.hand_mask, f_grasp.depth, sc.K, 0.25, 3.0) is True
+    assert hand_contact(f_rest.hand_mask, f_rest.depth, sc.K, 0.25, 3.0) is False
+    assert hand_signal(f_rest.hand_mask, 0.002, 0.2)  # the resting hand is in view

@@ -7,15 +7,18 @@ from hypothesis import strategies as st
 from estimator.segments import Segmenter
 
 
-def run(signal, **kw):
+def run(signal, contact=None, **kw):
     seg = Segmenter(**kw)
     events, avgs = [], []
     for t, d in enumerate(signal):
-        s = seg.update(t, bool(d))
+        s = seg.update(t, bool(d), None if contact is None else contact[t])
         events += s.events
         avgs.append(s.avg)
     events += seg.finish()
     return events, np.array(avgs)
+
+
+SPEC = dict(window=6, threshold=0.5, min_frames=30, max_frames=90)
 
 
 def test_open_close_with_corrected_start():
@@ -90,7 +93,19 @@ def test_finish_closes_open_segment():
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.booleans(), min_size=1, max_size=300), st.integers(1, 10), st.floats(0.05, 1.0))
 def test_events_are_well_formed(sig, w, tau):
-    events, avgs = run(sig, window=w, threshold=tau, min_frames=5, max_frames=40)
+    check_well_formed(*run(sig, window=w, threshold=tau, min_frames=5, max_frames=40))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.booleans(), st.sampled_from([True, False, None])), min_size=1, max_size=300),
+       st.integers(1, 10), st.floats(0.05, 1.0), st.integers(1, 15))
+def test_events_are_well_formed_in_contact_mode(sig, w, tau, release):
+    d, c = [x[0] for x in sig], [x[1] for x in sig]
+    check_well_formed(*run(d, c, window=w, threshold=tau, min_frames=5, max_frames=40, mode="contact",
+                           release=release))
+
+
+def check_well_formed(events, avgs):
     open_id = None
     last_end = -1
     for e in events:
@@ -108,3 +123,50 @@ def test_events_are_well_formed(sig, w, tau):
             open_id = None
     assert open_id is None
     assert np.all((avgs >= 0) & (avgs <= 1))
+
+
+def contact_signal(n, *spans):
+    c = [False] * n
+    for a, b in spans:
+        c[a:b + 1] = [True] * (b - a + 1)
+    return c
+
+
+def test_contact_splits_two_interactions_of_a_hand_that_stays_in_view():
+    # The hand is in view on 10..229 and touches on 20..70 and 120..170. The paper's rule sees one
+    # 220-frame interval and drops it past T_max. In contact mode c̄ drops below τ at 74, the segment
+    # closes 10 frames later (end 82) and the next opens when c̄ is back at 122 (start 117).
+    d = [10 <= t <= 229 for t in range(260)]
+    c = contact_signal(260, (20, 70), (120, 170))
+    events, _ = run(d, c, **SPEC)
+    assert [e.kind for e in events] == ["opened", "discarded"] and "T_max" in events[1].reason
+    events, _ = run(d, c, **SPEC, mode="contact", release=10)
+    closed = [(e.start, e.end) for e in events if e.kind == "closed"]
+    assert [e.kind for e in events] == ["opened", "closed", "opened", "closed"]
+    assert closed == [(7, 82), (117, 182)]
+
+
+def test_contact_finds_the_interaction_of_a_hand_that_never_leaves_the_view():
+    d = [True] * 300
+    c = contact_signal(300, (150, 200))
+    assert [e.kind for e in run(d, c, **SPEC)[0]] == ["opened", "discarded"]
+    events, _ = run(d, c, **SPEC, mode="contact", release=10)
+    assert [e.kind for e in events] == ["opened", "discarded", "opened", "closed"]
+    assert (events[3].start, events[3].end) == (147, 212)
+
+
+def test_contact_that_cannot_be_told_keeps_the_papers_rule():
+    d = np.zeros(400, dtype=bool)
+    d[20:60] = d[100:250] = d[300:315] = True
+    paper, _ = run(d, **SPEC)
+    unknown, _ = run(d, [None] * 400, **SPEC, mode="contact", release=10)
+    assert unknown == paper and [e.kind for e in paper] == ["opened", "closed", "opened", "discarded",
+                                                            "opened", "discarded"]
+
+
+def test_a_touch_past_T_max_waits_for_the_release_then_the_next_touch():
+    d = [10 <= t <= 329 for t in range(360)]
+    c = contact_signal(360, (20, 150), (200, 250))
+    events, _ = run(d, c, **SPEC, mode="contact", release=10)
+    assert [e.kind for e in events] == ["opened", "discarded", "opened", "closed"]
+    assert events[1].end == 97 and (events[2].start, events[3].end) == (197, 262)

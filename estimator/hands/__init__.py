@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from estimator.hands.base import HandDetector, border_distance, hand_signal
+from estimator.hands.base import HandDetector, border_distance, hand_contact, hand_signal, hand_tip
 from estimator.hands.oracle import OracleHands
 from estimator.hands.skin import SkinHands, SkinParams
 
@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from estimator.config import EstimatorConfig
 
 __all__ = ["HandDetector", "HandModelUnavailable", "OracleHands", "SkinHands", "SkinParams", "border_distance",
-           "hand_signal", "make_hand_detector"]
+           "hand_contact", "hand_signal", "hand_tip", "make_hand_detector"]
 
 
 class HandModelUnavailable(RuntimeError):

@@ -48,7 +48,7 @@ def default_blueprint():
         contents=["+ $origin/**", f"- {DEPTH}"],
     )
     depth = rrb.Spatial2DView(origin=CAMERA, name="Depth", contents=[DEPTH])
-    hand = rrb.TimeSeriesView(origin=PLOTS_HAND, name="Hand signal (d_t, average, τ_h)")
+    hand = rrb.TimeSeriesView(origin=PLOTS_HAND, name="Hand signal (d_t, average, τ_h, contact c_t)")
     angles = rrb.TimeSeriesView(
         origin=PLOTS_ESTIMATE,
         name="Estimate: axis change, σ, θ_err (deg)",

@@ -337,6 +337,8 @@ class RerunSink(ArticulationDrawing):
         self._scalar(f"{bp.PLOTS_HAND}/raw", out.hand_raw)
         self._scalar(f"{bp.PLOTS_HAND}/avg", out.hand_avg)
         self._scalar(f"{bp.PLOTS_HAND}/threshold", out.hand_threshold)
+        if out.hand_contact is not None:
+            self._scalar(f"{bp.PLOTS_HAND}/contact", float(out.hand_contact))
         self._scalar(f"{bp.PLOTS_SEGMENTS}/open", 1.0 if out.segment_id is not None else 0.0)
         m = out.hand_mask
         if m is not None and m.any():

@@ -33,6 +33,7 @@ SERIES_STYLES = {
     f"{bp.PLOTS_HAND}/raw": ("d_t (hand detected)", (150, 150, 150)),
     f"{bp.PLOTS_HAND}/avg": ("moving average", (255, 0, 200)),
     f"{bp.PLOTS_HAND}/threshold": ("τ_h", (255, 60, 60)),
+    f"{bp.PLOTS_HAND}/contact": ("c_t (hand touches)", (60, 200, 255)),
     f"{bp.PLOTS_SEGMENTS}/open": ("estimated segment open", (255, 110, 30)),
     f"{bp.PLOTS_SEGMENTS}/gt": ("ground-truth interaction", GT_COLOUR),
     f"{bp.PLOTS_TRACKS}/visible": ("2-D tracks visible", (200, 200, 200)),
