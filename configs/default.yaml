@@ -15,7 +15,7 @@ segments:
   min_frames: 30        # T_min: shorter segments are discarded
   max_frames: 90        # T_max: longer segments are discarded (as soon as they exceed it)
   mode: contact         # paper: the hand's visibility | contact: also split where the hand lets go and stays
-  release: 10           # contact: frames without contact after which a segment closes
+  release: 20           # contact: frames without contact after which a segment closes
 queries:
   mask_source: depth    # object masks near the hand: depth | mobilesam
   dist_thresh: 0.2      # m: object pixels lie within this depth of the hand

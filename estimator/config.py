@@ -40,7 +40,8 @@ class SegmentsConfig:
     mode: str = _f("contact", choices=("paper", "contact"),
                    help="paper: a segment is the hand's visibility | contact: also split where the hand lets go "
                    "of the part and stays in view, and wait for its next touch")
-    release: int = _f(10, min=1, help="contact mode: frames without contact after which a segment closes")
+    release: int = _f(20, min=1, help="contact mode: frames without contact after which a segment closes "
+                      "(longer than a hand takes to leave the view after letting go)")
 
 
 @dataclass

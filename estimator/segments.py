@@ -20,7 +20,9 @@ dropped past T_max; a hand that never leaves the view yields nothing. `segments.
 default) also follows the contact signal c_t (`hands.base.hand_contact`: whether the hand's tip is at a
 surface or in free space), averaged over w_h like d_t into c̄_t; the hand touches while c̄_t ≥ τ_h:
 - an open segment in which the hand has touched closes once it has not touched for `release` frames (its
-  end: the frame before), and the segmenter waits, RELEASED, while the hand stays in view;
+  end: the frame before) and is T_min long, and the segmenter waits, RELEASED, while the hand stays in
+  view. `release` is longer than a hand takes to leave the view after letting go, so an interaction whose
+  hand leaves closes by the rule above, as before;
 - a RELEASED segmenter opens the next segment when the hand touches again (start moved back by w_h − 1
   frames as above), and goes IDLE when the hand leaves;
 - past T_max the segment is discarded as above, then the segmenter waits for the hand to let go (while it
@@ -55,7 +57,7 @@ class Segmenter:
     """Online hand-signal segmenter. Feed frames in stream order with `update(t, d_t)`."""
 
     def __init__(self, window: int = 6, threshold: float = 0.5, min_frames: int = 30, max_frames: int = 90,
-                 mode: str = "paper", release: int = 10):
+                 mode: str = "paper", release: int = 20):
         if window < 1:
             raise ValueError("window must be >= 1")
         if mode not in MODES:
@@ -129,7 +131,8 @@ class Segmenter:
             self._last_end = t
             self.state = SUPPRESSED if self.mode == "paper" or touching else RELEASED
             self.segment_id, self.start = None, None
-        elif self.state == OPEN and self._touched and self._untouched >= self.release:
+        elif (self.state == OPEN and self._touched and self._untouched >= self.release
+              and t - self.start >= self.min_frames):
             events.append(self._end(t - 1, RELEASED))
         elif self.state == SUPPRESSED and not above:
             self._last_end = self._last_t if self._last_t is not None else t - 1

@@ -183,7 +183,8 @@ def test_the_tracker_is_handed_the_camera_motion_and_outputs_are_frozen(oracle_r
 @pytest.mark.parametrize("mode", ["contact", "paper"])
 def test_two_interactions_with_the_hand_in_view_throughout(mode):
     # The hand opens the drawer, lets go and hangs in view (in free space) for 46 frames, then closes
-    # the drawer: 170 frames in view. The paper's rule drops them past T_max; contact splits them.
+    # the drawer: 170 frames in view. The paper's rule drops them past T_max; contact splits them, 20
+    # frames (segments.release) after c̄ drops at 78.
     sc = Scene(n=200, hand_on=(20, 189), move=(26, 64), rest=(75, 120), move_back=(135, 170))
     cfg = EstimatorConfig()
     cfg.segments = dataclasses.replace(cfg.segments, mode=mode)
@@ -194,7 +195,7 @@ def test_two_interactions_with_the_hand_in_view_throughout(mode):
         assert [e.kind for e in events] == ["opened", "discarded"] and not closed
         return
     assert [e.kind for e in events] == ["opened", "closed", "opened", "closed"]
-    assert [(e.start, e.end) for e in events if e.kind == "closed"] == [(17, 86), (118, 192)]
+    assert [(e.start, e.end) for e in events if e.kind == "closed"] == [(17, 96), (118, 192)]
     for w, travel in zip(closed, (sc.travel, -sc.travel), strict=True):
         joint = SegmentEstimator(cfg.graph).finalize(w).joint
         assert joint is not None and joint.type == PRISMATIC

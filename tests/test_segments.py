@@ -170,3 +170,12 @@ def test_a_touch_past_T_max_waits_for_the_release_then_the_next_touch():
     events, _ = run(d, c, **SPEC, mode="contact", release=10)
     assert [e.kind for e in events] == ["opened", "discarded", "opened", "closed"]
     assert events[1].end == 97 and (events[2].start, events[3].end) == (197, 262)
+
+
+def test_a_release_does_not_cut_a_segment_shorter_than_T_min():
+    # The hand lets go 20 frames into the segment and stays in view: closing then would discard the
+    # interaction, so the segment waits until it is T_min long.
+    d = [10 <= t <= 99 for t in range(120)]
+    c = contact_signal(120, (12, 14))
+    events, _ = run(d, c, **SPEC, mode="contact", release=10)
+    assert [e.kind for e in events] == ["opened", "closed"] and (events[1].start, events[1].end) == (7, 36)
