@@ -112,6 +112,8 @@ class GraphConfig:
                                        "typed prismatic (0: BIC alone)")
     swing_prior_radius: float = _f(1.0, min=0.0, help="m: the swing prior spares a revolute fit whose axis lies "
                                    "within this distance of the tracked points (a hinge on the part; 0: none)")
+    max_revolute_radius: float = _f(1.5, min=0.0, help="m: a revolute fit whose axis lies further than this from "
+                                    "the tracked points is typed prismatic (a furniture part is narrower; 0: no limit)")
     min_tracks: int = _f(4, min=3, help="tracks a frame needs for its pose summary (3 fix a rigid pose, "
                          "4 leave a residual)")
     min_frames: int = _f(5, min=3, help="frames with a pose summary before a first estimate, and for a final one")

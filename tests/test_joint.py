@@ -219,3 +219,28 @@ def test_revolute_radius_is_the_distance_from_the_axis_line():
     rev = JointParams(REVOLUTE, L, None, np.eye(4), np.arange(M), np.radians(np.linspace(0, 30.0, M)))
     assert revolute_radius(rev, np.zeros(3)) == pytest.approx(1.75)
     assert revolute_radius(rev, np.array([1.75, 0.0, -3.0])) == pytest.approx(0.0)
+
+
+def test_an_axis_further_than_any_furniture_part_is_wide_is_a_drawers_pull():
+    """A drawer whose tracks drift sideways reads as a 10° arc about an axis 1.9 m away; a door's
+    tracked points lie within its width of the hinge. Past `max_radius` the fit is prismatic whatever
+    the swing; within it, and without the limit, the swing prior and BIC decide as before."""
+    from estimator.graph import JointParams
+    from estimator.joint import ModelFit, num_params, select
+
+    M = 30
+    frames = np.arange(M)
+
+    def fits(radius, swing_deg):
+        L = line_frame(np.array([0.0, 0.0, 1.0]), np.array([radius, 0.0, 0.0]))
+        rev = JointParams(REVOLUTE, L, None, np.eye(4), frames, np.radians(np.linspace(0, swing_deg, M)))
+        pri = JointParams(PRISMATIC, None, np.array([1.0, 0, 0]), np.eye(4), frames, np.linspace(0, 0.2, M))
+        return {REVOLUTE: ModelFit(REVOLUTE, rev, 100.0, num_params(REVOLUTE, M)),
+                PRISMATIC: ModelFit(PRISMATIC, pri, 300.0, num_params(PRISMATIC, M))}
+
+    n, centre, min_swing = 3000.0, np.zeros(3), np.radians(8.0)
+    kw = dict(centre=centre, swing_radius=1.0)
+    assert select(fits(1.9, 10.9), n, min_swing, **kw, max_radius=1.5) == PRISMATIC  # the drifting drawer
+    assert select(fits(1.9, 10.9), n, min_swing, **kw) == REVOLUTE  # no limit: BIC and the swing prior
+    assert select(fits(0.9, 60.0), n, min_swing, **kw, max_radius=1.5) == REVOLUTE  # a wide door
+    assert select(fits(1.9, 10.9), n, min_swing, max_radius=1.5) == REVOLUTE  # no centre: no radius known

@@ -280,7 +280,7 @@ class SegmentEstimator:
         if self._full_check or self.last_kind is None:
             fits = self._fits()
             kind = select(fits, self._n_obs, np.radians(self.cfg.min_revolute_swing_deg), centre=np.zeros(3),
-                          swing_radius=self.cfg.swing_prior_radius)
+                          swing_radius=self.cfg.swing_prior_radius, max_radius=self.cfg.max_revolute_radius)
             bic = {k: f.bic(self._n_obs) for k, f in fits.items()}
             self._losing = {k for k in bic if bic[k] - bic[kind] > HOLD_MARGIN}
             self.last_kind = kind

@@ -105,7 +105,7 @@ def refine_segment(
                 fits[kind] = warm
     n_obs = 3.0 * float((W > 0).sum())
     kind = select(fits, n_obs, np.radians(cfg.min_revolute_swing_deg), centre=np.zeros(3),
-                  swing_radius=cfg.swing_prior_radius)
+                  swing_radius=cfg.swing_prior_radius, max_radius=cfg.max_revolute_radius)
     fits[kind].params = fits[kind].graph.params(with_covariance=True, batch=True)
     th = np.interp(np.arange(T), fits[kind].params.frames, fits[kind].params.thetas)
     est = to_estimate(fits[kind], np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)
