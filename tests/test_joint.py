@@ -182,23 +182,29 @@ def test_a_revolute_fit_that_barely_swings_yields_to_the_prismatic_one():
     assert select(one, n, np.radians(12.0)) == REVOLUTE  # nothing to yield to
 
 
+def _arc_and_line(radius, swing_deg, rho2_line, M=30):
+    """A revolute fit (χ² 100) swinging `swing_deg` about a vertical axis `radius` from the origin, and a
+    prismatic one (χ² `rho2_line`), over M frames."""
+    from estimator.graph import JointParams
+    from estimator.joint import ModelFit, num_params
+
+    frames = np.arange(M)
+    L = line_frame(np.array([0.0, 0.0, 1.0]), np.array([radius, 0.0, 0.0]))
+    rev = JointParams(REVOLUTE, L, None, np.eye(4), frames, np.radians(np.linspace(0, swing_deg, M)))
+    pri = JointParams(PRISMATIC, None, np.array([1.0, 0, 0]), np.eye(4), frames, np.linspace(0, 0.2, M))
+    return {REVOLUTE: ModelFit(REVOLUTE, rev, 100.0, num_params(REVOLUTE, M)),
+            PRISMATIC: ModelFit(PRISMATIC, pri, rho2_line, num_params(PRISMATIC, M))}
+
+
 def test_a_small_swing_about_a_near_axis_stays_revolute():
     """The swing prior is for wide arcs: a drawer's spurious rotation reads as an axis metres away (a
     26 cm pull at 6° puts it 2.5 m off), a flap's hinge lies on the flap (0.6 m from its tracked
     points). Under `swing_radius` 1 m the flap's 6° stays revolute, the drawer's becomes prismatic;
     without the exemption both yield."""
-    from estimator.graph import JointParams
-    from estimator.joint import ModelFit, num_params, select
-
-    M = 30
-    frames = np.arange(M)
+    from estimator.joint import select
 
     def fits(radius, swing_deg=6.0):
-        L = line_frame(np.array([0.0, 0.0, 1.0]), np.array([radius, 0.0, 0.0]))
-        rev = JointParams(REVOLUTE, L, None, np.eye(4), frames, np.radians(np.linspace(0, swing_deg, M)))
-        pri = JointParams(PRISMATIC, None, np.array([1.0, 0, 0]), np.eye(4), frames, np.linspace(0, 0.2, M))
-        return {REVOLUTE: ModelFit(REVOLUTE, rev, 100.0, num_params(REVOLUTE, M)),
-                PRISMATIC: ModelFit(PRISMATIC, pri, 130.0, num_params(PRISMATIC, M))}
+        return _arc_and_line(radius, swing_deg, rho2_line=130.0)
 
     n, centre, min_swing = 3000.0, np.zeros(3), np.radians(8.0)
     assert select(fits(0.6), n, min_swing, centre=centre, swing_radius=1.0) == REVOLUTE  # the flap
@@ -225,18 +231,10 @@ def test_an_axis_further_than_any_furniture_part_is_wide_is_a_drawers_pull():
     """A drawer whose tracks drift sideways reads as a 10° arc about an axis 1.9 m away; a door's
     tracked points lie within its width of the hinge. Past `max_radius` the fit is prismatic whatever
     the swing; within it, and without the limit, the swing prior and BIC decide as before."""
-    from estimator.graph import JointParams
-    from estimator.joint import ModelFit, num_params, select
-
-    M = 30
-    frames = np.arange(M)
+    from estimator.joint import select
 
     def fits(radius, swing_deg):
-        L = line_frame(np.array([0.0, 0.0, 1.0]), np.array([radius, 0.0, 0.0]))
-        rev = JointParams(REVOLUTE, L, None, np.eye(4), frames, np.radians(np.linspace(0, swing_deg, M)))
-        pri = JointParams(PRISMATIC, None, np.array([1.0, 0, 0]), np.eye(4), frames, np.linspace(0, 0.2, M))
-        return {REVOLUTE: ModelFit(REVOLUTE, rev, 100.0, num_params(REVOLUTE, M)),
-                PRISMATIC: ModelFit(PRISMATIC, pri, 300.0, num_params(PRISMATIC, M))}
+        return _arc_and_line(radius, swing_deg, rho2_line=300.0)
 
     n, centre, min_swing = 3000.0, np.zeros(3), np.radians(8.0)
     kw = dict(centre=centre, swing_radius=1.0)
