@@ -262,7 +262,7 @@ def test_final_refinement_starts_in_the_right_basin_of_a_wide_swing():
     assert axis_distance(est.origin, est.axis, q, axis) < 0.01
 
 
-@pytest.mark.parametrize("recorded", ["kitchen_hard_drawer2_jitter.npz"])
+@pytest.mark.parametrize("recorded", ["kitchen_hard_drawer2_jitter.npz", "lab_easy_door1_fast_swing.npz"])
 def test_the_final_result_is_a_function_of_the_tracks(recorded):
     """The same closed tracks give the same result (type, axis within 0.1°) whether or not the online
     estimator saw the segment first: its warm start and outlier list do not enter the refinement."""
@@ -343,6 +343,35 @@ def test_recorded_hard_drawer_with_pose_jitter_stays_prismatic():
     assert res.status == "ok", res.status
     assert res.joint.type == PRISMATIC
     assert np.degrees(axis_angle_error(res.joint.axis, np.array([0.0, -1.0, 0.0]))) < 1.0
+
+
+def test_posed_stretch_splits_at_long_gaps():
+    from estimator.backend.refine import MAX_GAP, _posed_stretch
+
+    rows = list(range(0, 22)) + list(range(22 + MAX_GAP + 1, 70))
+    assert _posed_stretch(list(range(40)), 0, 5) is None  # no gap
+    assert _posed_stretch(rows[:22] + [22 + MAX_GAP - 1], 0, 5) is None  # a gap the poses bridge
+    assert _posed_stretch(rows, 0, 5) == (0, 21)  # the anchor's stretch
+    assert _posed_stretch(rows, 50, 5) == (38, 69)
+    assert _posed_stretch([0, 1, 2] + rows[22:], 0, 5) == (38, 69)  # the anchor's is too short: the longest
+
+
+def test_recorded_fast_door_swing_is_fitted_before_the_tracks_are_lost():
+    """World tracks recorded from a generated sequence (`artistream synth --scene lab --preset easy
+    --seed 4`, door_1, frames 126–203, ground-truth poses; the front-end's dynamic tracks, float32). The
+    door swings through 95° in 18 frames; every track is lost at the swing's peak for 32 frames, and the
+    nine the tracker re-finds after it land elsewhere. Posing the frames after the gap on them turned
+    the hinge horizontal (89° off); the frames before the gap alone give it within 5°."""
+    from pathlib import Path
+
+    d = np.load(Path(__file__).parent / "data" / "lab_easy_door1_fast_swing.npz")
+    p, vis = d["p_w"].astype(float), d["visible"]
+    N = vis.shape[1]
+    res = SegmentEstimator(GraphConfig(), 0).finalize(WorldTracks(0, d["frames"], p, vis, np.arange(N),
+                                                                  np.ones(N, bool)))
+    assert res.status == "ok", res.status
+    assert res.joint.type == REVOLUTE and len(res.joint.thetas) == len(d["frames"])
+    assert np.degrees(axis_angle_error(res.joint.axis, np.array([0.0, 0.0, -1.0]))) < 5.0
 
 
 def test_an_anchor_that_leaves_no_well_posed_row_is_chosen_again():

@@ -36,6 +36,11 @@ from estimator.types import PRISMATIC, REVOLUTE, Failure, JointEstimate, WorldTr
 FRAME_HUBER = 3.0
 PREFIX_SHARES = (0.5,)  # the early parts of a segment whose fits also start the final LM
 ALTERNATIONS = 4  # landmark ↔ pose passes of the bundle adjustment; outliers are flagged in all but the last
+# Frames in a row without a pose that split a segment. The part moved unseen for a second or more (a
+# door swung through 90° in 18 frames, every track lost): the few tracks the tracker re-finds after it
+# land elsewhere, and posing the frames after the gap on them tilts the whole fit. On the development
+# segments the longest gap the part's poses bridged correctly was 11 frames.
+MAX_GAP = 15
 
 
 def refine_segment(
@@ -72,6 +77,13 @@ def refine_segment(
     rig.flag_outliers()
     _bundle_adjust(rig, tracks.p_w - rig.c, masks, cfg)
     sel = rig.rows
+    part = _posed_stretch(sel, rig.anchor_row, cfg.min_frames)
+    if part is not None:
+        lo, hi = part
+        joint, n_tracks, failure, reason = refine_segment(_rows(tracks, lo, hi), cfg, anchor_share)
+        if joint is not None:
+            joint.thetas = np.interp(np.arange(T), np.arange(lo, hi + 1), joint.thetas)
+            return joint, n_tracks, failure, reason
     if len(sel) < cfg.min_frames:
         return (None, int(dyn.sum()), Failure.TOO_FEW_FRAMES,
                 f"too few frames with ≥ {min_tracks} well-spread tracks ({len(sel)})")
@@ -110,6 +122,29 @@ def refine_segment(
     th = np.interp(np.arange(T), fits[kind].params.frames, fits[kind].params.thetas)
     est = to_estimate(fits[kind], np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)
     return est, n_tracks, None, ""
+
+
+def _posed_stretch(rows: list[int], anchor: int, min_frames: int) -> tuple[int, int] | None:
+    """Where gaps of more than MAX_GAP rows split the posed `rows`: the stretch (first, last row) to
+    refine alone — the anchor's if it holds `min_frames` posed rows, else the one with the most. None
+    when nothing splits them."""
+    if len(rows) < 2:
+        return None
+    cuts = np.flatnonzero(np.diff(rows) > MAX_GAP + 1)
+    if not len(cuts):
+        return None
+    parts = np.split(np.asarray(rows), cuts + 1)
+    own = [p for p in parts if p[0] <= anchor <= p[-1] and len(p) >= min_frames]
+    best = own[0] if own else max(parts, key=len)
+    return int(best[0]), int(best[-1])
+
+
+def _rows(tracks: WorldTracks, lo: int, hi: int) -> WorldTracks:
+    """The segment's tracks on rows lo..hi only."""
+    sl = slice(lo, hi + 1)
+    hand = None if tracks.hand_w is None else tracks.hand_w[sl]
+    return WorldTracks(tracks.segment_id, tracks.frames[sl], tracks.p_w[sl], tracks.visible[sl], tracks.track_ids,
+                       tracks.dynamic, hand, tracks.face)
 
 
 def _bundle_adjust(rig: RigidPart, p_a: np.ndarray, masks: np.ndarray, cfg: GraphConfig) -> None:
