@@ -18,7 +18,7 @@ def run(signal, contact=None, **kw):
     return events, np.array(avgs)
 
 
-SPEC = dict(window=6, threshold=0.5, min_frames=30, max_frames=90)
+PAPER = dict(window=6, threshold=0.5, min_frames=30, max_frames=90)  # the paper's w_h, τ_h, T_min, T_max
 
 
 def test_open_close_with_corrected_start():
@@ -138,9 +138,9 @@ def test_contact_splits_two_interactions_of_a_hand_that_stays_in_view():
     # closes 10 frames later (end 82) and the next opens when c̄ is back at 122 (start 117).
     d = [10 <= t <= 229 for t in range(260)]
     c = contact_signal(260, (20, 70), (120, 170))
-    events, _ = run(d, c, **SPEC)
+    events, _ = run(d, c, **PAPER)
     assert [e.kind for e in events] == ["opened", "discarded"] and "T_max" in events[1].reason
-    events, _ = run(d, c, **SPEC, mode="contact", release=10)
+    events, _ = run(d, c, **PAPER, mode="contact", release=10)
     closed = [(e.start, e.end) for e in events if e.kind == "closed"]
     assert [e.kind for e in events] == ["opened", "closed", "opened", "closed"]
     assert closed == [(7, 82), (117, 182)]
@@ -149,8 +149,8 @@ def test_contact_splits_two_interactions_of_a_hand_that_stays_in_view():
 def test_contact_finds_the_interaction_of_a_hand_that_never_leaves_the_view():
     d = [True] * 300
     c = contact_signal(300, (150, 200))
-    assert [e.kind for e in run(d, c, **SPEC)[0]] == ["opened", "discarded"]
-    events, _ = run(d, c, **SPEC, mode="contact", release=10)
+    assert [e.kind for e in run(d, c, **PAPER)[0]] == ["opened", "discarded"]
+    events, _ = run(d, c, **PAPER, mode="contact", release=10)
     assert [e.kind for e in events] == ["opened", "discarded", "opened", "closed"]
     assert (events[3].start, events[3].end) == (147, 212)
 
@@ -158,8 +158,8 @@ def test_contact_finds_the_interaction_of_a_hand_that_never_leaves_the_view():
 def test_contact_that_cannot_be_told_keeps_the_papers_rule():
     d = np.zeros(400, dtype=bool)
     d[20:60] = d[100:250] = d[300:315] = True
-    paper, _ = run(d, **SPEC)
-    unknown, _ = run(d, [None] * 400, **SPEC, mode="contact", release=10)
+    paper, _ = run(d, **PAPER)
+    unknown, _ = run(d, [None] * 400, **PAPER, mode="contact", release=10)
     assert unknown == paper and [e.kind for e in paper] == ["opened", "closed", "opened", "discarded",
                                                             "opened", "discarded"]
 
@@ -167,7 +167,7 @@ def test_contact_that_cannot_be_told_keeps_the_papers_rule():
 def test_a_touch_past_T_max_waits_for_the_release_then_the_next_touch():
     d = [10 <= t <= 329 for t in range(360)]
     c = contact_signal(360, (20, 150), (200, 250))
-    events, _ = run(d, c, **SPEC, mode="contact", release=10)
+    events, _ = run(d, c, **PAPER, mode="contact", release=10)
     assert [e.kind for e in events] == ["opened", "discarded", "opened", "closed"]
     assert events[1].end == 97 and (events[2].start, events[3].end) == (197, 262)
 
@@ -177,5 +177,5 @@ def test_a_release_does_not_cut_a_segment_shorter_than_T_min():
     # interaction, so the segment waits until it is T_min long.
     d = [10 <= t <= 99 for t in range(120)]
     c = contact_signal(120, (12, 14))
-    events, _ = run(d, c, **SPEC, mode="contact", release=10)
+    events, _ = run(d, c, **PAPER, mode="contact", release=10)
     assert [e.kind for e in events] == ["opened", "closed"] and (events[1].start, events[1].end) == (7, 36)
