@@ -54,7 +54,7 @@ class SegmenterStep:
 
 
 class Segmenter:
-    """Online hand-signal segmenter. Feed frames in stream order with `update(t, d_t)`."""
+    """Online hand-signal segmenter. Feed frames in stream order with `update(t, d_t, c_t)`."""
 
     def __init__(self, window: int = 6, threshold: float = 0.5, min_frames: int = 30, max_frames: int = 90,
                  mode: str = "paper", release: int = 20):
