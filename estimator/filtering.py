@@ -1,8 +1,10 @@
 """Track filters (paper §3.3): reliability, static tracks, DBSCAN outliers.
 
 Applied in that order, each on the survivors of the previous one:
-1. reliability: a track occluded (not visible in 3-D) in more than σ_reliable of its frames, or seen in
-   fewer than `min_visible`, is dropped — its trajectory is too fragmentary to constrain a part pose.
+1. reliability: a track occluded (not tracked in the image) in more than σ_reliable of its frames, or
+   with a 3-D point in fewer than `min_visible`, is dropped — its trajectory is too fragmentary to
+   constrain a part pose. Occlusion is the image's: a dark or glossy front loses depth in many frames
+   while its pixels are still tracked, and those constrain the part through reprojection.
    "Its frames" (`reliable_over`): the whole segment in the paper, where CoTracker follows every query
    through the whole clip; by default here the track's lifetime (first to last sighting). A door's face
    that turns away from the camera halfway is occluded for half the segment, for any tracker, and
@@ -161,7 +163,8 @@ def filter_tracks(
     """The three filters on one segment's tracks: p_w (T, N, 3), visible (T, N), uv (T, N, 2)."""
     visible = np.asarray(visible, dtype=bool)
     N = visible.shape[1]
-    reliable = reliable_tracks(visible, cfg.sigma_reliable, cfg.reliable_over, cfg.min_visible)
+    tracked = visible if uv is None else visible | np.all(np.isfinite(uv), axis=2)
+    reliable = reliable_tracks(tracked, cfg.sigma_reliable, cfg.reliable_over) & (visible.sum(0) >= cfg.min_visible)
     moving = np.zeros(N, dtype=bool)
     inlier = np.zeros(N, dtype=bool)
     idx = np.flatnonzero(reliable)
@@ -190,3 +193,66 @@ def filter_tracks(
         largest = np.bincount(labels[labels >= 0]).argmax()
         inlier[idx[labels == largest]] = True
     return FilterResult(reliable, moving, inlier)
+
+
+STATIC_PX = 3.0  # px: RMS reprojection residual of the best static point beyond which a pixel track moves
+MIN_PIXEL_ROWS = 8  # rows a track without depth must be tracked in to count
+
+
+def static_residual(uv: np.ndarray, T_wc: np.ndarray, K: np.ndarray) -> float:
+    """RMS reprojection residual (px) of the static world point that best explains one track's pixels
+    uv (T, 2) (NaN: not tracked) in cameras T_wc (T, 4, 4): DLT triangulation, then its residuals. Small
+    for a point of the static scene whatever the camera does (a short baseline fixes its depth poorly,
+    not its fit); large for a point that moves with a part."""
+    ok = np.all(np.isfinite(uv), axis=1) & np.all(np.isfinite(T_wc.reshape(len(T_wc), -1)), axis=1)
+    if ok.sum() < 2:
+        return 0.0
+    T_cw = np.linalg.inv(T_wc[ok])
+    x = np.column_stack([uv[ok], np.ones(ok.sum())]) @ np.linalg.inv(K).T
+    R, t = T_cw[:, :3, :3], T_cw[:, :3, 3]
+    A = np.concatenate([x[:, 0:1] * R[:, 2] - R[:, 0], x[:, 1:2] * R[:, 2] - R[:, 1]])
+    b = np.concatenate([t[:, 0] - x[:, 0] * t[:, 2], t[:, 1] - x[:, 1] * t[:, 2]])
+    X, *_ = np.linalg.lstsq(A, b, rcond=None)
+    p_c = np.einsum("kij,j->ki", R, X) + t
+    if np.any(p_c[:, 2] <= 0):
+        return np.inf
+    proj = (p_c @ K.T)[:, :2] / p_c[:, 2:3]
+    return float(np.sqrt(np.mean(np.sum((proj - uv[ok]) ** 2, axis=1))))
+
+
+def pixel_tracks(p_w: np.ndarray, uv: np.ndarray, visible: np.ndarray, keep: np.ndarray, T_wc: np.ndarray,
+                 K: np.ndarray, cfg: FilterConfig) -> np.ndarray:
+    """(N,) the tracks without enough depth to be filtered in 3-D that still belong to the moving part:
+    reliable in the image, tracked in MIN_PIXEL_ROWS rows, explained by no static point (`static_residual`
+    above STATIC_PX), and within `dbscan_eps` (in pixels at the part's depth) of the part's kept tracks
+    in the image — or of pixel tracks already taken, so a dark front joins through its neighbours. A
+    dark, glossy or glass front's own texture, constrained through reprojection."""
+    tracked = np.all(np.isfinite(uv), axis=2)
+    visible = np.asarray(visible, dtype=bool)
+    cand = (~keep & (visible.sum(0) < cfg.min_visible) & (tracked.sum(0) >= MIN_PIXEL_ROWS)
+            & reliable_tracks(tracked, cfg.sigma_reliable, cfg.reliable_over))
+    out = np.zeros(len(keep), dtype=bool)
+    if not cand.any() or not keep.any():
+        return out
+    moving = np.array([static_residual(uv[:, j], T_wc, K) > STATIC_PX for j in np.flatnonzero(cand)])
+    cand[np.flatnonzero(cand)[~moving]] = False
+    # the part's depth (its kept points' median, in the camera) and each track's median pixel
+    cams = np.all(np.isfinite(T_wc.reshape(len(T_wc), -1)), axis=1)
+    T_cw = np.linalg.inv(T_wc[cams])
+    z_c = np.einsum("kj,knj->kn", T_cw[:, 2, :3], p_w[cams][:, keep]) + T_cw[:, 2, 3][:, None]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        z = np.nanmedian(np.where(visible[cams][:, keep], z_c, np.nan))
+        med = np.nanmedian(np.where(tracked[..., None], uv, np.nan), axis=0)
+    if not np.isfinite(z) or z <= 0:
+        return out
+    eps_px = K[0, 0] * cfg.dbscan_eps / z
+    member = keep.copy()
+    for _ in range(len(keep)):
+        near = cKDTree(med[member]).query(med[cand & ~out], distance_upper_bound=eps_px)[0] <= eps_px
+        if not near.any():
+            break
+        grow = np.flatnonzero(cand & ~out)[near]
+        out[grow] = True
+        member[grow] = True
+    return out

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from estimator.config import EstimatorConfig
-from estimator.filtering import filter_tracks
+from estimator.filtering import filter_tracks, pixel_tracks
 from estimator.frame import Frame
 from estimator.handcue import grasp_face, hand_point
 from estimator.hands import HandDetector, hand_contact, hand_signal
@@ -272,15 +272,20 @@ class FrontEnd:
         if np.any(keep):
             out_p[:, keep] = smooth_tracks(seg.p_w[:, keep], seg.vis3[:, keep], fcfg.lambda_vel,
                                            fcfg.lambda_jerk)
-        seg.dynamic = keep
+        T_wc = np.array([np.full((4, 4), np.nan) if r.T_wc is None else r.T_wc for r in seg.recs])
+        K = seg.recs[0].K
+        dynamic = keep.copy()
+        if final and np.any(keep):  # the part's pixels without depth: used by the final refinement only
+            dynamic |= pixel_tracks(seg.p_w, uv2, seg.vis3, keep, T_wc, K, fcfg)
+        seg.dynamic = dynamic
         self._timing["filtering"] += (time.perf_counter() - tf) * 1e3
         hand_w = np.array([r.hand_w for r in seg.recs])
         face = None
-        if final and self.cfg.graph.hand_cue:
+        if final:
             face = grasp_face(hand_w, [(r.depth_mm, r.K, r.T_wc) for r in seg.recs], self.cfg.depth.min,
                               self.cfg.depth.max)
         seg.world = WorldTracks(seg.id, np.array([r.index for r in seg.recs]), out_p, seg.vis3.copy(),
-                                np.arange(N), keep.copy(), hand_w, face)
+                                np.arange(N), dynamic, hand_w, face, uv2, T_wc, K)
         return seg.world
 
     def _current(self, index: int) -> dict[str, np.ndarray]:

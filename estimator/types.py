@@ -54,7 +54,10 @@ class WorldTracks:
     track_ids: np.ndarray  # (N,) int, stable within the segment
     dynamic: np.ndarray  # (N,) bool
     hand_w: np.ndarray | None = None  # (T, 3) the hand's grasp point per frame (NaN: none), for the hand cue
-    face: np.ndarray | None = None  # (4,) plane (n, offset) the part rests flush with, for the hand cue
+    face: np.ndarray | None = None  # (4,) plane (n, offset) the part rests flush with (hand cue, rest-plane landmarks)
+    uv: np.ndarray | None = None  # (T, N, 2) tracked pixels (NaN: not tracked), for reprojection factors
+    T_wc: np.ndarray | None = None  # (T, 4, 4) camera poses (NaN: unknown)
+    K: np.ndarray | None = None  # (3, 3) intrinsics
 
 
 @dataclass

@@ -149,3 +149,46 @@ def test_column_percentile_is_numpys_nanpercentile(T, N, q, nan_share, seed):
         warnings.simplefilter("ignore", RuntimeWarning)
         want = np.nanpercentile(X, q, axis=0) if T else np.full(N, np.nan)
     np.testing.assert_array_equal(nanpercentile_columns(X, q), want)
+
+
+def _look_at(eye, target):
+    z = np.asarray(target, float) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = np.column_stack([x, np.cross(z, x), z]), eye
+    return T
+
+
+def test_pixel_tracks_are_the_parts_pixels_without_depth():
+    """Static points fit one world point whatever the camera does; a part's point does not. Of the
+    part's tracks without depth, those next to its kept tracks are taken, through each other too."""
+    from estimator.filtering import STATIC_PX, pixel_tracks, static_residual
+
+    rng = np.random.default_rng(0)
+    K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
+    T = 30
+    T_wc = np.array([_look_at(np.array([-1.5, -0.2 + 0.4 * t / T, 1.0]), np.array([0.0, 0.0, 0.8])) for t in range(T)])
+    slide = np.linspace(0, 0.3, T)  # a drawer pulled towards the camera (−x)
+    kept = np.array([[0.0, 0.0, 0.8], [0.0, 0.1, 0.8], [0.0, 0.0, 0.9], [0.0, 0.1, 0.9]])
+    dark = np.array([[0.0, 0.15, 0.85], [0.0, 0.2, 0.85], [0.0, 0.25, 0.85]])  # a chain off the kept tracks
+    static = np.array([[0.3, -0.1, 0.7]])  # the carcass behind, no depth either
+    far = np.array([[0.0, 1.2, 0.85]])  # moves like the part, a metre away in the image
+    X = np.vstack([kept, dark, static, far])
+    moves = np.array([1, 1, 1, 1, 1, 1, 1, 0, 1], bool)
+    p_w = np.full((T, len(X), 3), np.nan)
+    uv = np.zeros((T, len(X), 2))
+    for t in range(T):
+        Xt = X - np.outer(moves, [slide[t], 0, 0])
+        p_c = (Xt - T_wc[t][:3, 3]) @ T_wc[t][:3, :3]
+        uv[t] = (p_c @ K.T)[:, :2] / p_c[:, 2:3] + rng.normal(0, 0.3, (len(X), 2))
+        p_w[t, :4] = Xt[:4]
+    visible = np.zeros((T, len(X)), bool)
+    visible[:, :4] = True
+    assert static_residual(uv[:, 7], T_wc, K) < 1.0
+    assert static_residual(uv[:, 4], T_wc, K) > STATIC_PX  # pulled towards the camera: the hardest case
+    keep = np.zeros(len(X), bool)
+    keep[:4] = True
+    got = pixel_tracks(p_w, uv, visible, keep, T_wc, K, FilterConfig())
+    assert got.tolist() == [False] * 4 + [True] * 3 + [False, False]

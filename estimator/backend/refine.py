@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from estimator.backend.reprojection import pose_with_pixels
 from estimator.backend.rigid import (
     ANCHOR_MARGIN,
     RigidPart,
@@ -76,6 +77,7 @@ def refine_segment(
     rig.sigma = rig.estimate_sigma()
     rig.flag_outliers()
     _bundle_adjust(rig, tracks.p_w - rig.c, masks, cfg)
+    pixel_info = pose_with_pixels(rig, tracks, masks, min_tracks)
     sel = rig.rows
     part = _posed_stretch(sel, rig.anchor_row, cfg.min_frames)
     if part is not None:
@@ -93,6 +95,8 @@ def refine_segment(
     if moved < motion_threshold(rig.sigma, n_tracks, cfg.min_motion):
         return None, n_tracks, Failure.NO_MOTION, f"no motion (part moved {moved * 1000:.1f} mm RMS)"
     Lam = point_information(rig.P, W, rig.sigma)
+    for k, r in enumerate(sel):
+        Lam[k] += pixel_info.get(r, 0.0)
     a_idx = sel.index(rig.anchor_row) if rig.anchor_row in sel else 0
     noise = GraphNoise(twist_sigma=cfg.twist_sigma, theta_sigma=np.deg2rad(cfg.theta_prior_sigma_deg),
                        huber_k=FRAME_HUBER)
@@ -142,9 +146,11 @@ def _posed_stretch(rows: list[int], anchor: int, min_frames: int) -> tuple[int, 
 def _rows(tracks: WorldTracks, lo: int, hi: int) -> WorldTracks:
     """The segment's tracks on rows lo..hi only."""
     sl = slice(lo, hi + 1)
-    hand = None if tracks.hand_w is None else tracks.hand_w[sl]
+    def rows(x):
+        return None if x is None else x[sl]
+
     return WorldTracks(tracks.segment_id, tracks.frames[sl], tracks.p_w[sl], tracks.visible[sl], tracks.track_ids,
-                       tracks.dynamic, hand, tracks.face)
+                       tracks.dynamic, rows(tracks.hand_w), tracks.face, rows(tracks.uv), rows(tracks.T_wc), tracks.K)
 
 
 def _bundle_adjust(rig: RigidPart, p_a: np.ndarray, masks: np.ndarray, cfg: GraphConfig) -> None:

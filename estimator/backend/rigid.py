@@ -135,7 +135,8 @@ def well_posed(P: np.ndarray, W: np.ndarray, min_tracks: int) -> np.ndarray:
 
 def choose_anchor(p_w: np.ndarray, masks: np.ndarray, min_tracks: int, share: float = 0.0) -> int | None:
     """The first row whose visible tracks spread at least MIN_SPREAD and number at least `min_tracks`
-    and `share` × the most any row has; else the best-spread row with `min_tracks`; None when no row
+    and `share` × the most any row has; else the first row with `min_tracks` (a line of points, a handle:
+    no rigid fit of its own, but the part's rest, where pixels without depth meet its rest plane); None when no row
     has them. An early anchor keeps θ = 0 near the segment start; online, where the anchor's landmarks
     are the only ones until rows get summarised, one that sees few of the tracks can leave no row well
     posed, so the online choice asks for half the most tracks."""
@@ -145,7 +146,7 @@ def choose_anchor(p_w: np.ndarray, masks: np.ndarray, min_tracks: int, share: fl
         return None
     sp = np.array([spread(p_w[r], masks[r][None])[0] for r in rows])
     good = rows[(sp >= MIN_SPREAD) & (counts[rows] >= share * counts.max())]
-    return int(good[0]) if len(good) else int(rows[np.argmax(sp)])
+    return int(good[0]) if len(good) else int(rows[0])
 
 
 def point_information(P: np.ndarray, W: np.ndarray, sigma: float) -> np.ndarray:
