@@ -222,14 +222,14 @@ def static_residual(uv: np.ndarray, T_wc: np.ndarray, K: np.ndarray) -> float:
 
 def pixel_tracks(p_w: np.ndarray, uv: np.ndarray, visible: np.ndarray, keep: np.ndarray, T_wc: np.ndarray,
                  K: np.ndarray, cfg: FilterConfig) -> np.ndarray:
-    """(N,) the tracks without enough depth to be filtered in 3-D that still belong to the moving part:
-    reliable in the image, tracked in MIN_PIXEL_ROWS rows, explained by no static point (`static_residual`
+    """(N,) the tracks with no depth in any frame that still belong to the moving part: reliable in
+    the image, tracked in MIN_PIXEL_ROWS rows, explained by no static point (`static_residual`
     above STATIC_PX), and within `dbscan_eps` (in pixels at the part's depth) of the part's kept tracks
     in the image — or of pixel tracks already taken, so a dark front joins through its neighbours. A
     dark, glossy or glass front's own texture, constrained through reprojection."""
     tracked = np.all(np.isfinite(uv), axis=2)
     visible = np.asarray(visible, dtype=bool)
-    cand = (~keep & (visible.sum(0) < cfg.min_visible) & (tracked.sum(0) >= MIN_PIXEL_ROWS)
+    cand = (~keep & ~visible.any(0) & (tracked.sum(0) >= MIN_PIXEL_ROWS)
             & reliable_tracks(tracked, cfg.sigma_reliable, cfg.reliable_over))
     out = np.zeros(len(keep), dtype=bool)
     if not cand.any() or not keep.any():

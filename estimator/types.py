@@ -45,6 +45,8 @@ class WorldTracks:
     Arrays only grow while the segment is open: new frames append rows, new queries append columns
     (their earlier rows filled by backward tracking where possible). `dynamic` is the current
     static/outlier/reliability verdict per track; a sink colours by it, the back-end uses only those.
+    At the segment's close it also holds the part's tracks with no depth in any frame (`visible` all
+    False), which the final refinement uses through their pixels `uv`.
     """
 
     segment_id: int

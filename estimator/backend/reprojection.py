@@ -231,13 +231,13 @@ def pose_with_pixels(rig: RigidPart, tracks: WorldTracks, masks: np.ndarray, min
             use3 = w3 > 0
             Z, L2, e, w2 = solve_pose(Z0, c, T_cw[r], K, sigma_px, rig.P[m2], tracks.uv[r, m2], rig.P[use3],
                                       tracks.p_w[r, use3] - c, w3[use3], sigma)
-            if Z is None:
-                continue
             if r not in posed3:
-                H3, _ = point_terms(Z, rig.P[use3], tracks.p_w[r, use3] - c, w3[use3], sigma)
-                if not well_held(L2 + H3):
+                H3 = point_terms(Z, rig.P[use3], tracks.p_w[r, use3] - c, w3[use3], sigma)[0] if Z is not None else None
+                if Z is None or not well_held(L2 + H3):
                     continue
                 rig.Wsum[r] = w3
+            elif Z is None:
+                continue
             rig.Z[r], Lam2[r] = Z, L2
             for j, ej in zip(np.flatnonzero(m2), e, strict=True):
                 res[j].append(ej)
@@ -253,6 +253,8 @@ def pose_with_pixels(rig: RigidPart, tracks: WorldTracks, masks: np.ndarray, min
             if len(rows) >= 2:
                 P = triangulate(np.array([rig.Z[r] for r in rows]), T_cw[rows], K, c, tracks.uv[rows, j])
                 rig.P[j] = P if np.all(np.isfinite(P)) else rig.P[j]
+    for r in set(rig.Z) - posed3 - set(Lam2):  # posed by pixels once, not held by them in the last pass
+        del rig.Z[r], rig.Wsum[r]
     rig.rows = sorted(rig.Z)
     return Lam2
 
