@@ -47,7 +47,7 @@ filter:
   static_method: metric       # metric (world-frame motion; measured better) | variance2d (paper)
   static_percentile: 80       # variance2d: tracks below this percentile of 2-D variance are static
   static_min_motion: 0.02     # m: metric: a dynamic track moves at least this far in the world
-  lambda_vel: 0.5             # smoothing: velocity weight
+  lambda_vel: 0.0             # smoothing: velocity weight (the paper's 0.5 holds back fast motion; measured worse)
   lambda_jerk: 5.0            # smoothing: jerk weight
   dbscan_eps: 0.1             # m: DBSCAN neighbourhood radius
   dbscan_min_samples: 5       # DBSCAN core-point size

@@ -90,7 +90,7 @@ class FilterConfig:
     static_method: str = _f("metric", choices=("variance2d", "metric"), help="static-track test")
     static_percentile: float = _f(80.0, min=0.0, max=100.0, help="percentile of the 2-D variance")
     static_min_motion: float = _f(0.02, min=0.0, help="m: metric test, min world displacement")
-    lambda_vel: float = _f(0.5, min=0.0, help="smoothing: velocity weight")
+    lambda_vel: float = _f(0.0, min=0.0, help="smoothing: velocity weight (the paper's 0.5 holds back fast motion)")
     lambda_jerk: float = _f(5.0, min=0.0, help="smoothing: jerk weight")
     dbscan_eps: float = _f(0.1, min=0.0, help="m: DBSCAN neighbourhood radius")
     dbscan_min_samples: int = _f(5, min=1, help="DBSCAN core-point size")

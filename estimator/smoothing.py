@@ -7,10 +7,12 @@ quadratic and separable per coordinate, so its minimiser solves the normal equat
 
     (V + λ_vel D₁ᵀD₁ + λ_jerk D₃ᵀD₃) p = V p̂,
 
-D₁, D₃ the first- and third-difference operators. The matrix is symmetric, banded (bandwidth 3: D₃
-couples four consecutive frames) and positive definite as soon as one v_t > 0 (the null spaces of D₁ and
-D₃ intersect in the constants only), so a banded Cholesky solves it exactly in O(T) — cheap enough to
-re-solve a growing track from scratch at every chunk, which keeps the result identical to a batch solve.
+D₁, D₃ the first- and third-difference operators. The matrix is symmetric and banded (bandwidth 3: D₃
+couples four consecutive frames). It is positive definite as soon as one v_t > 0 when λ_vel > 0 (the
+null spaces of D₁ and D₃ intersect in the constants only), and with λ_vel = 0 once three frames are
+seen (D₃'s null space is the quadratics). A banded Cholesky then solves it exactly in O(T) — cheap
+enough to re-solve a growing track from scratch at every chunk, which keeps the result identical to a
+batch solve. With both λ zero there is nothing to smooth: the observations are returned.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ def _difference_bands(T: int, lambda_vel: float, lambda_jerk: float) -> np.ndarr
 
 
 def smooth_track(
-    p_hat: np.ndarray, v: np.ndarray, lambda_vel: float = 0.5, lambda_jerk: float = 5.0
+    p_hat: np.ndarray, v: np.ndarray, lambda_vel: float = 0.0, lambda_jerk: float = 5.0
 ) -> np.ndarray:
     """Minimise E for one track. p_hat (T, D) observations (NaN allowed where v = 0), v (T,) weights.
 
@@ -50,13 +52,17 @@ def smooth_track(
     if T == 0 or not np.any(v > 0):
         return np.full_like(p_hat, np.nan)
     obs = np.where(v[:, None] > 0, np.nan_to_num(p_hat), 0.0)
+    if lambda_vel == 0.0 and lambda_jerk == 0.0:
+        return np.where(v[:, None] > 0, p_hat, np.nan)
+    if lambda_vel == 0.0 and np.count_nonzero(v > 0) < 3:
+        lambda_vel = 1e-6  # a quadratic through fewer than three points is not unique: the nearest constant one
     ab = _difference_bands(T, lambda_vel, lambda_jerk)
     ab[_BW] += v
     return solveh_banded(ab, v[:, None] * obs, lower=False, check_finite=False)
 
 
 def smooth_tracks(
-    p_hat: np.ndarray, visible: np.ndarray, lambda_vel: float = 0.5, lambda_jerk: float = 5.0
+    p_hat: np.ndarray, visible: np.ndarray, lambda_vel: float = 0.0, lambda_jerk: float = 5.0
 ) -> np.ndarray:
     """Smooth every track of a (T, N, 3) array with (T, N) visibility; the difference bands are shared."""
     p_hat = np.asarray(p_hat, dtype=float)
@@ -69,6 +75,9 @@ def smooth_tracks(
     for j in range(N):
         v = v_all[:, j]
         if not np.any(v > 0):
+            continue
+        if lambda_vel == 0.0 and (lambda_jerk == 0.0 or np.count_nonzero(v > 0) < 3):
+            out[:, j] = smooth_track(p_hat[:, j], v, lambda_vel, lambda_jerk)
             continue
         ab = base.copy()
         ab[_BW] += v

@@ -23,7 +23,8 @@ def test_spec_defaults():
     c = load_config()
     assert (c.hands.window, c.hands.threshold, c.segments.min_frames, c.segments.max_frames) == (6, 0.5, 30, 90)
     assert (c.tracking.window, c.tracking.step, c.queries.max_queries, c.queries.keyframe_stride) == (16, 8, 1500, 2)
-    assert (c.filter.lambda_vel, c.filter.lambda_jerk, c.filter.dbscan_eps) == (0.5, 5.0, 0.1)
+    # the paper's λ_jerk; its λ_vel = 0.5 holds back fast motion and measured worse (docs/pipeline.md)
+    assert (c.filter.lambda_vel, c.filter.lambda_jerk, c.filter.dbscan_eps) == (0.0, 5.0, 0.1)
     assert (c.depth.min, c.depth.max, c.graph.huber_k, c.graph.theta_prior_sigma_deg) == (0.25, 3.0, 1.345, 25.0)
 
 

@@ -84,3 +84,29 @@ def test_halves_acceleration_without_lag():
     assert abs(min(err, key=err.get)) <= 1
     # And it is closer to the truth than the raw observations.
     assert np.sqrt(np.mean((sm - truth) ** 2)) < np.sqrt(np.mean((noisy - truth) ** 2))
+
+
+def test_the_velocity_term_holds_back_a_track_that_speeds_up_as_it_is_lost():
+    """A door's point that accelerates in its last frames (the tracker loses the leaf mid-swing): the
+    velocity term (the paper's 0.5) pulls its last point 16 mm back towards standing still; the jerk
+    term alone follows it within the noise."""
+    T = 20
+    x = 0.004 * np.clip(np.arange(T) - 12, 0, None) ** 2
+    truth = np.stack([x, np.zeros(T), np.zeros(T)], axis=1)
+    noisy = truth + np.random.default_rng(0).normal(0, 0.002, truth.shape)
+    paper = smooth_track(noisy, np.ones(T), 0.5, 5.0)
+    jerk_only = smooth_track(noisy, np.ones(T), 0.0, 5.0)
+    assert truth[-1, 0] - paper[-1, 0] > 0.01
+    assert np.abs(jerk_only - truth).max() < 0.004
+
+
+def test_degenerate_weights_still_give_a_trajectory():
+    p = np.array([[0.0, 0, 1], [0.1, 0, 1], [np.nan] * 3, [0.3, 0, 1]])
+    v = np.array([1.0, 1.0, 0.0, 0.0])
+    none = smooth_track(p, v, 0.0, 0.0)  # nothing to smooth: the observations, NaN where unseen
+    np.testing.assert_allclose(none[:2], p[:2])
+    assert np.all(np.isnan(none[2:]))
+    two = smooth_track(p, v, 0.0, 5.0)  # two frames do not fix a quadratic: the nearest constant one
+    assert np.all(np.isfinite(two))
+    both = smooth_tracks(p[:, None], v[:, None], 0.0, 5.0)
+    np.testing.assert_allclose(both[:, 0], two)
