@@ -172,7 +172,6 @@ def estimate_pixel_sigma(e: np.ndarray) -> float:
     return float(np.clip(np.median(e) / _MEDIAN_2D, *PIXEL_SIGMA))
 
 
-
 def pose_with_pixels(rig: RigidPart, tracks: WorldTracks, masks: np.ndarray, min_tracks: int) -> dict[int, np.ndarray]:
     """Reprojection factors on the rigid part's pose summaries, in place. The pixels are those of the
     dynamic tracks with no 3-D point in any row (masks (T, N): the 3-D points used). Every frame that
@@ -185,9 +184,8 @@ def pose_with_pixels(rig: RigidPart, tracks: WorldTracks, masks: np.ndarray, min
     T, N = masks.shape
     T_wc, K, c, a = tracks.T_wc, tracks.K, rig.c, rig.anchor_row
     cams = np.all(np.isfinite(T_wc.reshape(T, -1)), axis=1)
-    # Only tracks that never had depth: the pixels of a track that has some sit a median 3 px off its
-    # landmark (its 3-D points are smoothed, its pixels are not), and on the development segments they
-    # pulled the part's poses off more than they added (a drawer 1.0° → 4.5°, a door 0.5° → 11.6°).
+    # Only tracks that never had depth: a track with some has smoothed 3-D points and raw pixels a few
+    # pixels apart, and those pixels pulled the part's poses off more than they added.
     no_depth = ~np.any(masks, axis=0)
     pix = (np.asarray(tracks.dynamic, bool)[None] & np.all(np.isfinite(tracks.uv), axis=2) & no_depth[None]
            & cams[:, None] & ~rig.outlier[None])
