@@ -31,6 +31,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from estimator.config import FilterConfig
+from estimator.lifting import project, triangulate
 
 
 def dbscan(X: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
@@ -208,16 +209,11 @@ def static_residual(uv: np.ndarray, T_wc: np.ndarray, K: np.ndarray) -> float:
     if ok.sum() < 2:
         return 0.0
     T_cw = np.linalg.inv(T_wc[ok])
-    x = np.column_stack([uv[ok], np.ones(ok.sum())]) @ np.linalg.inv(K).T
     R, t = T_cw[:, :3, :3], T_cw[:, :3, 3]
-    A = np.concatenate([x[:, 0:1] * R[:, 2] - R[:, 0], x[:, 1:2] * R[:, 2] - R[:, 1]])
-    b = np.concatenate([t[:, 0] - x[:, 0] * t[:, 2], t[:, 1] - x[:, 1] * t[:, 2]])
-    X, *_ = np.linalg.lstsq(A, b, rcond=None)
-    p_c = np.einsum("kij,j->ki", R, X) + t
+    p_c = np.einsum("kij,j->ki", R, triangulate(R, t, K, uv[ok])) + t
     if np.any(p_c[:, 2] <= 0):
         return np.inf
-    proj = (p_c @ K.T)[:, :2] / p_c[:, 2:3]
-    return float(np.sqrt(np.mean(np.sum((proj - uv[ok]) ** 2, axis=1))))
+    return float(np.sqrt(np.mean(np.sum((project(K, p_c)[0] - uv[ok]) ** 2, axis=1))))
 
 
 def pixel_tracks(p_w: np.ndarray, uv: np.ndarray, visible: np.ndarray, keep: np.ndarray, T_wc: np.ndarray,

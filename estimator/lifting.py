@@ -90,6 +90,18 @@ def project(K: np.ndarray, p_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return uv, z
 
 
+def triangulate(R: np.ndarray, t: np.ndarray, K: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """The point X (3,) whose projections π(K (R_k X + t_k)) best match pixels uv (M, 2) in M views
+    (R (M, 3, 3), t (M, 3): X's frame → each camera): linear (DLT) least squares, x_k × (R_k X + t_k) = 0
+    with two independent rows per view. NaN with fewer than two views."""
+    if len(uv) < 2:
+        return np.full(3, np.nan)
+    x = np.column_stack([uv, np.ones(len(uv))]) @ np.linalg.inv(K).T  # normalised rays
+    A = np.concatenate([x[:, 0:1] * R[:, 2] - R[:, 0], x[:, 1:2] * R[:, 2] - R[:, 1]])
+    b = np.concatenate([t[:, 0] - x[:, 0] * t[:, 2], t[:, 1] - x[:, 1] * t[:, 2]])
+    return np.linalg.lstsq(A, b, rcond=None)[0]
+
+
 def lift(
     uv: np.ndarray,
     visible: np.ndarray,

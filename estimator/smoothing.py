@@ -39,6 +39,12 @@ def _difference_bands(T: int, lambda_vel: float, lambda_jerk: float) -> np.ndarr
     return ab
 
 
+def _singular(v: np.ndarray, lambda_vel: float, lambda_jerk: float) -> bool:
+    """Whether the system is singular for weights v: no velocity term, and no jerk term or fewer than
+    three frames seen (D₃'s null space, the quadratics, is then not pinned)."""
+    return lambda_vel == 0.0 and (lambda_jerk == 0.0 or np.count_nonzero(v > 0) < 3)
+
+
 def smooth_track(
     p_hat: np.ndarray, v: np.ndarray, lambda_vel: float = 0.0, lambda_jerk: float = 5.0
 ) -> np.ndarray:
@@ -52,9 +58,9 @@ def smooth_track(
     if T == 0 or not np.any(v > 0):
         return np.full_like(p_hat, np.nan)
     obs = np.where(v[:, None] > 0, np.nan_to_num(p_hat), 0.0)
-    if lambda_vel == 0.0 and lambda_jerk == 0.0:
-        return np.where(v[:, None] > 0, p_hat, np.nan)
-    if lambda_vel == 0.0 and np.count_nonzero(v > 0) < 3:
+    if _singular(v, lambda_vel, lambda_jerk):
+        if lambda_jerk == 0.0:
+            return np.where(v[:, None] > 0, p_hat, np.nan)
         lambda_vel = 1e-6  # a quadratic through fewer than three points is not unique: the nearest constant one
     ab = _difference_bands(T, lambda_vel, lambda_jerk)
     ab[_BW] += v
@@ -76,7 +82,7 @@ def smooth_tracks(
         v = v_all[:, j]
         if not np.any(v > 0):
             continue
-        if lambda_vel == 0.0 and (lambda_jerk == 0.0 or np.count_nonzero(v > 0) < 3):
+        if _singular(v, lambda_vel, lambda_jerk):
             out[:, j] = smooth_track(p_hat[:, j], v, lambda_vel, lambda_jerk)
             continue
         ab = base.copy()

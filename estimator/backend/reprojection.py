@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from estimator import lifting
 from estimator.backend.rigid import MIN_SPREAD, RigidPart, kabsch_batch, spread
 from estimator.geometry import so3_exp
+from estimator.lifting import backproject, transform
 from estimator.types import WorldTracks
 
 PIXEL_SIGMA = (0.5, 4.0)  # px: bounds of the pixels' noise, estimated from their residuals
@@ -38,10 +40,18 @@ _MEDIAN_2D = 1.1774  # median of ‖n‖ for n ~ N(0, I₂): converts a median r
 
 def project(Z: np.ndarray, P: np.ndarray, c: np.ndarray, T_cw: np.ndarray, K: np.ndarray):
     """Pixels (N, 2) and camera-frame points (N, 3) of landmarks P (N, 3) under part pose Z (4, 4)."""
-    p_c = (P @ Z[:3, :3].T + Z[:3, 3] + c) @ T_cw[:3, :3].T + T_cw[:3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = (p_c @ K.T)[:, :2] / p_c[:, 2:3]
-    return uv, p_c
+    p_c = transform(T_cw, transform(Z, P) + c)
+    return lifting.project(K, p_c)[0], p_c
+
+
+def _point_jacobian(R: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """G_j = R[−[P_j]×, I] (N, 3, 6): how Z·P_j moves for Z ← Z · Exp(δ), δ = (ω, v)."""
+    H = np.zeros((len(P), 3, 3))
+    H[:, 0, 1], H[:, 0, 2], H[:, 1, 2] = -P[:, 2], P[:, 1], -P[:, 0]
+    G = np.zeros((len(P), 3, 6))
+    G[:, :, :3] = -np.einsum("ij,njk->nik", R, H - np.swapaxes(H, 1, 2))
+    G[:, :, 3:] = R
+    return G
 
 
 def jacobian(Z: np.ndarray, P: np.ndarray, p_c: np.ndarray, T_cw: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -51,17 +61,7 @@ def jacobian(Z: np.ndarray, P: np.ndarray, p_c: np.ndarray, T_cw: np.ndarray, K:
     Jpi = np.zeros((len(P), 2, 3))
     Jpi[:, 0, 0], Jpi[:, 0, 2] = fx / z, -fx * x / z**2
     Jpi[:, 1, 1], Jpi[:, 1, 2] = fy / z, -fy * y / z**2
-    M = T_cw[:3, :3] @ Z[:3, :3]
-    G = np.zeros((len(P), 3, 6))
-    G[:, :, :3] = -np.einsum("ij,njk->nik", M, _hats(P))
-    G[:, :, 3:] = M
-    return Jpi @ G
-
-
-def _hats(P: np.ndarray) -> np.ndarray:
-    H = np.zeros((len(P), 3, 3))
-    H[:, 0, 1], H[:, 0, 2], H[:, 1, 2] = -P[:, 2], P[:, 1], -P[:, 0]
-    return H - np.swapaxes(H, 1, 2)
+    return Jpi @ (T_cw[:3, :3] @ _point_jacobian(Z[:3, :3], P))
 
 
 def _right_update(Z: np.ndarray, delta: np.ndarray) -> np.ndarray:
@@ -73,11 +73,8 @@ def _right_update(Z: np.ndarray, delta: np.ndarray) -> np.ndarray:
 
 def point_terms(Z: np.ndarray, P: np.ndarray, p: np.ndarray, w: np.ndarray, sigma: float):
     """Gauss–Newton terms (H, g) of 3-D point residuals Z·P − p (in A) with weights w, noise σ."""
-    R = Z[:3, :3]
-    r = P @ R.T + Z[:3, 3] - p
-    G = np.zeros((len(P), 3, 6))
-    G[:, :, :3] = -np.einsum("ij,njk->nik", R, _hats(P))
-    G[:, :, 3:] = R
+    r = transform(Z, P) - p
+    G = _point_jacobian(Z[:3, :3], P)
     H = np.einsum("n,nki,nkj->ij", w, G, G) / sigma**2
     g = np.einsum("n,nki,nk->i", w, G, r) / sigma**2
     return H, g
@@ -96,7 +93,6 @@ def solve_pose(Z: np.ndarray, c: np.ndarray, T_cw: np.ndarray, K: np.ndarray, si
     """Gauss–Newton on one frame's pose from pixels u2 (N2, 2) of landmarks P2 and, optionally, 3-D
     points p3 (in A) of landmarks P3 with weights w3. Returns (Z, Λ_2D, residual norms (N2,), weights
     (N2,)); Z is None when the pixels do not hold the pose (behind the camera, singular)."""
-    H3 = g3 = None
     for _ in range(GN_ITERATIONS):
         uv, p_c = project(Z, P2, c, T_cw, K)
         if np.any(p_c[:, 2] <= 1e-3):
@@ -139,8 +135,7 @@ def well_held(Lam: np.ndarray) -> bool:
 def on_plane(u: np.ndarray, T_wc: np.ndarray, K: np.ndarray, plane: np.ndarray) -> np.ndarray:
     """Where the rays of pixels u (N, 2) meet the plane (n, offset) (4,), n·p + offset = 0: (N, 3) in
     the world, NaN where a ray is parallel to it or meets it behind the camera."""
-    d_c = np.column_stack([(u[:, 0] - K[0, 2]) / K[0, 0], (u[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(u))])
-    d_w = d_c @ T_wc[:3, :3].T
+    d_w = backproject(u, np.ones(len(u)), K) @ T_wc[:3, :3].T
     o = T_wc[:3, 3]
     n, off = plane[:3], plane[3]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -152,17 +147,9 @@ def on_plane(u: np.ndarray, T_wc: np.ndarray, K: np.ndarray, plane: np.ndarray) 
 def triangulate(Zs: np.ndarray, T_cws: np.ndarray, K: np.ndarray, c: np.ndarray, u: np.ndarray) -> np.ndarray:
     """The landmark P (3,) in A whose reprojections under part poses Zs (K, 4, 4) and cameras T_cws best
     match pixels u (K, 2): linear (DLT) least squares, NaN with fewer than two views."""
-    if len(Zs) < 2:
-        return np.full(3, np.nan)
-    M = np.einsum("kij,kjl->kil", T_cws[:, :3, :3], Zs[:, :3, :3])  # A → camera, rotation
+    M = np.einsum("kij,kjl->kil", T_cws[:, :3, :3], Zs[:, :3, :3])  # A → camera
     t = np.einsum("kij,kj->ki", T_cws[:, :3, :3], Zs[:, :3, 3] + c) + T_cws[:, :3, 3]
-    Kinv = np.linalg.inv(K)
-    x = np.column_stack([u, np.ones(len(u))]) @ Kinv.T  # normalised rays
-    # x × (M P + t) = 0: two independent rows per view
-    A = np.concatenate([x[:, 0:1] * M[:, 2] - M[:, 0], x[:, 1:2] * M[:, 2] - M[:, 1]])
-    b = np.concatenate([t[:, 0] - x[:, 0] * t[:, 2], t[:, 1] - x[:, 1] * t[:, 2]])
-    P, *_ = np.linalg.lstsq(A, b, rcond=None)
-    return P
+    return lifting.triangulate(M, t, K, u)
 
 
 def estimate_pixel_sigma(e: np.ndarray) -> float:
