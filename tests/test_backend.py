@@ -177,6 +177,22 @@ def test_robust_summary_and_information():
     np.testing.assert_allclose(Lam, J.T @ J, rtol=1e-4, atol=1e-4)
 
 
+def test_robust_summary_follows_the_majority_motion_beside_a_static_third():
+    """A static object's tracks (a third) beside a pulled drawer: the least-squares start averages the
+    two motions; the consensus start finds the drawer's, and its inliers are the drawer's tracks."""
+    rng = np.random.default_rng(4)
+    P = rng.normal(size=(45, 3)) * np.array([0.2, 0.1, 0.02])
+    Tm = make_T(so3_exp(np.array([0.0, 0.05, 0.0])), np.array([0.0, 0.0, 0.35]))
+    p = P @ Tm[:3, :3].T + Tm[:3, 3] + rng.normal(0, 0.002, P.shape)
+    p[:15] = P[:15] + rng.normal(0, 0.002, (15, 3))  # static: they stay where they were
+    M = np.ones((3, 45), bool)
+    Z, W, _, s = robust_summaries(P, np.repeat(p[None], 3, 0), M, 1.345, 0.002)
+    for k in range(3):
+        assert np.linalg.norm(Z[k][:3, 3] - Tm[:3, 3]) < 0.005
+        assert np.degrees(np.arccos(np.clip((np.trace(Z[k][:3, :3].T @ Tm[:3, :3]) - 1) / 2, -1, 1))) < 0.5
+        assert W[k, :15].max() == 0.0 and (W[k, 15:] > 0).mean() > 0.9
+
+
 def _result(i, kind, axis, origin, sigma=1.0):
     a = np.asarray(axis, float) / np.linalg.norm(axis)
     j = JointEstimate(kind, a, np.asarray(origin, float), np.zeros(6), np.zeros(3), axis_sigma_deg=sigma)

@@ -132,7 +132,7 @@ class SegmentEstimator:
             # tracked from the segment start, so look for the anchor from row 0, not from the new rows.
             new_rows = list(range(T))
             masks = visible_masks(tracks, new_rows)
-            a = choose_anchor(tracks.p_w, masks, self.cfg.min_tracks + ANCHOR_MARGIN, share=0.5)
+            a = choose_anchor(tracks.p_w, masks, self.cfg.min_tracks + ANCHOR_MARGIN)
             if a is None:
                 self._rows_done = T
                 return None
@@ -304,11 +304,6 @@ class SegmentEstimator:
                                  first_estimate_frame=self.first_estimate_frame)
         try:
             joint, n_tracks, failure, reason = refine_segment(tracks, self.cfg)
-            if joint is None and failure is Failure.TOO_FEW_FRAMES:
-                # The earliest usable anchor can see only a few of the tracks, and its landmarks then
-                # leave no later frame well posed: retry with an anchor that sees at least half of the
-                # most, as the online pass chooses it.
-                joint, n_tracks, failure, reason = refine_segment(tracks, self.cfg, anchor_share=0.5)
         except (np.linalg.LinAlgError, RuntimeError, ValueError) as e:  # numerical breakdown
             log.warning("segment %d: final refinement failed: %s", self.segment_id, e)
             joint, n_tracks, failure, reason = None, 0, Failure.NUMERICAL, f"numerical failure ({type(e).__name__})"

@@ -45,12 +45,10 @@ MAX_GAP = 15
 
 
 def refine_segment(
-    tracks: WorldTracks, cfg: GraphConfig, anchor_share: float = 0.0
+    tracks: WorldTracks, cfg: GraphConfig
 ) -> tuple[JointEstimate | None, int, Failure | None, str]:
     """Batch refinement of a whole segment: (joint or None, num_tracks, failure or None, reason).
-
-    The anchor is the first row with enough well-spread tracks and at least `anchor_share` × the most
-    any row has."""
+    The anchor is chosen as online (`choose_anchor`)."""
     T, N = tracks.visible.shape if np.ndim(tracks.visible) == 2 else (0, 0)
     dyn = np.asarray(tracks.dynamic, dtype=bool) if N else np.zeros(0, bool)
     min_tracks = cfg.min_tracks
@@ -68,8 +66,7 @@ def refine_segment(
     rig = RigidPart.from_config(cfg)
     rig.grow(N)
     usable = masks
-    a = choose_anchor(tracks.p_w, usable, min(min_tracks + ANCHOR_MARGIN, int(usable.sum(1).max())),
-                      share=anchor_share)
+    a = choose_anchor(tracks.p_w, usable, min(min_tracks + ANCHOR_MARGIN, int(usable.sum(1).max())))
     rig.set_anchor(a, tracks.p_w[a], masks[a] & ~rig.outlier)
     rig.summarise(rows[a:], tracks.p_w[a:], masks[a:])
     # First outlier pass against the anchor landmarks, before averaging lets a wrong track's landmark
@@ -82,7 +79,7 @@ def refine_segment(
     part = _posed_stretch(sel, rig.anchor_row, cfg.min_frames)
     if part is not None:
         lo, hi = part
-        joint, n_tracks, failure, reason = refine_segment(_rows(tracks, lo, hi), cfg, anchor_share)
+        joint, n_tracks, failure, reason = refine_segment(_rows(tracks, lo, hi), cfg)
         if joint is not None:
             joint.thetas = np.interp(np.arange(T), np.arange(lo, hi + 1), joint.thetas)
             return joint, n_tracks, failure, reason

@@ -2,8 +2,9 @@
 
 Frames: the anchor frame A has the world's orientation and its origin c at the mean of the anchor
 row's points (paper §3.4); landmarks P_j are the track's point in A at θ = 0. Each summarised row gets a
-pose summary Z = A_T_row (an IRLS-Huber Kabsch fit) whose point cost is one 6-D pose factor with
-information Λ (`point_information`) in the joint graphs (estimator.graph).
+pose summary Z = A_T_row (an IRLS-Huber Kabsch fit started from a least-median-of-squares consensus)
+whose point cost is one 6-D pose factor with information Λ (`point_information`) in the joint graphs
+(estimator.graph).
 """
 
 from __future__ import annotations
@@ -18,11 +19,14 @@ from estimator.types import WorldTracks
 # The anchor row's landmarks are the only ones until later rows are summarised on them, and those need
 # min_tracks of them: the anchor asks for this many more, so a few lost tracks leave no dead end.
 ANCHOR_MARGIN = 2
+ANCHOR_SHARE = 0.5  # the anchor row sees at least this share of the most tracks any row sees
 MIN_SPREAD = 0.01  # m: tracks spread less across their main direction leave a rotation unfixed (`spread`)
 MOTION_NOISE_FACTOR = 3.0  # the part has moved once beyond this many σ of a frame's pose fit (σ/√tracks)
 OUTLIER_REL = 2.0  # a track is an outlier when its RMS residual exceeds this × the median track's
 HARD_CUTOFF = 3.5  # points beyond this × the robust residual scale get zero weight in a frame
 OUTLIER_MIN_FRAMES = 5  # residuals of fewer frames say too little to call a track an outlier
+CONSENSUS_SAMPLES = 24  # three-track rigid fits per row tried as the IRLS start (`_consensus_weights`)
+CONSENSUS_SCORED = 32  # tracks of a row its candidate fits are scored on
 SIGMA_FLOOR = 2e-4  # m: point σ never below this (quantised depth, numerics)
 _NORM_MEDIAN_3D = 1.5382  # median of ‖n‖ for n ~ N(0, I₃): converts median residual norm to σ
 
@@ -70,14 +74,15 @@ def _row_median(r: np.ndarray, M: np.ndarray) -> np.ndarray:
 def robust_summaries(
     P: np.ndarray, p: np.ndarray, M: np.ndarray, huber_k: float, sigma: float | None, iters: int = 3
 ):
-    """IRLS-Huber rigid fits of landmarks P (N,3) to observations p (K,N,3) where M (K,N) is True.
+    """IRLS-Huber rigid fits of landmarks P (N,3) to observations p (K,N,3) where M (K,N) is True,
+    each started from its row's consensus inliers (`_consensus_weights`).
 
     Returns Z (K,4,4), W (K,N) final robust weights, r (K,N) residual norms (NaN where unused), and the
     per-frame residual scale. `sigma` fixes the Huber scale (else each frame's robust residual scale).
     """
     K = p.shape[0]
-    W = M.astype(float)
     Pz, pz = np.nan_to_num(P), np.nan_to_num(p)
+    W = _consensus_weights(Pz, pz, M, sigma)
     for _ in range(iters):
         R, t = kabsch_batch(Pz, pz, W, finite=True)
         pred = np.matmul(Pz[None], R.swapaxes(1, 2)) + t[:, None]
@@ -95,6 +100,50 @@ def robust_summaries(
     Z[:, :3, :3] = R
     Z[:, :3, 3] = t
     return Z, W, r, s_frame
+
+
+def _kabsch_small(A: np.ndarray, B: np.ndarray):
+    """Unweighted Kabsch on stacked small point sets A, B (..., n, 3): R, t with B ≈ R A + t."""
+    mu_a, mu_b = A.mean(-2), B.mean(-2)
+    S = np.matmul((B - mu_b[..., None, :]).swapaxes(-1, -2), A - mu_a[..., None, :])
+    U, _, Vt = np.linalg.svd(S)
+    d = np.sign(np.linalg.det(U @ Vt))
+    U[..., :, 2] *= np.where(d == 0, 1.0, d)[..., None]
+    R = U @ Vt
+    return R, mu_b - np.matmul(R, mu_a[..., None])[..., 0]
+
+
+def _consensus_weights(Pz: np.ndarray, pz: np.ndarray, M: np.ndarray, sigma: float | None) -> np.ndarray:
+    """(K, N) 0/1 start weights for the IRLS: the inliers of the rigid motion with the least median
+    residual (LMedS, scored on up to CONSENSUS_SCORED of a row's tracks) among the least-squares fit and
+    CONSENSUS_SAMPLES three-track fits per row. A least-squares start averages two motions when a third
+    of the tracks move otherwise (a static object's points beside a pulled drawer), and Huber's IRLS
+    stays in that average."""
+    K, N = M.shape
+    n = M.sum(1)
+    rng = np.random.default_rng(0)
+    order = np.argsort(rng.random((K, N)) + ~M, axis=1)  # each row's visible tracks first, shuffled
+    pos = (rng.random((K, CONSENSUS_SAMPLES, 3)) * np.maximum(n, 1)[:, None, None]).astype(int)
+    idx = np.take_along_axis(order[:, None, :], pos, axis=2)  # (K, H, 3) track indices
+    kk = np.arange(K)
+    R, t = _kabsch_small(Pz[idx], pz[kk[:, None, None], idx])
+    R0, t0 = kabsch_batch(Pz, pz, M.astype(float), finite=True)
+    R = np.concatenate([R0[:, None], R], axis=1)  # (K, H+1, 3, 3), the least-squares fit first
+    t = np.concatenate([t0[:, None], t], axis=1)
+    S = min(N, CONSENSUS_SCORED)
+    js = order[:, :S]  # (K, S) scored tracks
+    pred = np.matmul(R, Pz[js].swapaxes(1, 2)[:, None]) + t[..., None]  # (K, H+1, 3, S)
+    r2 = ((pz[kk[:, None], js].swapaxes(1, 2)[:, None] - pred) ** 2).sum(2)
+    ns = np.minimum(n, S)
+    r2 = np.sort(np.where(np.arange(S) < ns[:, None, None], r2, np.inf), axis=2)
+    med2 = r2[kk, :, np.maximum(ns - 1, 0) // 2]  # (K, H+1) lower median
+    best = np.argmin(med2, axis=1)
+    Rb, tb = R[kk, best], t[kk, best]
+    rb = np.linalg.norm(pz - (np.matmul(Pz[None], Rb.swapaxes(1, 2)) + tb[:, None]), axis=2)
+    s = np.maximum(np.sqrt(med2[kk, best]) / _NORM_MEDIAN_3D, SIGMA_FLOOR)
+    if sigma is not None:
+        s = np.maximum(s, sigma)
+    return (M & (rb <= HARD_CUTOFF * s[:, None])).astype(float)
 
 
 def to_anchor(Z: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -133,19 +182,19 @@ def well_posed(P: np.ndarray, W: np.ndarray, min_tracks: int) -> np.ndarray:
     return (used.sum(1) >= min_tracks) & (spread(P, used) >= MIN_SPREAD)
 
 
-def choose_anchor(p_w: np.ndarray, masks: np.ndarray, min_tracks: int, share: float = 0.0) -> int | None:
+def choose_anchor(p_w: np.ndarray, masks: np.ndarray, min_tracks: int) -> int | None:
     """The first row whose visible tracks spread at least MIN_SPREAD and number at least `min_tracks`
-    and `share` × the most any row has; else the first row with `min_tracks` (a line of points, a handle:
-    no rigid fit of its own, but the part's rest, where pixels without depth meet its rest plane); None when no row
-    has them. An early anchor keeps θ = 0 near the segment start; online, where the anchor's landmarks
-    are the only ones until rows get summarised, one that sees few of the tracks can leave no row well
-    posed, so the online choice asks for half the most tracks."""
+    and ANCHOR_SHARE × the most any row has; else the first row with `min_tracks` (a line of points, a
+    handle: no rigid fit of its own, but the part's rest, where pixels without depth meet its rest
+    plane); None when no row has them. An early anchor keeps θ = 0 near the segment start; one that sees
+    few of the tracks rests the whole fit on them, and those can be another object's (a static
+    drawer's points beside the pulled one, the first to be tracked) or leave no later row well posed."""
     counts = masks.sum(1)
     rows = np.flatnonzero(counts >= min_tracks)
     if len(rows) == 0:
         return None
     sp = np.array([spread(p_w[r], masks[r][None])[0] for r in rows])
-    good = rows[(sp >= MIN_SPREAD) & (counts[rows] >= share * counts.max())]
+    good = rows[(sp >= MIN_SPREAD) & (counts[rows] >= ANCHOR_SHARE * counts.max())]
     return int(good[0]) if len(good) else int(rows[0])
 
 
