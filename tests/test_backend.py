@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from estimator.backend import ObjectFusion, SegmentEstimator
-from estimator.backend.rigid import point_information, robust_summaries
+from estimator.backend.rigid import _consensus_weights, point_information, robust_summaries
 from estimator.config import GraphConfig
 from estimator.geometry import make_T, se3_exp, so3_exp
 from estimator.metrics import axis_angle_error, axis_distance
@@ -191,6 +191,10 @@ def test_robust_summary_follows_the_majority_motion_beside_a_static_third():
         assert np.linalg.norm(Z[k][:3, 3] - Tm[:3, 3]) < 0.005
         assert np.degrees(np.arccos(np.clip((np.trace(Z[k][:3, :3].T @ Tm[:3, :3]) - 1) / 2, -1, 1))) < 0.5
         assert W[k, :15].max() == 0.0 and (W[k, 15:] > 0).mean() > 0.9
+    # A consistent row needs no consensus: its IRLS starts from all its tracks.
+    M_clean = np.ones((1, 30), bool)
+    W0 = _consensus_weights(P[15:], p[None, 15:], M_clean, 0.002)
+    assert np.array_equal(W0, M_clean.astype(float))
 
 
 def _result(i, kind, axis, origin, sigma=1.0):

@@ -27,6 +27,9 @@ HARD_CUTOFF = 3.5  # points beyond this × the robust residual scale get zero we
 OUTLIER_MIN_FRAMES = 5  # residuals of fewer frames say too little to call a track an outlier
 CONSENSUS_SAMPLES = 24  # three-track rigid fits per row tried as the IRLS start (`_consensus_weights`)
 CONSENSUS_SCORED = 32  # tracks of a row its candidate fits are scored on
+# A least-squares fit whose median residual norm is within this × σ (the norm's median for noise alone
+# is 1.54 σ) is consistent: its row needs no consensus.
+CONSENSUS_TRIGGER = 2.0
 SIGMA_FLOOR = 2e-4  # m: point σ never below this (quantised depth, numerics)
 _NORM_MEDIAN_3D = 1.5382  # median of ‖n‖ for n ~ N(0, I₃): converts median residual norm to σ
 
@@ -114,11 +117,19 @@ def _kabsch_small(A: np.ndarray, B: np.ndarray):
 
 
 def _consensus_weights(Pz: np.ndarray, pz: np.ndarray, M: np.ndarray, sigma: float | None) -> np.ndarray:
-    """(K, N) 0/1 start weights for the IRLS: the inliers of the rigid motion with the least median
-    residual (LMedS, scored on up to CONSENSUS_SCORED of a row's tracks) among the least-squares fit and
-    CONSENSUS_SAMPLES three-track fits per row. A least-squares start averages two motions when a third
-    of the tracks move otherwise (a static object's points beside a pulled drawer), and Huber's IRLS
-    stays in that average."""
+    """(K, N) start weights for the IRLS. A row whose least-squares fit leaves a median residual within
+    CONSENSUS_TRIGGER × σ starts from all its tracks. Any other row (or every row, σ unknown) starts
+    from the inliers of the rigid motion with the least median residual (LMedS, scored on up to
+    CONSENSUS_SCORED of its tracks) among the least-squares fit and CONSENSUS_SAMPLES three-track fits.
+    A least-squares start averages two motions when a third of the tracks move otherwise (a static
+    object's points beside a pulled drawer), and Huber's IRLS stays in that average."""
+    W = M.astype(float)
+    R0, t0 = kabsch_batch(Pz, pz, W, finite=True)
+    r0 = np.linalg.norm(pz - (np.matmul(Pz[None], R0.swapaxes(1, 2)) + t0[:, None]), axis=2)
+    need = np.ones(len(M), bool) if sigma is None else _row_median(r0, M) > CONSENSUS_TRIGGER * sigma
+    if not need.any():
+        return W
+    M, Pk, pk = M[need], Pz, pz[need]
     K, N = M.shape
     n = M.sum(1)
     rng = np.random.default_rng(0)
@@ -126,24 +137,24 @@ def _consensus_weights(Pz: np.ndarray, pz: np.ndarray, M: np.ndarray, sigma: flo
     pos = (rng.random((K, CONSENSUS_SAMPLES, 3)) * np.maximum(n, 1)[:, None, None]).astype(int)
     idx = np.take_along_axis(order[:, None, :], pos, axis=2)  # (K, H, 3) track indices
     kk = np.arange(K)
-    R, t = _kabsch_small(Pz[idx], pz[kk[:, None, None], idx])
-    R0, t0 = kabsch_batch(Pz, pz, M.astype(float), finite=True)
-    R = np.concatenate([R0[:, None], R], axis=1)  # (K, H+1, 3, 3), the least-squares fit first
-    t = np.concatenate([t0[:, None], t], axis=1)
+    R, t = _kabsch_small(Pk[idx], pk[kk[:, None, None], idx])
+    R = np.concatenate([R0[need][:, None], R], axis=1)  # (K, H+1, 3, 3), the least-squares fit first
+    t = np.concatenate([t0[need][:, None], t], axis=1)
     S = min(N, CONSENSUS_SCORED)
     js = order[:, :S]  # (K, S) scored tracks
-    pred = np.matmul(R, Pz[js].swapaxes(1, 2)[:, None]) + t[..., None]  # (K, H+1, 3, S)
-    r2 = ((pz[kk[:, None], js].swapaxes(1, 2)[:, None] - pred) ** 2).sum(2)
+    pred = np.matmul(R, Pk[js].swapaxes(1, 2)[:, None]) + t[..., None]  # (K, H+1, 3, S)
+    r2 = ((pk[kk[:, None], js].swapaxes(1, 2)[:, None] - pred) ** 2).sum(2)
     ns = np.minimum(n, S)
     r2 = np.sort(np.where(np.arange(S) < ns[:, None, None], r2, np.inf), axis=2)
     med2 = r2[kk, :, np.maximum(ns - 1, 0) // 2]  # (K, H+1) lower median
     best = np.argmin(med2, axis=1)
     Rb, tb = R[kk, best], t[kk, best]
-    rb = np.linalg.norm(pz - (np.matmul(Pz[None], Rb.swapaxes(1, 2)) + tb[:, None]), axis=2)
-    s = np.maximum(np.sqrt(med2[kk, best]) / _NORM_MEDIAN_3D, SIGMA_FLOOR)
+    rb = np.linalg.norm(pk - (np.matmul(Pk[None], Rb.swapaxes(1, 2)) + tb[:, None]), axis=2)
+    s_b = np.maximum(np.sqrt(med2[kk, best]) / _NORM_MEDIAN_3D, SIGMA_FLOOR)
     if sigma is not None:
-        s = np.maximum(s, sigma)
-    return (M & (rb <= HARD_CUTOFF * s[:, None])).astype(float)
+        s_b = np.maximum(s_b, sigma)
+    W[need] = M & (rb <= HARD_CUTOFF * s_b[:, None])
+    return W
 
 
 def to_anchor(Z: np.ndarray, p: np.ndarray) -> np.ndarray:
