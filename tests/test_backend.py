@@ -422,3 +422,32 @@ def test_an_anchor_that_leaves_no_well_posed_row_is_chosen_again():
         live = est.update(_tracks(p[:t], vis[:t], dyn), t - 1) or live
     assert live is not None and live.type == REVOLUTE
     assert np.degrees(axis_angle_error(live.axis, axis)) < 3.0
+
+
+def test_the_anchor_sees_the_part_not_a_static_neighbour(monkeypatch):
+    """The first rows see only a static drawer's tracks (kept dynamic by a depth edge's jitter); the
+    pulled drawer's own tracks start later. An anchor on the first rows rests the fit on the static
+    ones; the anchor that sees half the most tracks is on the pulled drawer."""
+    from estimator.backend import rigid
+    from estimator.backend.refine import refine_segment
+
+    rng = np.random.default_rng(3)
+    T, n_static, n_part = 60, 16, 60
+    axis = np.array([0.0, -1.0, 0.0])  # pulled towards the camera
+    P_static = rng.uniform([-0.2, 0.0, 0.3], [0.2, 0.01, 0.45], (n_static, 3))
+    P_part = rng.uniform([-0.2, 0.0, 0.5], [0.2, 0.01, 0.65], (n_part, 3))
+    travel = np.clip(np.linspace(-0.1, 0.4, T), 0.0, None)
+    p = np.empty((T, n_static + n_part, 3))
+    p[:, :n_static] = P_static + rng.normal(0, 0.002, (T, n_static, 3))
+    p[10:25, :n_static, 0] += 0.024  # the depth edge's excursion that made them "dynamic"
+    p[:, n_static:] = P_part + travel[:, None, None] * axis + rng.normal(0, 0.002, (T, n_part, 3))
+    vis = np.zeros((T, n_static + n_part), bool)
+    vis[:, :n_static] = True
+    vis[28:, n_static:] = True  # the drawer's tracks start after it began to move
+    tracks = _tracks(p, vis, np.ones(n_static + n_part, bool))
+    joint, *_ = refine_segment(tracks, GraphConfig())
+    assert joint is not None and joint.type == PRISMATIC and joint.num_tracks > n_part // 2
+    assert np.degrees(axis_angle_error(joint.axis, axis)) < 2.0
+    monkeypatch.setattr(rigid, "ANCHOR_SHARE", 0.0)  # the first row with enough tracks
+    first, *_ = refine_segment(tracks, GraphConfig())
+    assert first is None or np.degrees(axis_angle_error(first.axis, axis)) > 10.0
