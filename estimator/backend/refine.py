@@ -64,6 +64,7 @@ def refine_segment(
         return (None, int(dyn.sum()), Failure.TOO_FEW_TRACKS,
                 f"too few tracks (at most {int(counts.max())} visible in one frame)")
     rig = RigidPart.from_config(cfg)
+    rig.gated = False  # the result users get: every row starts from its consensus
     rig.grow(N)
     usable = masks
     a = choose_anchor(tracks.p_w, usable, min(min_tracks + ANCHOR_MARGIN, int(usable.sum(1).max())))
@@ -175,7 +176,7 @@ def _bundle_adjust(rig: RigidPart, p_a: np.ndarray, masks: np.ndarray, cfg: Grap
         keep = [r for r in range(T) if m[r].sum() >= cfg.min_tracks]
         if not keep:
             break
-        Z, W, r, s_frame = robust_summaries(rig.P, p_a[keep], m[keep], cfg.huber_k, rig.sigma)
+        Z, W, r, s_frame = robust_summaries(rig.P, p_a[keep], m[keep], cfg.huber_k, rig.sigma, gated=False)
         good = well_posed(rig.P, W, cfg.min_tracks)
         rig.set_summaries([k for k, g in zip(keep, good, strict=True) if g], Z[good], W[good])
         rig.sig_samples = list(s_frame)

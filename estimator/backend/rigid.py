@@ -75,17 +75,19 @@ def _row_median(r: np.ndarray, M: np.ndarray) -> np.ndarray:
 
 
 def robust_summaries(
-    P: np.ndarray, p: np.ndarray, M: np.ndarray, huber_k: float, sigma: float | None, iters: int = 3
+    P: np.ndarray, p: np.ndarray, M: np.ndarray, huber_k: float, sigma: float | None, iters: int = 3,
+    gated: bool = True,
 ):
     """IRLS-Huber rigid fits of landmarks P (N,3) to observations p (K,N,3) where M (K,N) is True,
-    each started from its row's consensus inliers (`_consensus_weights`).
+    each started from its row's consensus inliers (`_consensus_weights`; `gated`: only rows whose
+    least-squares fit is inconsistent).
 
     Returns Z (K,4,4), W (K,N) final robust weights, r (K,N) residual norms (NaN where unused), and the
     per-frame residual scale. `sigma` fixes the Huber scale (else each frame's robust residual scale).
     """
     K = p.shape[0]
     Pz, pz = np.nan_to_num(P), np.nan_to_num(p)
-    W = _consensus_weights(Pz, pz, M, sigma)
+    W = _consensus_weights(Pz, pz, M, sigma, gated)
     for _ in range(iters):
         R, t = kabsch_batch(Pz, pz, W, finite=True)
         pred = np.matmul(Pz[None], R.swapaxes(1, 2)) + t[:, None]
@@ -116,17 +118,19 @@ def _kabsch_small(A: np.ndarray, B: np.ndarray):
     return R, mu_b - np.matmul(R, mu_a[..., None])[..., 0]
 
 
-def _consensus_weights(Pz: np.ndarray, pz: np.ndarray, M: np.ndarray, sigma: float | None) -> np.ndarray:
-    """(K, N) start weights for the IRLS. A row whose least-squares fit leaves a median residual within
-    CONSENSUS_TRIGGER × σ starts from all its tracks. Any other row (or every row, σ unknown) starts
-    from the inliers of the rigid motion with the least median residual (LMedS, scored on up to
+def _consensus_weights(Pz: np.ndarray, pz: np.ndarray, M: np.ndarray, sigma: float | None,
+                       gated: bool = True) -> np.ndarray:
+    """(K, N) start weights for the IRLS. `gated`: a row whose least-squares fit leaves a median residual
+    within CONSENSUS_TRIGGER × σ starts from all its tracks (cheap; but σ is estimated from these fits,
+    and a contaminated segment inflates it). Any other row (every row when not gated or σ unknown)
+    starts from the inliers of the rigid motion with the least median residual (LMedS, scored on up to
     CONSENSUS_SCORED of its tracks) among the least-squares fit and CONSENSUS_SAMPLES three-track fits.
     A least-squares start averages two motions when a third of the tracks move otherwise (a static
     object's points beside a pulled drawer), and Huber's IRLS stays in that average."""
     W = M.astype(float)
     R0, t0 = kabsch_batch(Pz, pz, W, finite=True)
     r0 = np.linalg.norm(pz - (np.matmul(Pz[None], R0.swapaxes(1, 2)) + t0[:, None]), axis=2)
-    need = np.ones(len(M), bool) if sigma is None else _row_median(r0, M) > CONSENSUS_TRIGGER * sigma
+    need = np.ones(len(M), bool) if sigma is None or not gated else _row_median(r0, M) > CONSENSUS_TRIGGER * sigma
     if not need.any():
         return W
     M, Pk, pk = M[need], Pz, pz[need]
@@ -276,6 +280,9 @@ class RigidPart:
     motion: dict = field(default_factory=dict)  # row → RMS displacement
     sigma: float = float("nan")  # the segment's point σ (m)
     sig_samples: list = field(default_factory=list)  # per-frame residual scales σ is estimated from
+    # Consensus starts only where the least-squares fit is inconsistent (`_consensus_weights`): the
+    # online pass, where each chunk's update has a few milliseconds.
+    gated: bool = True
 
     @classmethod
     def from_config(cls, cfg: GraphConfig) -> RigidPart:
@@ -340,7 +347,7 @@ class RigidPart:
             idx = np.flatnonzero(ok)
             pa = p_w[idx] - self.c
             sig = self.sigma if np.isfinite(self.sigma) else None
-            Z, W, r, s_frame = robust_summaries(self.P, pa, m[idx], self.huber_k, sig)
+            Z, W, r, s_frame = robust_summaries(self.P, pa, m[idx], self.huber_k, sig, gated=self.gated)
             good = well_posed(self.P, W, self.min_tracks)
             if not good.any():  # no new landmarks either: a second pass would see the same
                 break
