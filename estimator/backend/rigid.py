@@ -130,10 +130,12 @@ def _consensus_weights(Pz: np.ndarray, pz: np.ndarray, M: np.ndarray, sigma: flo
     W = M.astype(float)
     R0, t0 = kabsch_batch(Pz, pz, W, finite=True)
     r0 = np.linalg.norm(pz - (np.matmul(Pz[None], R0.swapaxes(1, 2)) + t0[:, None]), axis=2)
-    need = np.ones(len(M), bool) if sigma is None or not gated else _row_median(r0, M) > CONSENSUS_TRIGGER * sigma
+    need = np.ones(len(M), bool)
+    if gated and sigma is not None:
+        need = _row_median(r0, M) > CONSENSUS_TRIGGER * sigma
     if not need.any():
         return W
-    M, Pk, pk = M[need], Pz, pz[need]
+    M, pk = M[need], pz[need]
     K, N = M.shape
     n = M.sum(1)
     rng = np.random.default_rng(0)
@@ -141,19 +143,19 @@ def _consensus_weights(Pz: np.ndarray, pz: np.ndarray, M: np.ndarray, sigma: flo
     pos = (rng.random((K, CONSENSUS_SAMPLES, 3)) * np.maximum(n, 1)[:, None, None]).astype(int)
     idx = np.take_along_axis(order[:, None, :], pos, axis=2)  # (K, H, 3) track indices
     kk = np.arange(K)
-    R, t = _kabsch_small(Pk[idx], pk[kk[:, None, None], idx])
+    R, t = _kabsch_small(Pz[idx], pk[kk[:, None, None], idx])
     R = np.concatenate([R0[need][:, None], R], axis=1)  # (K, H+1, 3, 3), the least-squares fit first
     t = np.concatenate([t0[need][:, None], t], axis=1)
     S = min(N, CONSENSUS_SCORED)
     js = order[:, :S]  # (K, S) scored tracks
-    pred = np.matmul(R, Pk[js].swapaxes(1, 2)[:, None]) + t[..., None]  # (K, H+1, 3, S)
+    pred = np.matmul(R, Pz[js].swapaxes(1, 2)[:, None]) + t[..., None]  # (K, H+1, 3, S)
     r2 = ((pk[kk[:, None], js].swapaxes(1, 2)[:, None] - pred) ** 2).sum(2)
     ns = np.minimum(n, S)
     r2 = np.sort(np.where(np.arange(S) < ns[:, None, None], r2, np.inf), axis=2)
     med2 = r2[kk, :, np.maximum(ns - 1, 0) // 2]  # (K, H+1) lower median
     best = np.argmin(med2, axis=1)
     Rb, tb = R[kk, best], t[kk, best]
-    rb = np.linalg.norm(pk - (np.matmul(Pk[None], Rb.swapaxes(1, 2)) + tb[:, None]), axis=2)
+    rb = np.linalg.norm(pk - (np.matmul(Pz[None], Rb.swapaxes(1, 2)) + tb[:, None]), axis=2)
     s_b = np.maximum(np.sqrt(med2[kk, best]) / _NORM_MEDIAN_3D, SIGMA_FLOOR)
     if sigma is not None:
         s_b = np.maximum(s_b, sigma)
