@@ -99,5 +99,18 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(signal.SIGTERM, previous or signal.SIG_DFL)
 
 
+def console() -> None:
+    """The `artistream` executable. After Ctrl-C or SIGTERM, once the command has written what it had
+    and stopped its children, the process ends at once with 128 + the signal's number: the
+    interpreter's teardown would run native libraries' exit-time checks on a state the signal cut
+    short (Open3D's memory statistics exit with 1 when tensors of an interrupted import are left)."""
+    status = main()
+    if status in (128 + signal.SIGINT, 128 + signal.SIGTERM):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

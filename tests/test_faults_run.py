@@ -12,6 +12,7 @@ import signal
 import socket
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -356,3 +357,27 @@ def test_an_import_error_of_its_own_is_not_taken_for_a_signal(seq, tmp_path, mon
     monkeypatch.setattr(RerunSink, "_scene_model", broken)
     with pytest.raises(ImportError, match="no module named open3d"):
         main(["-q", "run", str(seq), "--rerun", f"save:{tmp_path / 'r.rrd'}"])
+
+
+def test_an_interrupted_run_exits_with_the_signal_status_whatever_native_teardown_says():
+    """After SIGTERM the executable ends with 143 even when a native library would fail its exit-time
+    checks: Open3D's memory statistics exit with 1 when a tensor is still allocated at exit, as one of an
+    interrupted `import open3d` is."""
+    script = textwrap.dedent("""
+        import ctypes, sys
+        import open3d
+        leaked = open3d.core.Tensor([1.0])
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(leaked))  # never released: alive at exit
+        import streamer.commands.info as info
+        from streamer import cli
+
+        def interrupted(args):
+            raise cli.Terminated
+
+        info.main = interrupted
+        sys.argv = ["artistream", "-q", "info", "."]
+        cli.console()
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], env=ENV, capture_output=True, timeout=120)
+    assert proc.returncode == 143, proc.stderr.decode(errors="replace")[-2000:]
+    assert b"terminated" in proc.stderr
