@@ -206,10 +206,14 @@ def depth_edges(depth: np.ndarray, radius: int, rel: float = 0.02, abs_m: float 
 
 
 GFTT_BLOCK = 5  # px: the corner detector's neighbourhood
+# Corner strength kept, relative to the mask's strongest corner. A drawer front's label or barcode can
+# be a hundred times stronger than its paint's grain, and at 0.01 the grain gave a handful of corners
+# where it tracks well enough for forty; the `max_points` strongest are taken either way.
+GFTT_QUALITY = 0.001
 
 
 def gftt_in_mask(
-    gray: np.ndarray, mask: np.ndarray, max_points: int, quality: float = 0.01, min_distance: float = 5.0,
+    gray: np.ndarray, mask: np.ndarray, max_points: int, quality: float = GFTT_QUALITY, min_distance: float = 5.0,
     block_size: int = GFTT_BLOCK,
 ) -> np.ndarray:
     """Shi–Tomasi corners (N, 2) inside `mask`, computed on the mask's bounding box only (speed)."""

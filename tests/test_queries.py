@@ -90,6 +90,23 @@ def test_gftt_in_mask_stays_inside():
     assert len(gftt_in_mask(g, np.zeros_like(m), 25)) == 0
 
 
+def test_gftt_finds_the_paint_grain_beside_a_printed_label():
+    # A front of faint grain (σ ≈ 5 grey levels) with a black-on-white label in one corner: the label's
+    # corners are two orders stronger than the grain's, and the mask still gets its cap of corners,
+    # most of them on the grain (a relative quality of 0.01 leaves it none).
+    rng = np.random.default_rng(1)
+    g = 128 + cv2.GaussianBlur(rng.normal(0, 20, (120, 160)), (0, 0), 1.2)
+    g[10:30, 10:40] = 255
+    g[15:25, 15:35] = 0
+    g = np.clip(g, 0, 255).astype(np.uint8)
+    m = np.ones((120, 160), bool)
+    c = gftt_in_mask(g, m, 40, min_distance=6)
+    off_label = (c[:, 0] > 45) | (c[:, 1] > 35)
+    assert len(c) == 40 and off_label.sum() >= 30
+    strict = gftt_in_mask(g, m, 40, quality=0.01, min_distance=6)
+    assert ((strict[:, 0] > 45) | (strict[:, 1] > 35)).sum() < 5
+
+
 def test_mobilesam_source_names_the_extra(monkeypatch):
     import sys
 
