@@ -112,7 +112,8 @@ def _held_to_face(kind: str, axis: np.ndarray, plane: np.ndarray | None) -> np.n
     """The joint's axis held to the face it rests flush with, where it is already close: a drawer slides
     along the face's normal, a sliding panel within the face, and a hinge lies in it. The hand's path
     tilts its axis as the hand turns and slides on the handle; the face, measured in depth before the
-    part moves, does not. Unchanged when the axis is more than PLANE_MAX_ANGLE from both."""
+    part moves, does not. Unchanged when the axis is more than PLANE_MAX_ANGLE from both (a hinge that
+    far out of its face is fitted again within it, `_hinge_in_face`)."""
     if plane is None:
         return axis
     n = plane[:3]
@@ -123,6 +124,27 @@ def _held_to_face(kind: str, axis: np.ndarray, plane: np.ndarray | None) -> np.n
         a = axis - (axis @ n) * n
         return a / np.linalg.norm(a)
     return axis
+
+
+def _hinge_in_face(P: np.ndarray, n: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """The hinge that lies in the face (normal n) and best explains the grasp P: of the axes in the
+    face's plane (every degree), the one whose circle (`_circle` about it, radius within
+    RADIUS_RANGE) leaves the smallest RMS residual, signed like `axis`; `axis` when none fits. A
+    circle fitted freely to a short or noisy arc can tilt its normal far out of the face, where
+    holding it to the face by projection would keep the tilt's error."""
+    e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    best, best_rms = axis, np.inf
+    for phi in np.radians(np.arange(0.0, 180.0, 1.0)):
+        a = np.cos(phi) * e1 + np.sin(phi) * e2
+        circle = _circle(P, a)
+        if circle is None or not RADIUS_RANGE[0] <= circle[2] <= RADIUS_RANGE[1]:
+            continue
+        rms = float(np.sqrt(np.mean(_circle_distance(P, circle) ** 2)))
+        if rms < best_rms:
+            best, best_rms = a * (1.0 if a @ axis >= 0 else -1.0), rms
+    return best
 
 
 def _principal(X: np.ndarray) -> np.ndarray:
@@ -294,6 +316,8 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
         theta_run = (Q - Q[0]) @ axis
     else:
         axis = _held_to_face(kind, model[1], plane)
+        if plane is not None and abs(float(axis @ plane[:3])) > np.sin(PLANE_MAX_ANGLE):
+            axis = _hinge_in_face(Q, plane[:3], axis)
         model = _circle(Q, axis) or (model[0], axis, model[2])
         centre, axis, _ = model
         theta_run = _circle_angles(Q, model)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from estimator.handcue import grasp_face, hand_point, joint_from_hand, rest_plane
+from estimator.handcue import _hinge_in_face, grasp_face, hand_point, joint_from_hand, rest_plane
 from estimator.metrics import axis_angle_error
 from estimator.types import PRISMATIC, REVOLUTE
 
@@ -174,3 +174,18 @@ def test_the_face_holds_a_hand_joint_that_is_close_to_it(seed):
     held = joint_from_hand(_reach_move_leave(start + np.linspace(0, 0.3, 28)[:, None] * far,
                                              np.random.default_rng(seed + 30)), np.deg2rad(8), plane=face)
     assert np.degrees(axis_angle_error(held.axis, far)) < 4.0
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_hinge_far_out_of_its_face_is_fitted_again_within_it(seed):
+    """A flap's hinge lies in the cabinet's face; a circle fitted freely to its handle's short, noisy
+    arc can tilt far out of it. Of the axes in the face, the hinge's circle fits the grasp best."""
+    rng = np.random.default_rng(seed)
+    n = np.array([0.0, -1.0, 0.0])  # the face's normal
+    move, _ = _door([1.0, 0.0, 0.0], np.array([0.3, 1.5, 0.4]), 0.4, 40)
+    grasp = move + rng.normal(0, 0.003, move.shape)
+    tilted = np.array([1.0, -1.3, 0.4]) / np.linalg.norm([1.0, -1.3, 0.4])  # 51 deg out of the face
+    axis = _hinge_in_face(grasp, n, tilted)
+    assert abs(axis @ n) < 1e-9 and axis @ tilted > 0
+    assert np.degrees(axis_angle_error(axis, [1.0, 0.0, 0.0])) < 2.0
+    assert np.degrees(axis_angle_error(axis, tilted)) > 45.0
