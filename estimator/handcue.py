@@ -147,26 +147,6 @@ def _hinge_in_face(P: np.ndarray, n: np.ndarray, axis: np.ndarray) -> np.ndarray
     return best
 
 
-def _circle_on_face(P: np.ndarray, axis: np.ndarray, plane: np.ndarray):
-    """The circle about `axis` (a hinge in the face) through P whose centre lies on the face (n, offset):
-    a hinge sits at the face's edge. On a short arc a free circle's radius, and with it the axis line,
-    is poorly fixed; the face fixes it. Least squares (Kåsa, the centre on the face's line in the
-    circle's plane); None when the radius falls outside RADIUS_RANGE."""
-    n = plane[:3] - (plane[:3] @ axis) * axis
-    if np.linalg.norm(n) < 1e-6:  # an axis along the face's normal: no hinge of this face
-        return None
-    n /= np.linalg.norm(n)
-    u = np.cross(axis, n)
-    p0 = -plane[3] * plane[:3]  # the face's point nearest the origin
-    x, y = (P - p0) @ u, (P - p0) @ n
-    A = np.stack([2 * x, np.ones_like(x)], axis=1)
-    (cx, k), *_ = np.linalg.lstsq(A, x * x + y * y, rcond=None)
-    r2 = k + cx * cx
-    if not np.isfinite(r2) or not RADIUS_RANGE[0] ** 2 <= r2 <= RADIUS_RANGE[1] ** 2:
-        return None
-    return p0 + cx * u + float((P.mean(0) - p0) @ axis) * axis, axis, float(np.sqrt(r2))
-
-
 def _principal(X: np.ndarray) -> np.ndarray:
     return np.linalg.svd(X - X.mean(0), full_matrices=False)[2]
 
@@ -338,8 +318,7 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
         axis = _held_to_face(kind, model[1], plane)
         if plane is not None and abs(float(axis @ plane[:3])) > np.sin(PLANE_MAX_ANGLE):
             axis = _hinge_in_face(Q, plane[:3], axis)
-        on_face = _circle_on_face(Q, axis, plane) if plane is not None else None
-        model = on_face or _circle(Q, axis) or (model[0], axis, model[2])
+        model = _circle(Q, axis) or (model[0], axis, model[2])
         centre, axis, _ = model
         theta_run = _circle_angles(Q, model)
         theta_run = theta_run - theta_run[0]

@@ -189,23 +189,3 @@ def test_a_hinge_far_out_of_its_face_is_fitted_again_within_it(seed):
     assert abs(axis @ n) < 1e-9 and axis @ tilted > 0
     assert np.degrees(axis_angle_error(axis, [1.0, 0.0, 0.0])) < 2.0
     assert np.degrees(axis_angle_error(axis, tilted)) > 45.0
-
-
-@pytest.mark.parametrize("seed", range(4))
-def test_the_face_fixes_the_hinge_line_of_a_short_noisy_arc(seed):
-    """A hinge sits at its face's edge: with the face, the circle's centre is held on it, and the axis
-    line comes within 2 cm of the hinge where a free circle's radius leaves it several cm off."""
-    pivot = np.array([0.4, 1.2, 0.9])
-    door_face = np.array([-1.0, 0, 0, pivot[0]])  # the door's face is x = 0.4, its hinge along z
-    move, _ = _door([0.0, 0, 1], pivot, 0.45, 50)
-    hand = _reach_move_leave(move, np.random.default_rng(seed), noise=0.005)
-    free = joint_from_hand(hand, np.deg2rad(8))
-    held = joint_from_hand(hand, np.deg2rad(8), plane=door_face)
-    assert free.type == held.type == REVOLUTE
-
-    def off_hinge(p):
-        r = p - pivot
-        return np.linalg.norm(r - r[2] * np.array([0.0, 0, 1]))
-
-    assert off_hinge(held.origin) < 0.02 and abs(held.origin[0] - pivot[0]) < 1e-9
-    assert off_hinge(free.origin) > 0.02
