@@ -108,12 +108,13 @@ def grasp_face(hand_w: np.ndarray, frames: list[tuple[np.ndarray, np.ndarray, np
     return None
 
 
-def _held_to_face(kind: str, axis: np.ndarray, plane: np.ndarray | None) -> np.ndarray:
-    """The joint's axis held to the face it rests flush with, where it is already close: a drawer slides
-    along the face's normal, a sliding panel within the face, and a hinge lies in it. The hand's path
-    tilts its axis as the hand turns and slides on the handle; the face, measured in depth before the
-    part moves, does not. Unchanged when the axis is more than PLANE_MAX_ANGLE from both (a hinge that
-    far out of its face is fitted again within it, `_hinge_in_face`)."""
+def _held_to_face(kind: str, axis: np.ndarray, plane: np.ndarray | None, P: np.ndarray) -> np.ndarray:
+    """The joint's axis held to the face it rests flush with: a drawer slides along the face's normal,
+    a sliding panel within the face, and a hinge lies in it. The hand's path (the grasp P) tilts its
+    axis as the hand turns and slides on the handle; the face, measured in depth before the part
+    moves, does not. An axis within PLANE_MAX_ANGLE of the normal (prismatic) or of the face's plane
+    is moved onto it; a hinge further out is fitted again within the face (`_hinge_in_face`), and a
+    line further from both is unchanged."""
     if plane is None:
         return axis
     n = plane[:3]
@@ -123,7 +124,7 @@ def _held_to_face(kind: str, axis: np.ndarray, plane: np.ndarray | None) -> np.n
     if off_plane <= PLANE_MAX_ANGLE:
         a = axis - (axis @ n) * n
         return a / np.linalg.norm(a)
-    return axis
+    return _hinge_in_face(P, n, axis) if kind == REVOLUTE else axis
 
 
 def _hinge_in_face(P: np.ndarray, n: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -132,9 +133,7 @@ def _hinge_in_face(P: np.ndarray, n: np.ndarray, axis: np.ndarray) -> np.ndarray
     RADIUS_RANGE) leaves the smallest RMS residual, signed like `axis`; `axis` when none fits. A
     circle fitted freely to a short or noisy arc can tilt its normal far out of the face, where
     holding it to the face by projection would keep the tilt's error."""
-    e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
+    e1, e2 = _plane_basis(n)
     best, best_rms = axis, np.inf
     for phi in np.radians(np.arange(0.0, 180.0, 1.0)):
         a = np.cos(phi) * e1 + np.sin(phi) * e2
@@ -145,6 +144,13 @@ def _hinge_in_face(P: np.ndarray, n: np.ndarray, axis: np.ndarray) -> np.ndarray
         if rms < best_rms:
             best, best_rms = a * (1.0 if a @ axis >= 0 else -1.0), rms
     return best
+
+
+def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the plane normal to the unit vector n."""
+    e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
 
 
 def _principal(X: np.ndarray) -> np.ndarray:
@@ -168,9 +174,7 @@ def _circle(P: np.ndarray, n: np.ndarray | None = None):
     if n is None:
         e1, e2, n = _principal(P)
     else:
-        e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(n, e1)
+        e1, e2 = _plane_basis(n)
     x, y = (P - c) @ e1, (P - c) @ e2
     A = np.stack([2 * x, 2 * y, np.ones_like(x)], axis=1)
     (a, b, k), *_ = np.linalg.lstsq(A, x * x + y * y, rcond=None)
@@ -312,12 +316,10 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
         spread = np.linalg.svd(Q - Q.mean(0), compute_uv=False)
         if spread[1] > LINE_SPREAD * spread[0]:
             return None  # the hand did not move along a line: no joint it can tell
-        axis = _held_to_face(kind, model[1], plane)
+        axis = _held_to_face(kind, model[1], plane, Q)
         theta_run = (Q - Q[0]) @ axis
     else:
-        axis = _held_to_face(kind, model[1], plane)
-        if plane is not None and abs(float(axis @ plane[:3])) > np.sin(PLANE_MAX_ANGLE):
-            axis = _hinge_in_face(Q, plane[:3], axis)
+        axis = _held_to_face(kind, model[1], plane, Q)
         model = _circle(Q, axis) or (model[0], axis, model[2])
         centre, axis, _ = model
         theta_run = _circle_angles(Q, model)
