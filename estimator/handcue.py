@@ -33,6 +33,7 @@ PLANE_TOL = 0.01  # m: depth within this of the plane is on it
 PLANE_MIN_POINTS = 200  # valid depth pixels on the plane, at least
 PLANE_SAMPLES = 2000  # depth pixels the plane is searched among
 PLANE_MAX_ANGLE = np.radians(30.0)  # a joint this close to the face's normal or plane is held to it
+SLIDE_RATIO = 0.2  # a grasp that leaves its face by less than this share of its travel along it slides
 
 
 def hand_point(mask: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, T_wc: np.ndarray,
@@ -125,6 +126,17 @@ def _held_to_face(kind: str, axis: np.ndarray, plane: np.ndarray | None, P: np.n
         a = axis - (axis @ n) * n
         return a / np.linalg.norm(a)
     return _hinge_in_face(P, n, axis) if kind == REVOLUTE else axis
+
+
+def _slides_in(P: np.ndarray, n: np.ndarray) -> bool:
+    """Whether the grasp P stays in the face (normal n) as it moves: it leaves the face by less than
+    SLIDE_RATIO of its travel along it. A hinge in the face swings the grasp out of the face at least
+    as far as along it (r sin θ ≥ r(1 − cos θ) up to 90°), and a hinge in the face beside it (a lid
+    measured on its box's front) still leaves it by tan(θ/2) of that; a sliding panel does not."""
+    D = P - P[0]
+    out = np.abs(D @ n)
+    along = np.linalg.norm(D - np.outer(D @ n, n), axis=1)
+    return bool(out.max() < SLIDE_RATIO * along.max())
 
 
 def _hinge_in_face(P: np.ndarray, n: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -282,8 +294,9 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
 
     Type: a circle always explains a line's stretch too (with a wide radius), so the circle's stretch is
     typed revolute only when it swings at least `min_swing` rad and a line leaves residuals over
-    LINE_RATIO times the circle's on it. A prismatic grasp whose points spread across the line by more
-    than LINE_SPREAD of their spread along it gives None."""
+    LINE_RATIO times the circle's on it, and, with the face, leaves the face (`_slides_in`): a sliding
+    panel's grasp that the hand bows out of the face fits a circle too. A prismatic grasp whose points
+    spread across the line by more than LINE_SPREAD of their spread along it gives None."""
     p_w = np.asarray(p_w, dtype=float)
     frames = np.flatnonzero(np.all(np.isfinite(p_w), axis=1))
     if len(frames) < 5:
@@ -298,7 +311,7 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
     found = {k: v for k, v in found.items() if v is not None and _travel(k, P[v[1]], v[0]) >= min_travel}
     if not found:
         return None
-    kind = PRISMATIC
+    kind, slides = PRISMATIC, False
     if REVOLUTE in found:
         circle, run = found[REVOLUTE]
         Q = P[run]
@@ -307,13 +320,20 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
         swing = np.ptp(_circle_angles(Q, circle))
         if (swing >= min_swing and rms_line > LINE_RATIO * rms_circle) or PRISMATIC not in found:
             kind = REVOLUTE
+        if kind == REVOLUTE and plane is not None and _slides_in(Q, plane[:3]):
+            kind, slides = PRISMATIC, True
+            if PRISMATIC not in found:
+                found[PRISMATIC] = (_line(Q), run)
     model, run = found[kind]
     if kind == PRISMATIC and REVOLUTE in found and len(found[REVOLUTE][1]) > len(run):
         run = found[REVOLUTE][1]  # the same grasp, found longer by the circle: its line is the joint
         model = _line(P[run])
     Q = P[run]
     if kind == PRISMATIC:
-        spread = np.linalg.svd(Q - Q.mean(0), compute_uv=False)
+        D = Q - Q.mean(0)
+        if slides:  # a sliding panel's grasp, bent out of the face by the hand: its spread within the face
+            D = D - np.outer(D @ plane[:3], plane[:3])
+        spread = np.linalg.svd(D, compute_uv=False)
         if spread[1] > LINE_SPREAD * spread[0]:
             return None  # the hand did not move along a line: no joint it can tell
         axis = _held_to_face(kind, model[1], plane, Q)

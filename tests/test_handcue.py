@@ -189,3 +189,27 @@ def test_a_hinge_far_out_of_its_face_is_fitted_again_within_it(seed):
     assert abs(axis @ n) < 1e-9 and axis @ tilted > 0
     assert np.degrees(axis_angle_error(axis, [1.0, 0.0, 0.0])) < 2.0
     assert np.degrees(axis_angle_error(axis, tilted)) > 45.0
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_sliding_panels_grasp_bent_out_of_its_face_still_slides(seed):
+    """The hand's path along a sliding panel bows out of the face (its grip rolls as it pushes), and a
+    circle explains the bow better than a line; but a hinge would swing the grasp out of the face at
+    least as far as along it. A lid measured on its box's front leaves that face by tan(θ/2) of its
+    travel along it, and stays revolute."""
+    rng = np.random.default_rng(seed)
+    face = np.array([0.0, -1.0, 0.0, 1.5])  # the cabinet's front at y = 1.5, facing -y
+    s = np.linspace(0, 0.4, 28)
+    bow = 0.04 * (1 - ((s - 0.2) / 0.2) ** 2)  # 4 cm out of the face at mid-travel
+    hand = _reach_move_leave(np.column_stack([0.3 + s, 1.5 - bow, np.full_like(s, 0.6)]), rng)
+    free = joint_from_hand(hand, np.deg2rad(8))
+    held = joint_from_hand(hand, np.deg2rad(8), plane=face)
+    assert free.type == REVOLUTE
+    assert held.type == PRISMATIC and abs(held.axis @ face[:3]) < 1e-9
+    assert np.degrees(axis_angle_error(held.axis, [1.0, 0, 0])) < 2.0
+    assert held.theta_range[1] == pytest.approx(0.4, abs=0.03)
+    # A lid hinged along x at its box's back top edge, 0.45 m behind the front, opened by 60 deg.
+    move, _ = _door([1.0, 0, 0], np.array([0.3, 1.95, 0.8]), 0.45, -60)  # its front edge rises from y = 1.5
+    lid = joint_from_hand(_reach_move_leave(move, np.random.default_rng(seed + 30)), np.deg2rad(8), plane=face)
+    assert lid.type == REVOLUTE
+    assert np.degrees(axis_angle_error(lid.axis, [1.0, 0, 0])) < 4.0
