@@ -1,12 +1,16 @@
-"""The part-pose graph of graph.py solved in one batch by a vectorised Levenberg–Marquardt, for
-`fit_poses`: the same cost, residuals and Jacobians, without GTSAM's per-factor Python calls.
+"""The part-pose graph of graph.py solved in one batch by a vectorised Levenberg–Marquardt, for the
+online pass's first solve, the final refinement and `fit_poses`: the same cost, residuals and Jacobians,
+without GTSAM's per-factor Python calls.
 
 Each frame m contributes e_m = Log(Z_m⁻¹·S(θ_m)·B) with information Λ_m under a Huber kernel on the
 whitened norm r_m = √(e_mᵀΛ_m e_m), and θ_m a prior of σ_θ about its initial value. The gauge is removed
 from the unknowns instead of pinned by tight priors: θ of the anchor frame is 0, and of the revolute line
 frame L only the four tangent directions that move the axis are solved (spin about and slide along its
-own z-axis move nothing). B's very weak prior in graph.py (σ = 10) is left out. The unknowns are few
-(4 or 2 for the joint, 6 for B, one θ a frame), so the normal equations are solved dense.
+own z-axis move nothing). B's very weak prior in graph.py (σ = 10) is left out. The optional twist prior
+(graph.py's `twist_sigma`) holds the joint's free directions near its initial value: the revolute line
+frame's four through Log(L₀⁻¹·L), the prismatic direction's two through d's angle from d₀. Each θ_m
+meets only its own frame's factor, so the normal equations' θ block is diagonal: the joint's and B's
+10 or 12 unknowns are solved from its Schur complement, and the θ's follow, O(M) per iteration.
 
 `SE3 Log`'s right Jacobian inverse is taken to third order, J_r⁻¹(e) ≈ I + ½ad(e) + ad(e)²/12: the
 residuals of a fit are small, and the error of that series, O(‖e‖⁴), moves the optimum by less than the
@@ -59,14 +63,22 @@ def _unit3_basis(d: np.ndarray) -> np.ndarray:
 
 
 class _Problem:
-    def __init__(self, kind, Z, Lam, theta0, anchor, theta_sigma, huber_k):
+    def __init__(self, kind, Z, Lam, theta0, anchor, theta_sigma, huber_k, J0=None, twist_sigma=None):
         self.kind, self.Lam, self.theta0 = kind, np.asarray(Lam, float), np.asarray(theta0, float)
         self.Zinv = se3_inv(np.asarray(Z, float))
         self.free = np.ones(len(Z), bool)
         self.free[anchor] = False
         self.prior = 0.0 if not theta_sigma else 1.0 / theta_sigma**2
         self.k = huber_k
-        self.ng = (4 if kind == REVOLUTE else 2) + 6
+        self.nj = 4 if kind == REVOLUTE else 2
+        self.ng = self.nj + 6
+        self.J0 = None if J0 is None or not twist_sigma else np.array(J0, float)
+        self.twist_info = 0.0 if self.J0 is None else 1.0 / twist_sigma**2
+        if self.J0 is not None and kind == REVOLUTE:
+            self.J0_inv = se3_inv(self.J0)
+        elif self.J0 is not None:
+            self.J0 = self.J0 / np.linalg.norm(self.J0)
+            self.J0_basis = _unit3_basis(self.J0)
 
     def params(self, J, B, th) -> JointParams:
         L, d = (J, None) if self.kind == REVOLUTE else (None, J)
@@ -87,11 +99,26 @@ class _Problem:
             w, rho = np.ones_like(r), 0.5 * r2
         return w, float(rho.sum())
 
+    def twist_residual(self, J) -> tuple[np.ndarray, np.ndarray]:
+        """The twist prior's residual (nj,) and its Jacobian in J's tangent (nj, nj): the free part of
+        Log(L₀⁻¹·L) (revolute), or d's angle from d₀ in d₀'s tangent basis (prismatic)."""
+        if self.kind == REVOLUTE:
+            e = batch_log((self.J0_inv @ J)[None])[0]
+            return e[_REVOLUTE_DIRECTIONS], log_jacobian(e[None])[0][np.ix_(_REVOLUTE_DIRECTIONS, _REVOLUTE_DIRECTIONS)]
+        c = float(np.clip(self.J0 @ J, -1.0, 1.0))
+        v = J - c * self.J0
+        s = float(np.linalg.norm(v))
+        scale = np.arctan2(s, c) / s if s > 1e-12 else 1.0
+        return scale * (self.J0_basis.T @ v), self.J0_basis.T @ _unit3_basis(J)
+
     def cost(self, J, B, th) -> tuple[float, np.ndarray]:
         """The objective at (J, B, θ), and the residuals it was computed from."""
         e = self.residuals(J, B, th)
         _, c = self.weights(e)
-        return c + 0.5 * self.prior * float(np.sum((th - self.theta0)[self.free] ** 2)), e
+        c += 0.5 * self.prior * float(np.sum((th - self.theta0)[self.free] ** 2))
+        if self.J0 is not None:
+            c += 0.5 * self.twist_info * float(np.sum(self.twist_residual(J)[0] ** 2))
+        return c, e
 
     def jacobians(self, J, B, th, e):
         """(M, 6, ng) with respect to the joint's and B's tangents, and (M, 6) with respect to θ_m."""
@@ -111,20 +138,24 @@ class _Problem:
         return np.concatenate([HJ, Jri], axis=2), Hth
 
     def normal_equations(self, J, B, th, e):
+        """Gauss–Newton terms in blocks: the joint's and B's (A (ng, ng), their coupling to the free
+        θ's C (ng, f), the θ block's diagonal D (f,)), and the gradient (b_g (ng,), b_θ (f,))."""
         w, _ = self.weights(e)
         Hg, Ht = self.jacobians(J, B, th, e)
         WL = self.Lam * w[:, None, None]
-        ng, f = self.ng, np.flatnonzero(self.free)
-        H = np.zeros((ng + len(f),) * 2)
-        b = np.zeros(ng + len(f))
+        f = self.free
         LHg, LHt = WL @ Hg, np.einsum("mij,mj->mi", WL, Ht)
-        H[:ng, :ng] = np.einsum("mia,mib->ab", Hg, LHg)
-        H[:ng, ng:] = np.einsum("mia,mi->am", Hg, LHt)[:, f]
-        H[ng:, :ng] = H[:ng, ng:].T
-        H[ng + np.arange(len(f)), ng + np.arange(len(f))] = np.einsum("mi,mi->m", Ht, LHt)[f] + self.prior
-        b[:ng] = np.einsum("mia,mi->a", LHg, e)
-        b[ng:] = np.einsum("mi,mi->m", LHt, e)[f] + self.prior * (th - self.theta0)[f]
-        return H, b
+        A = np.einsum("mia,mib->ab", Hg, LHg)
+        C = np.einsum("mia,mi->am", Hg, LHt)[:, f]
+        D = np.einsum("mi,mi->m", Ht, LHt)[f] + self.prior
+        bg = np.einsum("mia,mi->a", LHg, e)
+        bt = np.einsum("mi,mi->m", LHt, e)[f] + self.prior * (th - self.theta0)[f]
+        if self.J0 is not None:
+            r, Jp = self.twist_residual(J)
+            nj = self.nj
+            A[:nj, :nj] += self.twist_info * Jp.T @ Jp
+            bg[:nj] += self.twist_info * Jp.T @ r
+        return A, C, D, bg, bt
 
     def retract(self, J, B, th, dx):
         ng = self.ng
@@ -142,21 +173,21 @@ class _Problem:
 
 def solve(kind: str, Z: np.ndarray, Lam: np.ndarray, theta0: np.ndarray, J0: np.ndarray, B0: np.ndarray,
           anchor: int = 0, theta_sigma: float | None = None, huber_k: float | None = None,
-          max_iterations: int = 50, rel_tol: float = 1e-8) -> JointParams:
+          max_iterations: int = 50, rel_tol: float = 1e-8, twist_sigma: float | None = None) -> JointParams:
     """The batch optimum of one joint type from (J0, B0, θ0): L (revolute line frame) or d (prismatic
     direction), B, θ per frame (frames 0…M−1, θ[anchor] = 0), and the marginal covariance of the
-    joint's direction (2×2) in `dir_cov`."""
-    pb = _Problem(kind, Z, Lam, theta0, anchor, theta_sigma, huber_k)
+    joint's direction (2×2) in `dir_cov`. twist_sigma: a prior on the joint's free directions about J0."""
+    pb = _Problem(kind, Z, Lam, theta0, anchor, theta_sigma, huber_k, J0, twist_sigma)
     J = np.array(J0, float) if kind == REVOLUTE else np.asarray(J0, float) / np.linalg.norm(J0)
     B, th = np.array(B0, float), np.array(theta0, float)
     th[anchor] = 0.0
     (cost, e), lam = pb.cost(J, B, th), 1e-5
     for _ in range(max_iterations):
-        H, b = pb.normal_equations(J, B, th, e)
+        A, C, D, bg, bt = pb.normal_equations(J, B, th, e)
         improved = False
         while lam < 1e10:
             try:
-                dx = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), -b)
+                dx = _damped_step(A, C, D, bg, bt, lam)
             except np.linalg.LinAlgError:
                 lam *= 10.0
                 continue
@@ -174,10 +205,20 @@ def solve(kind: str, Z: np.ndarray, Lam: np.ndarray, theta0: np.ndarray, J0: np.
         if done:
             break
     p = pb.params(J, B, th)
-    H, _ = pb.normal_equations(J, B, th, e)
-    try:
-        p.dir_cov = np.linalg.inv(H)[:2, :2]
+    A, C, D, _, _ = pb.normal_equations(J, B, th, e)
+    try:  # the marginal covariance of the joint and B: the inverse of the θ's Schur complement
+        p.dir_cov = np.linalg.inv(A - (C / np.maximum(D, 1e-300)) @ C.T)[:2, :2]  # unobserved θ: C = 0
     except np.linalg.LinAlgError:
         pass
     p.has_cov = True
     return p
+
+
+def _damped_step(A, C, D, bg, bt, lam):
+    """The Levenberg–Marquardt step of the blocked normal equations, damping λ·diag(H): the joint's and
+    B's part from the Schur complement of the diagonal θ block, then the θ's."""
+    Ad = A + lam * np.diag(np.diag(A) + 1e-12)
+    Dd = D + lam * (D + 1e-12)
+    CD = C / Dd
+    dg = np.linalg.solve(Ad - CD @ C.T, -bg + CD @ bt)
+    return np.concatenate([dg, -(bt + C.T @ dg) / Dd])

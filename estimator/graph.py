@@ -418,16 +418,36 @@ class JointGraph:
         self._n_marg += len(old)
         self._values = self._isam.calculateEstimate()
 
-    def start(self, max_iterations: int = 50) -> None:
-        """Batch-solve what is staged (LM), then hand graph and solution to iSAM2 as its first update."""
+    def start(self, max_iterations: int = 50, seed: JointParams | None = None) -> None:
+        """Hand what is staged to iSAM2 as its first update, at its batch solution: `seed` (a solve of
+        the same graph, e.g. estimator.batch_lm's), else GTSAM's LM from the initial values."""
         g = _gtsam()
-        self.solve_batch(max_iterations)
+        if seed is None:
+            self.solve_batch(max_iterations)
+        else:
+            self._seed(seed)
         self._isam.update(self._new_graph, self._subset(self._new_values.keys()))
         self._new_graph = g.NonlinearFactorGraph()
         self._new_values = g.Values()
         self._values = self._isam.calculateEstimate()
         self._cache = None
         self._isam_dirty = False
+
+    def _seed(self, p: JointParams) -> None:
+        """Set the current values from a solution with a θ for every staged frame."""
+        g = _gtsam()
+        v = g.Values()
+        v.insert(self.kJ, g.Pose3(p.L) if self.kind == REVOLUTE else g.Unit3(p.d / np.linalg.norm(p.d)))
+        v.insert(self.kB, g.Pose3(p.B))
+        th = dict(zip(np.asarray(p.frames).tolist(), np.asarray(p.thetas, dtype=float), strict=True))
+        vec: dict[int, np.ndarray] = {}
+        for m in self.frames:
+            kt, i = self._slot[m]
+            vec.setdefault(kt, self._values.atVector(kt).copy())[i] = th[m]
+        for kt, x in vec.items():
+            v.insert(kt, x)
+        self._values = v
+        self._cache = None
 
     def _subset(self, keys):
         """The current values of `keys` (to seed iSAM2 with the batch solution)."""

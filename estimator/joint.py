@@ -1,7 +1,8 @@
 """Articulation from relative part poses (step 8; the estimator of Buchanan et al. 2024 that ArtiPoint uses).
 
 Given part poses T_m (relative poses A_T_m in the back-end, or any trajectory T_wp for `fit_poses`),
-both constrained 1-DoF models are fitted as factor graphs (estimator.graph):
+both constrained 1-DoF models are fitted as factor graphs (estimator.graph's cost, solved in batch by
+estimator.batch_lm):
   revolute   T_m = L·Rz(θ_m)·L⁻¹·B   (4 + 6 + M−1 parameters)
   prismatic  T_m = Trans(θ_m d)·B    (2 + 6 + M−1 parameters)
 each initialised in closed form (principal axis of the relative rotation vectors / of the positions,
@@ -109,21 +110,21 @@ def fit_model(
     init: JointParams | None = None,
     max_iterations: int = 50,
     rel_tol: float = 1e-8,
-    with_covariance: bool = True,
 ) -> ModelFit:
-    """Batch fit of one joint type to pose summaries (Z_m, Λ_m); `a` indexes the θ = 0 frame."""
+    """Batch fit of one joint type to pose summaries (Z_m, Λ_m); `a` indexes the θ = 0 frame. The
+    graph's cost, twist prior about the initial joint included, solved by `batch_lm`; the axis
+    covariance comes with it."""
     if init is not None and init.kind == kind:
         J0 = init.L if kind == REVOLUTE else init.d
         B0 = init.B
         th0 = np.interp(frames, init.frames, init.thetas) if len(init.frames) > 1 else np.zeros(len(frames))
     else:
         J0, B0, th0 = closed_form(kind, Z, a, anchor_point)
-    g = JointGraph(kind, J0, B0, anchor_frame=int(frames[a]), noise=noise)
-    g.add(frames, Z, Lam, th0)
-    g.solve_batch(max_iterations, rel_tol)
-    p = g.params(with_covariance=with_covariance, batch=True)
+    p = batch_lm.solve(kind, Z, Lam, th0, J0, B0, a, noise.theta_sigma, noise.huber_k, max_iterations=max_iterations,
+                       rel_tol=rel_tol, twist_sigma=noise.twist_sigma)
+    p.frames = np.asarray(frames)
     rho2 = robust_chi2(residuals(p, Z), Lam, noise.huber_k)
-    return ModelFit(kind, p, rho2, num_params(kind, len(frames)), g)
+    return ModelFit(kind, p, rho2, num_params(kind, len(frames)))
 
 
 def revolute_radius(p: JointParams, centre: np.ndarray) -> float:

@@ -9,13 +9,14 @@ from estimator.geometry import se3_exp, se3_log  # noqa: E402
 from estimator.graph import (  # noqa: E402
     GraphNoise,
     JointGraph,
+    JointParams,
     _prismatic_factor,
     _revolute_factor,
     batch_log,
     motion,
     residuals,
 )
-from estimator.joint import line_frame  # noqa: E402
+from estimator.joint import fit_model, line_frame  # noqa: E402
 from estimator.types import PRISMATIC, REVOLUTE  # noqa: E402
 
 
@@ -105,7 +106,10 @@ def test_batch_recovers_joint_from_perturbed_init_without_collapse(kind):
 
 
 @pytest.mark.parametrize("kind", [REVOLUTE, PRISMATIC])
-def test_isam2_chunks_agree_with_batch(kind):
+@pytest.mark.parametrize("seeded", [False, True])
+def test_isam2_chunks_agree_with_batch(kind, seeded):
+    """iSAM2 chunk by chunk ends where a batch solve of everything does, whether its first chunk was
+    solved by GTSAM's LM or seeded with batch_lm's solution of it (as the online pass does)."""
     rng = np.random.default_rng(3)
     M = 96
     Z, a, q, th, B = _poses(kind, M, rng, noise=0.003)
@@ -113,7 +117,13 @@ def test_isam2_chunks_agree_with_batch(kind):
     J0 = line_frame(a, q) if kind == REVOLUTE else a
     inc = JointGraph(kind, J0, B, anchor_frame=0)
     inc.add(range(16), Z[:16], Lam[:16], th[:16])
-    inc.start()
+    if seeded:
+        seed = fit_model(kind, np.arange(16), Z[:16], Lam[:16], 0, np.zeros(3), inc.noise,
+                         init=JointParams(kind, J0 if kind == REVOLUTE else None, None if kind == REVOLUTE else J0,
+                                          B, np.arange(16), th[:16])).params
+        inc.start(seed=seed)
+    else:
+        inc.start()
     for k in range(16, M, 8):
         inc.add(range(k, k + 8), Z[k : k + 8], Lam[k : k + 8], inc.params().thetas[-1] * np.ones(8))
         inc.update()
@@ -133,7 +143,6 @@ def test_gauge_prior_pins_only_the_null_directions():
     Z, a, q, th, B = _poses(REVOLUTE, 20, rng)
     L = line_frame(a, q)
     spin = L @ se3_exp(np.array([0, 0, 0.7, 0, 0, 0.4]))
-    from estimator.graph import JointParams
 
     r1 = residuals(JointParams(REVOLUTE, L, None, B, np.arange(20), th), Z)
     r2 = residuals(JointParams(REVOLUTE, spin, None, B, np.arange(20), th), Z)

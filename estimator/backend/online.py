@@ -26,7 +26,7 @@ from estimator.backend.rigid import (
 from estimator.config import GraphConfig
 from estimator.graph import GraphNoise, JointGraph, JointParams, chi2, residuals
 from estimator.handcue import joint_from_hand
-from estimator.joint import ModelFit, closed_form, num_params, robust_chi2, select, to_estimate
+from estimator.joint import ModelFit, closed_form, fit_model, num_params, robust_chi2, select, to_estimate
 from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, Evidence, Failure, JointEstimate, WorldTracks
 
 log = logging.getLogger(__name__)
@@ -200,9 +200,11 @@ class SegmentEstimator:
                 J0, B0, th0 = closed_form(kind, Z, a, np.zeros(3))
             g = JointGraph(kind, J0, B0, anchor_frame=rows[a], noise=self._noise())
             g.add(rows, Z, Lam, th0)
-            # From the closed form: LM to convergence; warm (a rebuild): iSAM2's own GN step suffices.
+            # From the closed form: LM to convergence (the same graph solved by the vectorised
+            # batch_lm, not GTSAM's per-factor Python calls); warm (a rebuild): iSAM2's own GN step.
             if not warm:
-                g.start(max_iterations=20)
+                fit = fit_model(kind, np.asarray(rows), Z, Lam, a, np.zeros(3), self._noise(), max_iterations=20)
+                g.start(seed=fit.params)
             else:
                 g.update()
             self._graphs[kind] = g

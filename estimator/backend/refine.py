@@ -107,20 +107,19 @@ def refine_segment(
         # closed form of a door's whole swing can start LM in a basin of its own, while an early part's
         # fit, as the online pass saw it, is the better start on short segments.
         fits[kind] = fit_model(kind, frames, Z, Lam, a_idx, np.zeros(3), noise, max_iterations=20,
-                               rel_tol=1e-5, with_covariance=False)
+                               rel_tol=1e-5)
         for n in prefixes:
             if not a_idx < n < len(sel):
                 continue
             early = fit_model(kind, frames[:n], Z[:n], Lam[:n], a_idx, np.zeros(3), noise,
-                              max_iterations=10, rel_tol=1e-5, with_covariance=False)
+                              max_iterations=10, rel_tol=1e-5)
             warm = fit_model(kind, frames, Z, Lam, a_idx, np.zeros(3), noise, init=early.params,
-                             max_iterations=10, rel_tol=1e-5, with_covariance=False)
+                             max_iterations=10, rel_tol=1e-5)
             if warm.rho2 < fits[kind].rho2:
                 fits[kind] = warm
     n_obs = 3.0 * float((W > 0).sum())
     kind = select(fits, n_obs, np.radians(cfg.min_revolute_swing_deg), centre=np.zeros(3),
                   swing_radius=cfg.swing_prior_radius, max_radius=cfg.max_revolute_radius)
-    fits[kind].params = fits[kind].graph.params(with_covariance=True, batch=True)
     th = np.interp(np.arange(T), fits[kind].params.frames, fits[kind].params.thetas)
     est = to_estimate(fits[kind], np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)
     return est, n_tracks, None, ""
