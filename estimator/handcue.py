@@ -113,19 +113,21 @@ def _held_to_face(kind: str, axis: np.ndarray, plane: np.ndarray | None, P: np.n
     """The joint's axis held to the face it rests flush with: a drawer slides along the face's normal,
     a sliding panel within the face, and a hinge lies in it. The hand's path (the grasp P) tilts its
     axis as the hand turns and slides on the handle; the face, measured in depth before the part
-    moves, does not. An axis within PLANE_MAX_ANGLE of the normal (prismatic) or of the face's plane
-    is moved onto it; a hinge further out is fitted again within the face (`_hinge_in_face`), and a
-    line further from both is unchanged."""
+    moves, does not. A hinge is the direction in the face that the grasp moves across
+    (`_hinge_across`); a prismatic axis within PLANE_MAX_ANGLE of the normal or of the face's plane is
+    moved onto it, and one further from both is unchanged."""
     if plane is None:
         return axis
     n = plane[:3]
+    if kind == REVOLUTE:
+        return _hinge_across(P, n, axis)
     off_plane = np.arcsin(min(abs(float(axis @ n)), 1.0))  # the axis' angle out of the face's plane
-    if kind == PRISMATIC and np.pi / 2 - off_plane <= PLANE_MAX_ANGLE:
+    if np.pi / 2 - off_plane <= PLANE_MAX_ANGLE:
         return n * np.sign(axis @ n)
     if off_plane <= PLANE_MAX_ANGLE:
         a = axis - (axis @ n) * n
         return a / np.linalg.norm(a)
-    return _hinge_in_face(P, n, axis) if kind == REVOLUTE else axis
+    return axis
 
 
 def _slides_in(P: np.ndarray, n: np.ndarray) -> bool:
@@ -139,23 +141,16 @@ def _slides_in(P: np.ndarray, n: np.ndarray) -> bool:
     return bool(out.max() < SLIDE_RATIO * along.max())
 
 
-def _hinge_in_face(P: np.ndarray, n: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    """The hinge that lies in the face (normal n) and best explains the grasp P: of the axes in the
-    face's plane (every degree), the one whose circle (`_circle` about it, radius within
-    RADIUS_RANGE) leaves the smallest RMS residual, signed like `axis`; `axis` when none fits. A
-    circle fitted freely to a short or noisy arc can tilt its normal far out of the face, where
-    holding it to the face by projection would keep the tilt's error."""
-    e1, e2 = _plane_basis(n)
-    best, best_rms = axis, np.inf
-    for phi in np.radians(np.arange(0.0, 180.0, 1.0)):
-        a = np.cos(phi) * e1 + np.sin(phi) * e2
-        circle = _circle(P, a)
-        if circle is None or not RADIUS_RANGE[0] <= circle[2] <= RADIUS_RANGE[1]:
-            continue
-        rms = float(np.sqrt(np.mean(_circle_distance(P, circle) ** 2)))
-        if rms < best_rms:
-            best, best_rms = a * (1.0 if a @ axis >= 0 else -1.0), rms
-    return best
+def _hinge_across(P: np.ndarray, n: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """The hinge in the face (normal n) that the grasp P moves across: a point turning about an axis
+    moves perpendicular to it, so every displacement P_i − P_0 is perpendicular to the hinge, and the
+    hinge lies in the face. It is the direction in the face's plane least along the displacements (the
+    smallest eigenvector of their 2×2 scatter there), signed like `axis`. Unlike a circle's normal it
+    needs no curvature, so the short, noisy or sliding arc of a flap's or lid's handle fixes it too."""
+    E = np.stack(_plane_basis(n), axis=1)  # (3, 2)
+    D = (P - P[0]) @ E
+    a = E @ np.linalg.eigh(D.T @ D)[1][:, 0]
+    return a * (1.0 if a @ axis >= 0 else -1.0)
 
 
 def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

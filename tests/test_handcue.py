@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from estimator.handcue import _hinge_in_face, grasp_face, hand_point, joint_from_hand, rest_plane
+from estimator.handcue import _hinge_across, grasp_face, hand_point, joint_from_hand, rest_plane
 from estimator.metrics import axis_angle_error
 from estimator.types import PRISMATIC, REVOLUTE
 
@@ -168,8 +168,7 @@ def test_the_face_holds_a_hand_joint_that_is_close_to_it(seed):
     free = joint_from_hand(hand, np.deg2rad(8))
     held = joint_from_hand(hand, np.deg2rad(8), plane=door_face)
     assert free.type == held.type == REVOLUTE and abs(held.axis @ door_face[:3]) < 1e-9  # in the face
-    assert axis_angle_error(held.axis, [0, 0, 1.0]) <= axis_angle_error(free.axis, [0, 0, 1.0]) + 1e-9
-    assert np.degrees(axis_angle_error(held.axis, [0, 0, 1.0])) < 4.0
+    assert np.degrees(axis_angle_error(held.axis, [0, 0, 1.0])) < 1.0
     far = np.array([0.0, -1.0, 1.0]) / np.sqrt(2)  # 45 deg from the normal and from the face: kept
     held = joint_from_hand(_reach_move_leave(start + np.linspace(0, 0.3, 28)[:, None] * far,
                                              np.random.default_rng(seed + 30)), np.deg2rad(8), plane=face)
@@ -177,18 +176,26 @@ def test_the_face_holds_a_hand_joint_that_is_close_to_it(seed):
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_a_hinge_far_out_of_its_face_is_fitted_again_within_it(seed):
+def test_a_hinge_is_the_direction_in_its_face_that_the_grasp_moves_across(seed):
     """A flap's hinge lies in the cabinet's face; a circle fitted freely to its handle's short, noisy
-    arc can tilt far out of it. Of the axes in the face, the hinge's circle fits the grasp best."""
+    arc can tilt far out of it. Every displacement of the grasp is perpendicular to the hinge: within
+    the face, that leaves one direction, whatever the circle's tilt — also when the arc is short and
+    the hand's tip slides on the handle as it turns."""
     rng = np.random.default_rng(seed)
     n = np.array([0.0, -1.0, 0.0])  # the face's normal
     move, _ = _door([1.0, 0.0, 0.0], np.array([0.3, 1.5, 0.4]), 0.4, 40)
     grasp = move + rng.normal(0, 0.003, move.shape)
     tilted = np.array([1.0, -1.3, 0.4]) / np.linalg.norm([1.0, -1.3, 0.4])  # 51 deg out of the face
-    axis = _hinge_in_face(grasp, n, tilted)
+    axis = _hinge_across(grasp, n, tilted)
     assert abs(axis @ n) < 1e-9 and axis @ tilted > 0
     assert np.degrees(axis_angle_error(axis, [1.0, 0.0, 0.0])) < 2.0
-    assert np.degrees(axis_angle_error(axis, tilted)) > 45.0
+    short, _ = _door([1.0, 0.0, 0.0], np.array([0.3, 1.5, 0.4]), 0.4, 15)  # 15 deg: nearly straight
+    slide = np.linspace(0, 0.01, len(short))[:, None] * [1.0, 0.0, 0.0]  # the tip slides 1 cm along the bar
+    grasp = short + slide + rng.normal(0, 0.002, short.shape)
+    axis = _hinge_across(grasp, n, -tilted)
+    # The slide along the hinge tilts it by at most atan(1 cm / 10 cm chord) ≈ 6° (a free circle's normal
+    # on this arc is anywhere from 6° to 86° off over these seeds).
+    assert axis @ tilted < 0 and np.degrees(axis_angle_error(axis, [1.0, 0.0, 0.0])) < 7.0
 
 
 @pytest.mark.parametrize("seed", range(3))
