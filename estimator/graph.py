@@ -232,8 +232,8 @@ class JointGraph:
     """One joint type's articulation-regularised graph, solved incrementally (iSAM2) or in batch (LM).
 
     add(frames, Z, Lam, theta0) stages one chunk of per-frame pose summaries; update() runs one iSAM2
-    step on what was staged; solve_batch() re-solves everything with Levenberg–Marquardt (for the
-    final refinement and the benchmark's batch baseline).
+    step on what was staged; solve_batch() re-solves everything with GTSAM's Levenberg–Marquardt (the
+    benchmark's batch baseline; the back-end's batch solves use estimator.batch_lm on the same cost).
     """
 
     def __init__(

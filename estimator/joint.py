@@ -21,7 +21,7 @@ import numpy as np
 from estimator import batch_lm
 from estimator.config import GraphConfig
 from estimator.geometry import se3_inv, so3_log
-from estimator.graph import GraphNoise, JointGraph, JointParams, residuals
+from estimator.graph import GraphNoise, JointParams, residuals
 from estimator.types import PRISMATIC, REVOLUTE, JointEstimate
 
 _MIN_POSES = 3
@@ -79,7 +79,6 @@ class ModelFit:
     params: JointParams
     rho2: float  # robust χ² (2·Huber ρ summed over frames) in units of the factors' information
     num_params: int
-    graph: JointGraph | None = None
 
     def bic(self, n_obs: float) -> float:
         return self.rho2 + self.num_params * np.log(max(n_obs, 2.0))

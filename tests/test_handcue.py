@@ -189,6 +189,7 @@ def test_a_hinge_is_the_direction_in_its_face_that_the_grasp_moves_across(seed):
     axis = _hinge_across(grasp, n, tilted)
     assert abs(axis @ n) < 1e-9 and axis @ tilted > 0
     assert np.degrees(axis_angle_error(axis, [1.0, 0.0, 0.0])) < 2.0
+    assert np.degrees(axis_angle_error(axis, tilted)) > 45.0
     short, _ = _door([1.0, 0.0, 0.0], np.array([0.3, 1.5, 0.4]), 0.4, 15)  # 15 deg: nearly straight
     slide = np.linspace(0, 0.01, len(short))[:, None] * [1.0, 0.0, 0.0]  # the tip slides 1 cm along the bar
     grasp = short + slide + rng.normal(0, 0.002, short.shape)

@@ -275,7 +275,7 @@ class SegmentEstimator:
         for kind, g in self._graphs.items():
             p = g.params()
             e = residuals(p, g.Z, g.Zinv)
-            fits[kind] = ModelFit(kind, p, robust_chi2(e, g.Lam, None), num_params(kind, len(rows)), g)
+            fits[kind] = ModelFit(kind, p, robust_chi2(e, g.Lam, None), num_params(kind, len(rows)))
         return fits
 
     def _estimate(self, frame: int, T: int) -> JointEstimate:
@@ -289,7 +289,7 @@ class SegmentEstimator:
         kind = self.last_kind
         g = self._graphs[kind]
         p = g.params(with_covariance=True)
-        fit = ModelFit(kind, p, float("nan"), num_params(kind, len(self._graph_rows)), g)
+        fit = ModelFit(kind, p, float("nan"), num_params(kind, len(self._graph_rows)))
         th = np.interp(np.arange(T), p.frames, p.thetas)
         return to_estimate(fit, np.zeros(3), offset=self._rigid.c, frame=frame,
                            num_tracks=int(self._num_inliers()), thetas=th)
