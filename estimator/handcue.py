@@ -287,6 +287,11 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
     travels `min_travel` metres. With the face the part rests flush with (`plane`, see `grasp_face`),
     an axis close to it is held to it (`_held_to_face`).
 
+    The motion is looked for from the grasp (`_grasp`) on. A hand that takes hold and pulls at once
+    never rests before the motion, so its first rest is the release: when nothing is found after it,
+    the grasp is where the reach ends, the hand's point furthest from where it came into view before
+    that rest.
+
     Type: a circle always explains a line's stretch too (with a wide radius), so the circle's stretch is
     typed revolute only when it swings at least `min_swing` rad and a line leaves residuals over
     LINE_RATIO times the circle's on it, and, with the face, leaves the face (`_slides_in`): a sliding
@@ -297,12 +302,24 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
     if len(frames) < 5:
         return None
     grasp = _grasp(p_w[frames], tol)
-    frames = frames[grasp]
+    fit = dict(min_swing=min_swing, tol=tol, min_travel=min_travel, seed=seed, plane=plane)
+    joint = _joint_in(p_w, frames[grasp], from_start=grasp.start > 0, **fit)
+    if joint is None and grasp.start > 0:
+        reach = p_w[frames[: grasp.start + 1]]
+        turn = int(np.argmax(np.linalg.norm(reach - reach[0], axis=1)))
+        joint = _joint_in(p_w, frames[turn: grasp.start + REST_FRAMES + 1], from_start=True, **fit)
+    return joint
+
+
+def _joint_in(p_w: np.ndarray, frames: np.ndarray, from_start: bool, min_swing: float, tol: float,
+              min_travel: float, seed: int, plane: np.ndarray | None) -> JointEstimate | None:
+    """The joint of the stretch of p_w[frames] that one model explains (`_run`); see
+    `joint_from_hand`."""
     if len(frames) < 5:
         return None
     P = p_w[frames]
     rng = np.random.default_rng(seed)
-    found = {k: _stretch(k, P, tol, rng, from_start=grasp.start > 0) for k in (PRISMATIC, REVOLUTE)}
+    found = {k: _stretch(k, P, tol, rng, from_start) for k in (PRISMATIC, REVOLUTE)}
     found = {k: v for k, v in found.items() if v is not None and _travel(k, P[v[1]], v[0]) >= min_travel}
     if not found:
         return None

@@ -54,6 +54,22 @@ def test_drawer_from_the_hand_alone(seed):
     assert est.theta_range[1] == pytest.approx(0.3, abs=0.03)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_a_drawer_pulled_the_moment_the_hand_takes_hold(seed):
+    """A hand that reaches, pulls at once without resting on the handle, then stays on it: its first
+    rest is the release, and the pull lies before it, from where the reach ends."""
+    rng = np.random.default_rng(seed)
+    d = np.array([0.0, -1.0, 0.05]) / np.linalg.norm([0.0, -1.0, 0.05])
+    handle = np.array([0.3, 1.5, 0.6])
+    reach = handle + np.linspace(1, 0, 10)[:, None] * np.array([0.25, -0.30, -0.35])
+    pull = handle + np.linspace(0, 0.25, 12)[1:, None] * d
+    path = np.concatenate([reach, pull, np.repeat(pull[-1:], 16, 0)])
+    est = joint_from_hand(path + rng.normal(0, 0.003, path.shape), np.deg2rad(8))
+    assert est is not None and est.type == PRISMATIC
+    assert np.degrees(axis_angle_error(est.axis, d)) < 3.0
+    assert est.theta_range[1] == pytest.approx(0.25, abs=0.02)
+
+
 def test_a_hand_that_does_not_move_a_part_gives_nothing():
     rng = np.random.default_rng(0)
     still = np.array([0.3, 1.5, 0.6]) + rng.normal(0, 0.004, (60, 3))
