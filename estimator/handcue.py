@@ -1,4 +1,4 @@
-"""The hand as a cue to the part's motion, where the part itself gives no usable track.
+"""The hand as a cue to the part's motion, where the part's own tracks give none, or not the part's.
 
 While the hand grasps, its grasp point moves with the part: along a line for a prismatic joint, on a
 circle about the hinge for a revolute one. Real depth sensors return nothing on black, glossy and glass
@@ -7,7 +7,8 @@ well. The hand's trajectory — per frame the median 3-D point of its mask's tip
 the joint. The hand also reaches and leaves: a grasp begins when the hand comes to rest on the handle, so
 the part's motion is looked for between the hand's first rest that follows a motion and its next rest
 (the release), as the stretch of the trajectory from the grasp that one line or one circle explains
-(RANSAC), and the joint is fitted to that stretch alone.
+(RANSAC), and the joint is fitted to that stretch alone. The same grasp point checks the tracks: a
+joint that barely moves it while the hand carries it along is not the part's (`lost_the_part`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,10 @@ PLANE_MIN_POINTS = 200  # valid depth pixels on the plane, at least
 PLANE_SAMPLES = 2000  # depth pixels the plane is searched among
 PLANE_MAX_ANGLE = np.radians(30.0)  # a joint this close to the face's normal or plane is held to it
 SLIDE_RATIO = 0.2  # a grasp that leaves its face by less than this share of its travel along it slides
+# The hand moved its grasp point this many times further than the tracks' joint moves it: the tracks are
+# not on the part. On the evaluation suite and the development sequences, tracks that followed their
+# part gave at most 3.7 (they often pose only part of the motion, so that counts only frames they pose).
+LOST_RATIO = 5.0
 
 
 def hand_point(mask: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, T_wc: np.ndarray,
@@ -96,10 +101,9 @@ def grasp_face(hand_w: np.ndarray, frames: list[tuple[np.ndarray, np.ndarray, np
     first comes to rest (`_grasp`). The face is measured before the part moves, in the frame up to the
     grasp where the hand is furthest from it (a hand left in view rests near the handle). `frames`
     holds each frame's (depth_mm, K, T_wc); None without a grasp point."""
-    ok = np.flatnonzero(np.all(np.isfinite(hand_w), axis=1))
-    if len(ok) < 5:
+    grasp = _grasp_row(hand_w)
+    if grasp is None:
         return None
-    grasp = ok[_grasp(hand_w[ok], TOL).start]
     away = np.linalg.norm(hand_w[: grasp + 1] - hand_w[grasp], axis=1)
     away = np.where(np.isfinite(away), away, np.inf)  # no hand point: the hand is out of view
     for m in np.argsort(-away, kind="stable"):
@@ -107,6 +111,38 @@ def grasp_face(hand_w: np.ndarray, frames: list[tuple[np.ndarray, np.ndarray, np
         if T_wc is not None:
             return rest_plane(depth_mm, K, T_wc, hand_w[grasp], d_min, d_max)
     return None
+
+
+def _grasp_row(hand_w: np.ndarray) -> int | None:
+    """The row where the hand first comes to rest on the part (`_grasp`); None with under 5 hand points."""
+    ok = np.flatnonzero(np.all(np.isfinite(hand_w), axis=1))
+    return int(ok[_grasp(hand_w[ok], TOL).start]) if len(ok) >= 5 else None
+
+
+def lost_the_part(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray, min_swing: float,
+                  plane: np.ndarray | None = None) -> JointEstimate | None:
+    """The hand's joint (`joint_from_hand`) when the tracks' `joint` did not follow the part, else None.
+    The grasp point moves with the part: over the `rows` where the tracks pose the part, a joint that
+    moves it less than 1/LOST_RATIO of the hand's travel there is not the part's. A door swung fast
+    leaves few tracks on it, and points on the carcass beside it, dragged by its edge, outvote them."""
+    grasp = _grasp_row(hand_w)
+    if grasp is None or len(rows) < 2:
+        return None
+    moved = _travel_at(joint, hand_w[grasp], rows)
+    P = hand_w[rows][np.all(np.isfinite(hand_w[rows]), axis=1)]
+    if np.linalg.norm(np.diff(P, axis=0), axis=1).sum() <= LOST_RATIO * moved:
+        return None  # not even the hand's path is that long: skip the fit
+    hand = joint_from_hand(hand_w, min_swing, plane=plane)
+    return hand if hand is not None and _travel_at(hand, hand_w[grasp], rows) > LOST_RATIO * moved else None
+
+
+def _travel_at(joint: JointEstimate, p_w: np.ndarray, rows: np.ndarray) -> float:
+    """How far `joint` moves the point p_w over `rows`: its θ span, times p_w's distance from a hinge."""
+    span = float(np.ptp(joint.thetas[rows]))
+    if joint.type == PRISMATIC:
+        return span
+    q = p_w - joint.origin
+    return span * float(np.linalg.norm(q - (q @ joint.axis) * joint.axis))
 
 
 def _held_to_face(kind: str, axis: np.ndarray, plane: np.ndarray | None, P: np.ndarray) -> np.ndarray:

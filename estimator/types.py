@@ -14,7 +14,7 @@ class Evidence(StrEnum):
     """What a joint was estimated from; the results JSON carries the value."""
 
     TRACKS = "tracks"  # the part's tracked points
-    HAND = "hand"  # the hand's trajectory while it grasps (the part gave no usable track)
+    HAND = "hand"  # the hand's trajectory while it grasps (the part's tracks gave none, or not the part's)
 
 
 class Failure(StrEnum):

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from estimator.handcue import _hinge_across, grasp_face, hand_point, joint_from_hand, rest_plane
+from estimator.handcue import _hinge_across, grasp_face, hand_point, joint_from_hand, lost_the_part, rest_plane
 from estimator.metrics import axis_angle_error
-from estimator.types import PRISMATIC, REVOLUTE
+from estimator.types import PRISMATIC, REVOLUTE, JointEstimate
 
 
 def _reach_move_leave(move: np.ndarray, rng, noise=0.004) -> np.ndarray:
@@ -68,6 +68,60 @@ def test_a_drawer_pulled_the_moment_the_hand_takes_hold(seed):
     assert est is not None and est.type == PRISMATIC
     assert np.degrees(axis_angle_error(est.axis, d)) < 3.0
     assert est.theta_range[1] == pytest.approx(0.25, abs=0.02)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_tracks_that_did_not_follow_the_hand_yield_to_its_joint(seed):
+    """A door swung through 70° by its handle, 0.45 m from the hinge: tracks whose joint turns it by 4°
+    over the frames they pose (points on the carcass, dragged by the door's edge) did not follow it,
+    and the hand's joint replaces theirs; tracks that turn it by 60° did."""
+    rng = np.random.default_rng(seed)
+    axis, pivot = np.array([0.0, 0.0, 1.0]), np.array([0.4, 1.2, 0.9])
+    move, th = _door(axis, pivot, 0.45, 70)
+    hand_w = _reach_move_leave(move, rng)
+    start = 19  # the move's first row (after the reach and the hold)
+    rows = np.arange(len(hand_w))
+
+    def tracks(swing_deg, posed=len(th)):
+        thetas = np.interp(rows, start + np.arange(posed), th[:posed] * swing_deg / 70)
+        return JointEstimate(REVOLUTE, axis, pivot, np.concatenate([axis, -np.cross(axis, pivot)]), thetas)
+
+    hand = lost_the_part(tracks(4), hand_w, rows, np.deg2rad(8))
+    assert hand is not None and hand.type == REVOLUTE
+    assert np.degrees(axis_angle_error(hand.axis, axis)) < 4.0
+    assert lost_the_part(tracks(60), hand_w, rows, np.deg2rad(8)) is None
+    # Tracks lost a quarter into the swing, right until then: over the frames they pose, they followed.
+    lost_early = tracks(70, posed=8)
+    assert lost_the_part(lost_early, hand_w, rows[: start + 8], np.deg2rad(8)) is None
+    assert lost_the_part(lost_early, hand_w, rows, np.deg2rad(8)) is not None  # all frames: it would not
+
+
+def test_a_segment_whose_tracks_did_not_follow_the_hand_gets_the_hands_joint():
+    """The hand swings a door through 70°, while its tracks turn by 5° only (points beside the door,
+    dragged by its edge): the segment's result is the hand's joint, marked as from the hand."""
+    from estimator.backend import SegmentEstimator
+    from estimator.config import GraphConfig
+    from estimator.types import Evidence, WorldTracks
+
+    rng = np.random.default_rng(3)
+    axis, pivot = np.array([0.0, 0.0, 1.0]), np.array([0.4, 1.2, 0.9])
+    move, th = _door(axis, pivot, 0.45, 70)
+    hand = _reach_move_leave(move, rng)
+    T, N, start = len(hand), 24, 19
+    theta = np.interp(np.arange(T), start + np.arange(len(th)), th) * 5 / 70
+    p0 = pivot + np.column_stack([rng.uniform(0.05, 0.4, N), np.zeros(N), rng.uniform(-0.3, 0.3, N)])
+    c, s_ = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    q = p0 - pivot
+    p_w = pivot + np.stack([c * q[:, 0] - s_ * q[:, 1], s_ * q[:, 0] + c * q[:, 1],
+                            np.broadcast_to(q[:, 2], (T, N))], axis=2)
+    p_w += rng.normal(0, 0.002, p_w.shape)
+    tracks = WorldTracks(0, np.arange(T), p_w, np.ones((T, N), bool), np.arange(N), np.ones(N, bool), hand)
+    own = SegmentEstimator(GraphConfig(hand_cue=False), 0).finalize(tracks)
+    assert own.evidence is Evidence.TRACKS and np.ptp(own.joint.thetas) < np.deg2rad(8)
+    res = SegmentEstimator(GraphConfig(), 0).finalize(tracks)
+    assert res.evidence is Evidence.HAND and res.joint.type == REVOLUTE
+    assert np.degrees(axis_angle_error(res.joint.axis, axis)) < 4.0
+    assert np.ptp(res.joint.thetas) == pytest.approx(np.deg2rad(70), abs=np.deg2rad(8))
 
 
 def test_a_hand_that_does_not_move_a_part_gives_nothing():
