@@ -8,7 +8,7 @@ the joint. The hand also reaches and leaves: a grasp begins when the hand comes 
 the part's motion is looked for between the hand's first rest that follows a motion and its next rest
 (the release), as the stretch of the trajectory from the grasp that one line or one circle explains
 (RANSAC), and the joint is fitted to that stretch alone. The same grasp point checks the tracks: a
-joint that barely moves it while the hand carries it along is not the part's (`lost_the_part`).
+joint that barely moves it while the hand carries it along is not the part's (`hand_joint_if_lost`).
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ def _grasp_row(hand_w: np.ndarray) -> int | None:
     return int(ok[_grasp(hand_w[ok], TOL).start]) if len(ok) >= 5 else None
 
 
-def lost_the_part(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray, min_swing: float,
+def hand_joint_if_lost(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray, min_swing: float,
                   plane: np.ndarray | None = None) -> JointEstimate | None:
     """The hand's joint (`joint_from_hand`) when the tracks' `joint` did not follow the part, else None.
     The grasp point moves with the part: over the `rows` where the tracks pose the part, a joint that

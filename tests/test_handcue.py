@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from estimator.handcue import _hinge_across, grasp_face, hand_point, joint_from_hand, lost_the_part, rest_plane
+from estimator.handcue import _hinge_across, grasp_face, hand_joint_if_lost, hand_point, joint_from_hand, rest_plane
 from estimator.metrics import axis_angle_error
 from estimator.types import PRISMATIC, REVOLUTE, JointEstimate
 
@@ -82,18 +82,19 @@ def test_tracks_that_did_not_follow_the_hand_yield_to_its_joint(seed):
     start = 19  # the move's first row (after the reach and the hold)
     rows = np.arange(len(hand_w))
 
-    def tracks(swing_deg, posed=len(th)):
+    def tracks(swing_deg, posed=None):
+        posed = len(th) if posed is None else posed
         thetas = np.interp(rows, start + np.arange(posed), th[:posed] * swing_deg / 70)
         return JointEstimate(REVOLUTE, axis, pivot, np.concatenate([axis, -np.cross(axis, pivot)]), thetas)
 
-    hand = lost_the_part(tracks(4), hand_w, rows, np.deg2rad(8))
+    hand = hand_joint_if_lost(tracks(4), hand_w, rows, np.deg2rad(8))
     assert hand is not None and hand.type == REVOLUTE
     assert np.degrees(axis_angle_error(hand.axis, axis)) < 4.0
-    assert lost_the_part(tracks(60), hand_w, rows, np.deg2rad(8)) is None
+    assert hand_joint_if_lost(tracks(60), hand_w, rows, np.deg2rad(8)) is None
     # Tracks lost a quarter into the swing, right until then: over the frames they pose, they followed.
     lost_early = tracks(70, posed=8)
-    assert lost_the_part(lost_early, hand_w, rows[: start + 8], np.deg2rad(8)) is None
-    assert lost_the_part(lost_early, hand_w, rows, np.deg2rad(8)) is not None  # all frames: it would not
+    assert hand_joint_if_lost(lost_early, hand_w, rows[: start + 8], np.deg2rad(8)) is None
+    assert hand_joint_if_lost(lost_early, hand_w, rows, np.deg2rad(8)) is not None  # all frames: it would not
 
 
 def test_a_segment_whose_tracks_did_not_follow_the_hand_gets_the_hands_joint():

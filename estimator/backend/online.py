@@ -25,7 +25,7 @@ from estimator.backend.rigid import (
 )
 from estimator.config import GraphConfig
 from estimator.graph import GraphNoise, JointGraph, JointParams, chi2, residuals
-from estimator.handcue import joint_from_hand, lost_the_part
+from estimator.handcue import hand_joint_if_lost, joint_from_hand
 from estimator.joint import ModelFit, closed_form, fit_model, num_params, robust_chi2, select, to_estimate
 from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, Evidence, Failure, JointEstimate, WorldTracks
 
@@ -318,7 +318,7 @@ class SegmentEstimator:
                 reason += "; the hand's trajectory traces no joint either"
         elif joint is not None and self.cfg.hand_cue and tracks.hand_w is not None:
             posed = np.flatnonzero(visible_masks(tracks, slice(None)).sum(1) >= self.cfg.min_tracks)
-            hand = lost_the_part(joint, tracks.hand_w, posed, np.radians(self.cfg.min_revolute_swing_deg),
+            hand = hand_joint_if_lost(joint, tracks.hand_w, posed, np.radians(self.cfg.min_revolute_swing_deg),
                                  plane=tracks.face)
             if hand is not None:
                 log.info("segment %d: its tracks did not follow the hand; the hand's joint replaces theirs",

@@ -221,7 +221,8 @@ def report_markdown(summary: dict, settings: dict, broken: dict[str, str], plots
     if s.get("by_evidence"):
         lines += ["", "## Per evidence", "",
                   "The estimates by what they came from: the part's tracks, or the hand's trajectory where the "
-                  "part's tracks gave no joint or did not follow the hand (the hand cue).", "", TABLE1_HEAD, "|---" * 7 + "|"]
+                  "part's tracks gave no joint or did not follow the hand (the hand cue).", "", TABLE1_HEAD,
+                  "|---" * 7 + "|"]
         for name, g in s["by_evidence"].items():
             lines.append(_table1_rows(name, g, None, None))
     fc = s["failure_causes"]

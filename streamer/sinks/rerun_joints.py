@@ -240,8 +240,9 @@ class ArticulationDrawing:
         label += self._gt_plots(j, gt, root)
         self._draw_joint(res.id, j, anchor, label)
         ax = ", ".join(f"{x:+.2f}" for x in j.axis)
-        source = "from the hand's trajectory (the part's tracks gave no joint, or did not follow the hand)" if res.evidence == Evidence.HAND \
-            else f"{res.num_tracks} tracks"
+        source = f"{res.num_tracks} tracks"
+        if res.evidence == Evidence.HAND:
+            source = "from the hand's trajectory (the part's tracks gave no joint, or did not follow the hand)"
         self._text(
             f"joint estimated: segment {res.id} [{res.segment[0]}–{res.segment[1]}] {label}, "
             f"axis ({ax}), {source}",
