@@ -120,7 +120,7 @@ def test_a_segment_whose_tracks_did_not_follow_the_hand_gets_the_hands_joint():
     own = SegmentEstimator(GraphConfig(hand_cue=False), 0).finalize(tracks)
     assert own.evidence is Evidence.TRACKS and np.ptp(own.joint.thetas) < np.deg2rad(8)
     res = SegmentEstimator(GraphConfig(), 0).finalize(tracks)
-    assert res.evidence is Evidence.HAND and res.joint.type == REVOLUTE
+    assert res.evidence is Evidence.HAND and res.joint.type == REVOLUTE and res.to_json()["num_tracks"] == 0
     assert np.degrees(axis_angle_error(res.joint.axis, axis)) < 4.0
     assert np.ptp(res.joint.thetas) == pytest.approx(np.deg2rad(70), abs=np.deg2rad(8))
 

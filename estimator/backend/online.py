@@ -329,4 +329,6 @@ class SegmentEstimator:
             return res
         joint.frame = int(frames[-1])
         res.joint, res.evidence = joint, evidence
+        if evidence is Evidence.HAND:
+            res.num_tracks = 0  # the joint used none of them
         return res
