@@ -326,7 +326,8 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
     The motion is looked for from the grasp (`_grasp`) on. A hand that takes hold and pulls at once
     never rests before the motion, so its first rest is the release: when nothing is found after it,
     the grasp is where the reach ends, the hand's point furthest from where it came into view before
-    that rest.
+    that rest. That joint is not held to `plane`: the face was looked for around the first rest, which
+    was then where the part had moved to, not where it rested.
 
     Type: a circle always explains a line's stretch too (with a wide radius), so the circle's stretch is
     typed revolute only when it swings at least `min_swing` rad and a line leaves residuals over
@@ -343,6 +344,7 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
     if joint is None and grasp.start > 0:
         reach = p_w[frames[: grasp.start + 1]]
         turn = int(np.argmax(np.linalg.norm(reach - reach[0], axis=1)))
+        fit["plane"] = None
         joint = _joint_in(p_w, frames[turn: grasp.start + REST_FRAMES + 1], from_start=True, **fit)
     return joint
 

@@ -64,10 +64,16 @@ def test_a_drawer_pulled_the_moment_the_hand_takes_hold(seed):
     reach = handle + np.linspace(1, 0, 10)[:, None] * np.array([0.25, -0.30, -0.35])
     pull = handle + np.linspace(0, 0.25, 12)[1:, None] * d
     path = np.concatenate([reach, pull, np.repeat(pull[-1:], 16, 0)])
-    est = joint_from_hand(path + rng.normal(0, 0.003, path.shape), np.deg2rad(8))
+    path = path + rng.normal(0, 0.003, path.shape)
+    est = joint_from_hand(path, np.deg2rad(8))
     assert est is not None and est.type == PRISMATIC
     assert np.degrees(axis_angle_error(est.axis, d)) < 3.0
     assert est.theta_range[1] == pytest.approx(0.25, abs=0.02)
+    # The face was looked for around the first rest, the release: some other surface, here 20° off the
+    # pull. The joint is not held to it.
+    n = np.array([np.sin(np.radians(20)), -np.cos(np.radians(20)), 0.0])
+    held = joint_from_hand(path, np.deg2rad(8), plane=np.append(n, -n @ handle))
+    assert np.degrees(axis_angle_error(held.axis, d)) < 3.0
 
 
 @pytest.mark.parametrize("seed", range(3))
