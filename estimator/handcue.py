@@ -36,8 +36,8 @@ PLANE_SAMPLES = 2000  # depth pixels the plane is searched among
 PLANE_MAX_ANGLE = np.radians(30.0)  # a joint this close to the face's normal or plane is held to it
 SLIDE_RATIO = 0.2  # a grasp that leaves its face by less than this share of its travel along it slides
 # The hand moved its grasp point this many times further than the tracks' joint moves it: the tracks are
-# not on the part. On the evaluation suite and the development sequences, tracks that followed their
-# part gave at most 3.7 (they often pose only part of the motion, so that counts only frames they pose).
+# not on the part. Tracks that follow it stay well within this, counted over the frames they pose (they
+# are often lost before the motion ends); docs/pipeline.md gives the measured ratios.
 LOST_RATIO = 5.0
 
 
@@ -120,7 +120,7 @@ def _grasp_row(hand_w: np.ndarray) -> int | None:
 
 
 def hand_joint_if_lost(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray, min_swing: float,
-                  plane: np.ndarray | None = None) -> JointEstimate | None:
+                       plane: np.ndarray | None = None) -> JointEstimate | None:
     """The hand's joint (`joint_from_hand`) when the tracks' `joint` did not follow the part, else None.
     The grasp point moves with the part: over the `rows` where the tracks pose the part, a joint that
     moves it less than 1/LOST_RATIO of the hand's travel there is not the part's. A door swung fast
@@ -344,8 +344,8 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
     if joint is None and grasp.start > 0:
         reach = p_w[frames[: grasp.start + 1]]
         turn = int(np.argmax(np.linalg.norm(reach - reach[0], axis=1)))
-        fit["plane"] = None
-        joint = _joint_in(p_w, frames[turn: grasp.start + REST_FRAMES + 1], from_start=True, **fit)
+        joint = _joint_in(p_w, frames[turn: grasp.start + REST_FRAMES + 1], from_start=True,
+                          **dict(fit, plane=None))
     return joint
 
 

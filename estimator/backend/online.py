@@ -319,7 +319,7 @@ class SegmentEstimator:
         elif joint is not None and self.cfg.hand_cue and tracks.hand_w is not None:
             posed = np.flatnonzero(visible_masks(tracks, slice(None)).sum(1) >= self.cfg.min_tracks)
             hand = hand_joint_if_lost(joint, tracks.hand_w, posed, np.radians(self.cfg.min_revolute_swing_deg),
-                                 plane=tracks.face)
+                                      plane=tracks.face)
             if hand is not None:
                 log.info("segment %d: its tracks did not follow the hand; the hand's joint replaces theirs",
                          self.segment_id)
