@@ -67,6 +67,30 @@ def test_score_and_summary_against_hand_computed_errors():
     assert s["failure_causes"]["difficulty"] == {"missed: no_segment": {"EASY": 1}, "wrong_type": {"HARD": 1}}
 
 
+def test_the_range_of_motion_against_the_true_joint_values():
+    """Where the truth has joint values per frame, an estimate of the right type is scored by its θ span
+    over the true span during the interaction; a wrong type, or truth without them, is not."""
+    gt = GroundTruth(
+        axes={"door": GtAxis("door", np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), "revolute", "EASY"),
+              "drawer": GtAxis("drawer", np.zeros(3), np.array([1.0, 0, 0]), "prismatic", "HARD")},
+        segments=[GtSegment(10, 50, "door"), GtSegment(100, 150, "drawer")])
+    theta = {"door": np.zeros(200), "drawer": np.zeros(200)}
+    theta["door"][10:51] = np.linspace(0.2, 1.2, 41)  # opened from 0.2 rad to 1.2
+    theta["door"][51:] = 1.2
+    theta["drawer"][100:151] = np.linspace(0, 0.4, 51)
+    results = {"sequence": "s", "articulations": [
+        {**_art((12, 52), "revolute", [0, 0, 1.0], [1.0, 0, 0], id=0), "theta_range": [-0.1, 0.3]},
+        {**_art((100, 150), "revolute", [0, 1.0, 0], [0, 0, 0], id=1), "theta_range": [0.0, 0.4]},
+    ]}
+    (door, drawer), _ = score_sequence(results, gt, joint_states=theta)
+    assert door.range_ratio == pytest.approx(0.4) and np.isnan(drawer.range_ratio)
+    s = summarize([door, drawer])
+    assert s["overall"]["revolute"]["range_ratio_median"] == pytest.approx(0.4)
+    assert s["overall"]["revolute"]["range_under_half"] == 1.0 and s["overall"]["prismatic"]["range_n"] == 0
+    (door, _), _ = score_sequence(results, gt)
+    assert np.isnan(door.range_ratio)
+
+
 def test_estimates_are_grouped_by_what_they_came_from():
     """The report splits the estimates into those from the part's tracks and those from the hand cue."""
     gt = _one_door((10, 50), (100, 150))

@@ -1,7 +1,9 @@
 """The Arti4D evaluation protocol (the paper's supplementary S.1), one row per interaction.
 
 Predicted segments are matched one-to-one to ground-truth segments by 1-D IoU > 0.5; each match is
-scored by the axis angle θ_err, for revolute joints the axis-line distance d, and the joint type.
+scored by the axis angle θ_err, for revolute joints the axis-line distance d, and the joint type; where
+the truth has the joint's value per frame (generated sequences), also by how much of the motion its θ
+range covers (`range_ratio`).
 Every ground-truth interaction gets an `Outcome` (estimated, wrong type, failed with the estimator's
 cause, or missed with the segmenter's), and every unmatched predicted segment a row of its own.
 Results whose poses came from odometry live in the estimated world frame: pass `world_align`, the
@@ -125,6 +127,9 @@ class Interaction:
     num_tracks: int = 0
     first_estimate_frame: int = -1
     map: int = 0
+    # The estimate's θ span over the true one during the interaction (right type only, where the truth
+    # has joint values): a planner reads theta_range as how far the part opens.
+    range_ratio: float = float("nan")
 
     @property
     def has_estimate(self) -> bool:
@@ -158,13 +163,15 @@ def _missed_cause(gt: tuple[int, int], others: list[tuple[int, int]], pred: list
 def score_sequence(results: dict, gt: GroundTruth, scene: str = "",
                    world_align: np.ndarray | dict[int, np.ndarray] | None = None,
                    discarded: list[tuple[int, int, str]] = (),
-                   materials: dict[str, str] | None = None) -> tuple[list[Interaction], dict]:
+                   materials: dict[str, str] | None = None,
+                   joint_states: dict[str, np.ndarray] | None = None) -> tuple[list[Interaction], dict]:
     """Rows of one sequence's results (the results JSON's dict) and its detection counts.
 
     world_align: one transform for all results, or {map: transform} (`align_maps`); a result in a map
     without one cannot be put in the ground-truth world and is `UNREGISTERED`. discarded: (start,
     end, reason) of the segments the segmenter dropped, to tell why an interaction was missed.
-    materials: {object: front material}, where the sequence says."""
+    materials: {object: front material}, where the sequence says. joint_states: {object: θ per frame},
+    where the truth has them."""
     arts = results["articulations"]
     name = results["sequence"]
     pred = [tuple(a["segment"]) for a in arts]
@@ -211,6 +218,11 @@ def score_sequence(results: dict, gt: GroundTruth, scene: str = "",
         right = axis_gt.type is None or art["type"] == axis_gt.type
         row.outcome = Outcome.ESTIMATED if right else Outcome.WRONG_TYPE
         row.cause = "" if right else Outcome.WRONG_TYPE.value
+        theta_gt = (joint_states or {}).get(axis_gt.name)
+        if right and theta_gt is not None and art.get("theta_range") is not None:
+            span = float(np.ptp(theta_gt[seg.start: seg.end + 1]))
+            lo, hi = art["theta_range"]
+            row.range_ratio = (hi - lo) / span if span > 0 else float("nan")
     hit = {i for i, _ in matched.values()}
     for i, art in enumerate(arts):
         if i not in hit:

@@ -50,6 +50,10 @@ def joint_table(rows: list[Interaction]) -> dict:
         if kind == "revolute":
             out[kind]["d_m"] = _mean([r.d_m for r in matched])
             out[kind]["d_median_m"] = _median([r.d_m for r in matched])
+        ratios = [r.range_ratio for r in matched if math.isfinite(r.range_ratio)]
+        out[kind]["range_ratio_median"] = _median(ratios)
+        out[kind]["range_under_half"] = sum(x < 0.5 for x in ratios) / len(ratios) if ratios else None
+        out[kind]["range_n"] = len(ratios)
     return out
 
 
@@ -225,6 +229,23 @@ def report_markdown(summary: dict, settings: dict, broken: dict[str, str], plots
                   "|---" * 7 + "|"]
         for name, g in s["by_evidence"].items():
             lines.append(_table1_rows(name, g, None, None))
+    if s["overall"]["prismatic"].get("range_n") or s["overall"]["revolute"].get("range_n"):
+        lines += ["", "## Range of motion", "",
+                  "How much of the part's motion during the interaction the estimate's θ range covers (its "
+                  "span over the true one), on the estimates of the right type where the sequence has the "
+                  "joint's value per frame: the median ratio, and the share of estimates covering less than "
+                  "half.", "",
+                  "| | prismatic: n | median | under half | revolute: n | median | under half |",
+                  "|---|---|---|---|---|---|---|"]
+        groups = [("**all**", s["overall"])] + [(d, s["by_difficulty"][d]) for d in DIFFICULTIES]
+        groups += [(f"evidence: {e}", g) for e, g in (s.get("by_evidence") or {}).items()]
+        for name, g in groups:
+            cells = [name]
+            for kind in TYPES:
+                t = g[kind]
+                cells += [str(t.get("range_n", 0)), _f(t.get("range_ratio_median"), ".2f"),
+                          _f(t.get("range_under_half"), ".0%")]
+            lines.append("| " + " | ".join(cells) + " |")
     fc = s["failure_causes"]
     lines += ["", "## Failure causes", "",
               "Every true interaction without a correct estimate, by what happened: `missed` (no segment "

@@ -16,7 +16,7 @@ from estimator.metrics import axis_angle_error, axis_distance
 from estimator.types import StepOutput
 from streamer.sinks.base import NullSink
 
-RECORD_VERSION = 1
+RECORD_VERSION = 2  # 2: rows carry range_ratio
 
 
 @dataclass(frozen=True)
@@ -72,6 +72,17 @@ def _synthetic_meta(seq: Path) -> tuple[str | None, dict[str, str]]:
         return meta.get("preset"), materials
     except (OSError, yaml.YAMLError, AttributeError, TypeError):
         return None, {}
+
+
+def _joint_states(seq: Path, frames: int) -> dict[str, np.ndarray] | None:
+    """{object: θ per frame} from a generated sequence's joint_states.csv; None for other data."""
+    from streamer.synth.truth import load_axes, read_joint_states
+
+    if not (seq / "joint_states.csv").is_file():
+        return None
+    names = list(load_axes(seq))
+    theta = read_joint_states(seq, names, frames)
+    return {name: theta[:, k] for k, name in enumerate(names)}
 
 
 def _convergence(rows, live: list[dict], opened: dict[int, int], gt, align) -> list[dict]:
@@ -151,7 +162,8 @@ def evaluate_sequence(job: Job) -> dict:
             odometry["maps"] = per_map(run.T_wc, T_gt, run.maps)
     preset, materials = _synthetic_meta(Path(job.seq))
     rows, counts = score_sequence(run.results, gt, scene=job.scene, world_align=align,
-                                  discarded=recorder.discarded, materials=materials)
+                                  discarded=recorder.discarded, materials=materials,
+                                  joint_states=_joint_states(Path(job.seq), len(source)))
     record = Record(
         RECORD_VERSION, source.name, job.key, job.scene, s.as_dict(), preset, frames=len(source), results=run.results,
         rows=[{**asdict(r), "outcome": r.outcome.value} for r in rows], counts=counts,

@@ -50,15 +50,21 @@ def load_axes(seq_dir: Path) -> dict[str, dict]:
         return json.load(f)
 
 
+def read_joint_states(seq_dir: Path, names: list[str], frames: int) -> np.ndarray:
+    """(frames, K) joint values from joint_states.csv, columns in `names` order."""
+    theta = np.zeros((frames, len(names)))
+    col = {n: k for k, n in enumerate(names)}
+    with open(Path(seq_dir) / "joint_states.csv", newline="") as f:
+        for r in csv.DictReader(f):
+            theta[int(r["frame"]), col[r["object"]]] = float(r["theta"])
+    return theta
+
+
 def load_truth(seq_dir) -> SynthTruth:
     seq_dir = Path(seq_dir)
     names = list(load_axes(seq_dir))
     stems = frame_stems(seq_dir)
-    theta = np.zeros((len(stems), len(names)))
-    col = {n: k for k, n in enumerate(names)}
-    with open(seq_dir / "joint_states.csv", newline="") as f:
-        for r in csv.DictReader(f):
-            theta[int(r["frame"]), col[r["object"]]] = float(r["theta"])
+    theta = read_joint_states(seq_dir, names, len(stems))
 
     def labels(i: int) -> np.ndarray:
         img = cv2.imread(str(seq_dir / "labels" / f"{stems[i]}.png"), cv2.IMREAD_UNCHANGED)
