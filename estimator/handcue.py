@@ -8,7 +8,8 @@ the joint. The hand also reaches and leaves: a grasp begins when the hand comes 
 the part's motion is looked for between the hand's first rest that follows a motion and its next rest
 (the release), as the stretch of the trajectory from the grasp that one line or one circle explains
 (RANSAC), and the joint is fitted to that stretch alone. The same grasp point checks the tracks: a
-joint that barely moves it while the hand carries it along is not the part's (`hand_joint_if_lost`).
+joint that barely moves it while the hand carries it along is not the part's (`hand_joint_if_lost`), and
+where the tracks are lost before the motion ends, the hand carries θ on (`thetas_carried_by_hand`).
 """
 
 from __future__ import annotations
@@ -39,6 +40,10 @@ SLIDE_RATIO = 0.2  # a grasp that leaves its face by less than this share of its
 # not on the part. Tracks that follow it stay well within this, counted over the frames they pose (they
 # are often lost before the motion ends); docs/pipeline.md gives the measured ratios.
 LOST_RATIO = 5.0
+# m: a grasp point further than this from the tracks' joint's locus has let go of the part, or the axis is
+# too far off to carry θ on by it: the tip slides on the handle by about TOL, and a joint 2° off departs a
+# 0.5 m swing's circle by ~1.5 cm over a quarter turn.
+CARRY_TOL = 2 * TOL
 
 
 def hand_point(mask: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, T_wc: np.ndarray,
@@ -134,6 +139,57 @@ def hand_joint_if_lost(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarra
         return None  # not even the hand's path is that long: skip the fit
     hand = joint_from_hand(hand_w, min_swing, plane=plane)
     return hand if hand is not None and _travel_at(hand, hand_w[grasp], rows) > LOST_RATIO * moved else None
+
+
+def thetas_carried_by_hand(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray,
+                           tol: float = CARRY_TOL) -> np.ndarray:
+    """The tracks' `joint`'s θ per frame, carried on by the hand over the frames of the grasp after the
+    last of `rows` (where the tracks pose the part). Tracks are often lost before the motion ends, and θ
+    is then held at its last posed value, short of how far the part opened. While the hand still grasps,
+    its point stays on the joint's locus through where it was then (a circle about the hinge, a line
+    along the pull), and its coordinate along that locus is the part's further motion; the hand has let
+    go, or the axis is too far off to follow it, once more than MAX_GAP of its points in a row lie more
+    than `tol` off the locus. Frames without a hand point between carried ones are interpolated, those
+    after the last are held."""
+    thetas = np.array(joint.thetas, dtype=float)
+    ok = np.flatnonzero(np.all(np.isfinite(hand_w), axis=1))
+    if len(rows) == 0 or len(ok) < 5:
+        return thetas
+    last = int(np.max(rows))
+    before = ok[ok <= last]
+    if not len(before) or last - before[-1] > MAX_GAP:
+        return thetas  # no hand point where the tracks last posed the part: nothing to carry on from
+    ref = int(before[-1])
+    end = ok[_grasp(hand_w[ok], TOL).stop - 1]
+    carried_rows, carried, misses = [], [], 0
+    for r in ok[(ok > last) & (ok <= end)]:
+        dtheta, off = _along_locus(joint, hand_w[ref], hand_w[r])
+        if off > tol:
+            misses += 1
+            if misses > MAX_GAP:
+                break
+            continue
+        misses = 0
+        carried_rows.append(r)
+        carried.append(thetas[ref] + dtheta)
+    if not carried_rows:
+        return thetas
+    known_rows = np.concatenate([np.arange(last + 1), carried_rows])
+    return np.interp(np.arange(len(thetas)), known_rows, np.concatenate([thetas[: last + 1], carried]))
+
+
+def _along_locus(joint: JointEstimate, p0: np.ndarray, p: np.ndarray) -> tuple[float, float]:
+    """(Δθ, distance off the locus) of the point p against p0 moved by the joint: the angle about the
+    hinge and the distance from p0's circle about it, or the distance along the axis and from its line."""
+    a = joint.axis
+    if joint.type == PRISMATIC:
+        dp = p - p0
+        dtheta = float(dp @ a)
+        return dtheta, float(np.linalg.norm(dp - dtheta * a))
+    q0, q = p0 - joint.origin, p - joint.origin
+    q0p, qp = q0 - (q0 @ a) * a, q - (q @ a) * a
+    dtheta = float(np.arctan2(a @ np.cross(q0p, qp), q0p @ qp))
+    return dtheta, float(np.hypot(np.linalg.norm(qp) - np.linalg.norm(q0p), (q - q0) @ a))
 
 
 def _travel_at(joint: JointEstimate, p_w: np.ndarray, rows: np.ndarray) -> float:

@@ -3,7 +3,15 @@
 import numpy as np
 import pytest
 
-from estimator.handcue import _hinge_across, grasp_face, hand_joint_if_lost, hand_point, joint_from_hand, rest_plane
+from estimator.handcue import (
+    _hinge_across,
+    grasp_face,
+    hand_joint_if_lost,
+    hand_point,
+    joint_from_hand,
+    rest_plane,
+    thetas_carried_by_hand,
+)
 from estimator.metrics import axis_angle_error
 from estimator.types import PRISMATIC, REVOLUTE, JointEstimate
 
@@ -129,6 +137,81 @@ def test_a_segment_whose_tracks_did_not_follow_the_hand_gets_the_hands_joint():
     assert res.evidence is Evidence.HAND and res.joint.type == REVOLUTE and res.to_json()["num_tracks"] == 0
     assert np.degrees(axis_angle_error(res.joint.axis, axis)) < 4.0
     assert np.ptp(res.joint.thetas) == pytest.approx(np.deg2rad(70), abs=np.deg2rad(8))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_hand_carries_theta_on_after_the_tracks_are_lost(seed):
+    """Tracks lost a quarter into a door's 70° swing, their joint right: θ is held at ~17° there. The
+    hand carries it on to the end of the swing, and not through its reach away after letting go; tracks
+    whose axis is 25° off cannot be followed by the hand far, and are carried no further than the swing."""
+    rng = np.random.default_rng(seed)
+    axis, pivot = np.array([0.0, 0.0, 1.0]), np.array([0.4, 1.2, 0.9])
+    move, th = _door(axis, pivot, 0.45, 70)
+    hand_w = _reach_move_leave(move, rng)
+    start, posed = 19, 8  # the move's first row; frames of the move the tracks pose
+    rows = np.arange(start + posed)
+    thetas = np.interp(np.arange(len(hand_w)), start + np.arange(posed), th[:posed])
+    joint = JointEstimate(REVOLUTE, axis, pivot, np.concatenate([axis, -np.cross(axis, pivot)]), thetas)
+    carried = thetas_carried_by_hand(joint, hand_w, rows)
+    assert np.ptp(thetas) < np.deg2rad(20)
+    assert np.ptp(carried) == pytest.approx(np.deg2rad(70), abs=np.deg2rad(5))
+    assert np.allclose(carried[rows], thetas[rows])  # the frames the tracks pose keep their θ
+    assert carried[-1] == pytest.approx(np.deg2rad(70), abs=np.deg2rad(5))  # held after the release
+    tilted = np.array([np.sin(np.radians(25)), 0.0, np.cos(np.radians(25))])
+    off = JointEstimate(REVOLUTE, tilted, pivot, np.concatenate([tilted, -np.cross(tilted, pivot)]), thetas)
+    assert np.ptp(thetas_carried_by_hand(off, hand_w, rows)) < np.deg2rad(70)
+
+
+def test_a_drawer_left_along_its_pull_is_not_carried_past_the_release():
+    """A drawer pulled 0.3 m, its tracks lost after 0.1 m; the hand lets go and goes back along the pull
+    line: θ follows the pull to 0.3 m and stops at the release rest, not with the hand going back."""
+    rng = np.random.default_rng(0)
+    d = np.array([0.0, -1.0, 0.0])
+    handle = np.array([0.3, 1.5, 0.6])
+    move = handle + np.linspace(0, 0.3, 28)[:, None] * d
+    reach = handle + np.linspace(1, 0, 15)[:, None] * np.array([0.25, -0.30, -0.35])
+    back = move[-1] - np.linspace(0, 0.25, 12)[:, None] * d
+    hand_w = np.concatenate([reach, np.repeat(handle[None], 4, 0), move, np.repeat(move[-1:], 6, 0), back])
+    hand_w = hand_w + rng.normal(0, 0.003, hand_w.shape)
+    start = 19
+    rows = np.arange(start + 10)
+    thetas = np.interp(np.arange(len(hand_w)), start + np.arange(10), np.linspace(0, 0.3, 28)[:10])
+    joint = JointEstimate(PRISMATIC, d, handle, np.concatenate([np.zeros(3), d]), thetas)
+    carried = thetas_carried_by_hand(joint, hand_w, rows)
+    assert np.ptp(carried) == pytest.approx(0.3, abs=0.02)
+    assert carried[-1] == pytest.approx(0.3, abs=0.02)
+
+
+def test_a_segment_whose_tracks_are_lost_mid_swing_gets_its_range_from_the_hand():
+    """A door swung through 70° whose tracks are lost after 25° (its face turned from the camera): the
+    axis stays the tracks', the result's θ range is the whole swing."""
+    from estimator.backend import SegmentEstimator
+    from estimator.config import GraphConfig
+    from estimator.types import Evidence, WorldTracks
+
+    rng = np.random.default_rng(5)
+    axis, pivot = np.array([0.0, 0.0, 1.0]), np.array([0.4, 1.2, 0.9])
+    move, th = _door(axis, pivot, 0.45, 70)
+    hand = _reach_move_leave(move, rng)
+    T, N, start = len(hand), 24, 19
+    theta = np.interp(np.arange(T), start + np.arange(len(th)), th)
+    p0 = pivot + np.column_stack([rng.uniform(0.05, 0.4, N), np.zeros(N), rng.uniform(-0.3, 0.3, N)])
+    c, s_ = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    q = p0 - pivot
+    p_w = pivot + np.stack([c * q[:, 0] - s_ * q[:, 1], s_ * q[:, 0] + c * q[:, 1],
+                            np.broadcast_to(q[:, 2], (T, N))], axis=2)
+    p_w += rng.normal(0, 0.002, p_w.shape)
+    visible = np.ones((T, N), bool)
+    visible[theta > np.deg2rad(25)] = False
+    p_w[~visible] = np.nan
+    tracks = WorldTracks(0, np.arange(T), p_w, visible, np.arange(N), np.ones(N, bool), hand)
+    own = SegmentEstimator(GraphConfig(hand_cue=False), 0).finalize(tracks)
+    assert np.ptp(own.joint.thetas) < np.deg2rad(30)
+    assert own.joint.posed.max() < start + len(th)
+    res = SegmentEstimator(GraphConfig(), 0).finalize(tracks)
+    assert res.evidence is Evidence.TRACKS and res.joint.type == REVOLUTE
+    assert np.degrees(axis_angle_error(res.joint.axis, own.joint.axis)) < 1e-6
+    assert np.ptp(res.joint.thetas) == pytest.approx(np.deg2rad(70), abs=np.deg2rad(6))
 
 
 def test_a_hand_that_does_not_move_a_part_gives_nothing():

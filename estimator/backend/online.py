@@ -25,7 +25,7 @@ from estimator.backend.rigid import (
 )
 from estimator.config import GraphConfig
 from estimator.graph import GraphNoise, JointGraph, JointParams, chi2, residuals
-from estimator.handcue import hand_joint_if_lost, joint_from_hand
+from estimator.handcue import hand_joint_if_lost, joint_from_hand, thetas_carried_by_hand
 from estimator.joint import ModelFit, closed_form, fit_model, num_params, robust_chi2, select, to_estimate
 from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, Evidence, Failure, JointEstimate, WorldTracks
 
@@ -324,6 +324,9 @@ class SegmentEstimator:
                 log.info("segment %d: its tracks did not follow the hand; the hand's joint replaces theirs",
                          self.segment_id)
                 joint, evidence = hand, Evidence.HAND
+            else:
+                rows = posed if joint.posed is None else joint.posed
+                joint.thetas = thetas_carried_by_hand(joint, tracks.hand_w, rows)
         if joint is None:
             res.status, res.failure = f"failed: {reason}", failure
             return res

@@ -83,6 +83,7 @@ def refine_segment(
         joint, n_tracks, failure, reason = refine_segment(_rows(tracks, lo, hi), cfg)
         if joint is not None:
             joint.thetas = np.interp(np.arange(T), np.arange(lo, hi + 1), joint.thetas)
+            joint.posed = joint.posed + lo
             return joint, n_tracks, failure, reason
     if len(sel) < cfg.min_frames:
         return (None, int(dyn.sum()), Failure.TOO_FEW_FRAMES,
@@ -122,6 +123,7 @@ def refine_segment(
                   swing_radius=cfg.swing_prior_radius, max_radius=cfg.max_revolute_radius)
     th = np.interp(np.arange(T), fits[kind].params.frames, fits[kind].params.thetas)
     est = to_estimate(fits[kind], np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)
+    est.posed = np.asarray(fits[kind].params.frames, dtype=int)
     return est, n_tracks, None, ""
 
 
