@@ -9,10 +9,12 @@ the part's motion is looked for between the hand's first rest that follows a mot
 (the release), as the stretch of the trajectory from the grasp that one line or one circle explains
 (RANSAC), and the joint is fitted to that stretch alone. The same grasp point checks the tracks: a
 joint that barely moves it while the hand carries it along is not the part's (`hand_joint_if_lost`), and
-where the tracks are lost before the motion ends, the hand carries θ on (`thetas_carried_by_hand`).
+where the tracks are lost before the motion ends, the hand carries θ on (`carried_by_hand`).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -141,28 +143,53 @@ def hand_joint_if_lost(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarra
     return hand if hand is not None and _travel_at(hand, hand_w[grasp], rows) > LOST_RATIO * moved else None
 
 
-def thetas_carried_by_hand(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray,
-                           tol: float = CARRY_TOL) -> np.ndarray:
-    """The tracks' `joint`'s θ per frame, carried on by the hand over the frames of the grasp after the
-    last of `rows` (where the tracks pose the part). Tracks are often lost before the motion ends, and θ
-    is then held at its last posed value, short of how far the part opened. While the hand still grasps,
-    its point stays on the joint's locus through where it was then (a circle about the hinge, a line
-    along the pull), and its coordinate along that locus is the part's further motion; the hand has let
-    go, or the axis is too far off to follow it, once more than MAX_GAP of its points in a row lie more
-    than `tol` off the locus. Frames without a hand point between carried ones are interpolated, those
-    after the last are held."""
+def carried_by_hand(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray,
+                    tol: float = CARRY_TOL) -> JointEstimate:
+    """The tracks' `joint` with θ carried by the hand over the frames of the grasp that `rows` (where the
+    tracks pose the part) leave out: after the last, and before the first. Tracks are often lost before
+    the motion ends, or found only once it is under way, and θ is then held at their last or first
+    posed value, short of how far the part moved. While the hand grasps, its point stays on the joint's
+    locus through where it was at that posed frame (a circle about the hinge, a line along the pull),
+    and its coordinate along that locus is the part's motion; the hand has let go (or not yet taken
+    hold), or the axis is too far off to follow it, once more than MAX_GAP of its points in a row lie
+    more than `tol` off the locus. Frames without a hand point between carried ones are interpolated,
+    those beyond are held. Opening stays positive: the sign is chosen so that the furthest θ from the
+    segment's first frame lies above it (tracks found mid-motion anchor θ = 0 there, so the largest |θ|
+    may now lie before it)."""
     thetas = np.array(joint.thetas, dtype=float)
     ok = np.flatnonzero(np.all(np.isfinite(hand_w), axis=1))
     if len(rows) == 0 or len(ok) < 5:
-        return thetas
-    last = int(np.max(rows))
-    before = ok[ok <= last]
-    if not len(before) or last - before[-1] > MAX_GAP:
-        return thetas  # no hand point where the tracks last posed the part: nothing to carry on from
-    ref = int(before[-1])
-    end = ok[_grasp(hand_w[ok], TOL).stop - 1]
-    carried_rows, carried, misses = [], [], 0
-    for r in ok[(ok > last) & (ok <= end)]:
+        return joint
+    grasp = _grasp(hand_w[ok], TOL)
+    first, last = int(np.min(rows)), int(np.max(rows))
+    posed = [(r, float(thetas[r])) for r in range(first, last + 1)]
+    later = _carried(joint, hand_w, thetas, last, ok[(ok > last) & (ok <= ok[grasp.stop - 1])], tol)
+    earlier = _carried(joint, hand_w, thetas, first, ok[(ok < first) & (ok >= ok[grasp.start])][::-1], tol)
+    if not later and not earlier:
+        return joint
+    carried = sorted(earlier + posed + later)
+    thetas = np.interp(np.arange(len(thetas)), [r for r, _ in carried], [t for _, t in carried])
+    out = dataclasses.replace(joint, thetas=thetas)
+    moved = thetas - thetas[0]
+    if moved[np.argmax(np.abs(moved))] < 0:
+        out.axis, out.twist, out.thetas = -joint.axis, -joint.twist, -thetas
+    return out
+
+
+def _carried(joint: JointEstimate, hand_w: np.ndarray, thetas: np.ndarray, posed: int, beyond: np.ndarray,
+             tol: float) -> list[tuple[int, float]]:
+    """(row, θ) of the hand points in the rows `beyond` the posed row `posed` (in the order they are
+    carried, away from it) that stay on the joint's locus through the hand point at `posed` (or the
+    nearest on its side); see `carried_by_hand`."""
+    if not len(beyond):
+        return []
+    ok = np.flatnonzero(np.all(np.isfinite(hand_w), axis=1))
+    inside = ok[ok <= posed][::-1] if beyond[0] > posed else ok[ok >= posed]  # posed's side, nearest first
+    if not len(inside) or abs(inside[0] - posed) > MAX_GAP:
+        return []  # no hand point where the tracks posed the part: nothing to carry from
+    ref = int(inside[0])
+    out, misses = [], 0
+    for r in beyond:
         dtheta, off = _along_locus(joint, hand_w[ref], hand_w[r])
         if off > tol:
             misses += 1
@@ -170,12 +197,8 @@ def thetas_carried_by_hand(joint: JointEstimate, hand_w: np.ndarray, rows: np.nd
                 break
             continue
         misses = 0
-        carried_rows.append(r)
-        carried.append(thetas[ref] + dtheta)
-    if not carried_rows:
-        return thetas
-    known_rows = np.concatenate([np.arange(last + 1), carried_rows])
-    return np.interp(np.arange(len(thetas)), known_rows, np.concatenate([thetas[: last + 1], carried]))
+        out.append((int(r), float(thetas[ref] + dtheta)))
+    return out
 
 
 def _along_locus(joint: JointEstimate, p0: np.ndarray, p: np.ndarray) -> tuple[float, float]:

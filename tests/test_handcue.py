@@ -5,12 +5,12 @@ import pytest
 
 from estimator.handcue import (
     _hinge_across,
+    carried_by_hand,
     grasp_face,
     hand_joint_if_lost,
     hand_point,
     joint_from_hand,
     rest_plane,
-    thetas_carried_by_hand,
 )
 from estimator.metrics import axis_angle_error
 from estimator.types import PRISMATIC, REVOLUTE, JointEstimate
@@ -152,14 +152,14 @@ def test_the_hand_carries_theta_on_after_the_tracks_are_lost(seed):
     rows = np.arange(start + posed)
     thetas = np.interp(np.arange(len(hand_w)), start + np.arange(posed), th[:posed])
     joint = JointEstimate(REVOLUTE, axis, pivot, np.concatenate([axis, -np.cross(axis, pivot)]), thetas)
-    carried = thetas_carried_by_hand(joint, hand_w, rows)
+    carried = carried_by_hand(joint, hand_w, rows).thetas
     assert np.ptp(thetas) < np.deg2rad(20)
     assert np.ptp(carried) == pytest.approx(np.deg2rad(70), abs=np.deg2rad(5))
     assert np.allclose(carried[rows], thetas[rows])  # the frames the tracks pose keep their θ
     assert carried[-1] == pytest.approx(np.deg2rad(70), abs=np.deg2rad(5))  # held after the release
     tilted = np.array([np.sin(np.radians(25)), 0.0, np.cos(np.radians(25))])
     off = JointEstimate(REVOLUTE, tilted, pivot, np.concatenate([tilted, -np.cross(tilted, pivot)]), thetas)
-    assert np.ptp(thetas_carried_by_hand(off, hand_w, rows)) < np.deg2rad(70)
+    assert np.ptp(carried_by_hand(off, hand_w, rows).thetas) < np.deg2rad(70)
 
 
 def test_a_drawer_left_along_its_pull_is_not_carried_past_the_release():
@@ -177,9 +177,29 @@ def test_a_drawer_left_along_its_pull_is_not_carried_past_the_release():
     rows = np.arange(start + 10)
     thetas = np.interp(np.arange(len(hand_w)), start + np.arange(10), np.linspace(0, 0.3, 28)[:10])
     joint = JointEstimate(PRISMATIC, d, handle, np.concatenate([np.zeros(3), d]), thetas)
-    carried = thetas_carried_by_hand(joint, hand_w, rows)
+    carried = carried_by_hand(joint, hand_w, rows).thetas
     assert np.ptp(carried) == pytest.approx(0.3, abs=0.02)
     assert carried[-1] == pytest.approx(0.3, abs=0.02)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_tracks_found_once_the_slide_is_under_way_are_carried_back_to_the_grasp(seed):
+    """A sliding panel pushed 0.4 m whose tracks are found only after 0.25 m (its anchor there): θ is
+    carried back by the hand to where it took hold."""
+    rng = np.random.default_rng(seed)
+    d = np.array([1.0, 0.0, 0.0])
+    handle = np.array([0.3, 1.5, 0.6])
+    slide = np.linspace(0, 0.4, 28)
+    hand_w = _reach_move_leave(handle + slide[:, None] * d, rng, noise=0.003)
+    start, found = 19, 17  # the move's first row; its frame where the tracks are found
+    rows = np.arange(start + found, start + len(slide))
+    thetas = np.interp(np.arange(len(hand_w)), rows, slide[found:] - slide[found])
+    joint = JointEstimate(PRISMATIC, d, handle, np.concatenate([np.zeros(3), d]), thetas)
+    carried = carried_by_hand(joint, hand_w, rows)
+    assert np.ptp(thetas) < 0.2
+    assert np.ptp(carried.thetas) == pytest.approx(0.4, abs=0.02)
+    # θ stays 0 where the tracks were found (the anchor), and opening positive: it was 0.25 m back.
+    assert carried.axis @ d == pytest.approx(1.0) and carried.thetas[0] == pytest.approx(-0.25, abs=0.02)
 
 
 def test_a_segment_whose_tracks_are_lost_mid_swing_gets_its_range_from_the_hand():

@@ -25,7 +25,7 @@ from estimator.backend.rigid import (
 )
 from estimator.config import GraphConfig
 from estimator.graph import GraphNoise, JointGraph, JointParams, chi2, residuals
-from estimator.handcue import hand_joint_if_lost, joint_from_hand, thetas_carried_by_hand
+from estimator.handcue import carried_by_hand, hand_joint_if_lost, joint_from_hand
 from estimator.joint import ModelFit, closed_form, fit_model, num_params, robust_chi2, select, to_estimate
 from estimator.types import PRISMATIC, REVOLUTE, ArticulationResult, Evidence, Failure, JointEstimate, WorldTracks
 
@@ -325,8 +325,7 @@ class SegmentEstimator:
                          self.segment_id)
                 joint, evidence = hand, Evidence.HAND
             else:
-                rows = posed if joint.posed is None else joint.posed
-                joint.thetas = thetas_carried_by_hand(joint, tracks.hand_w, rows)
+                joint = carried_by_hand(joint, tracks.hand_w, posed if joint.posed is None else joint.posed)
         if joint is None:
             res.status, res.failure = f"failed: {reason}", failure
             return res
