@@ -405,8 +405,11 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
     The motion is looked for from the grasp (`_grasp`) on. A hand that takes hold and pulls at once
     never rests before the motion, so its first rest is the release: when nothing is found after it,
     the grasp is where the reach ends, the hand's point furthest from where it came into view before
-    that rest. That joint is not held to `plane`: the face was looked for around the first rest, which
-    was then where the part had moved to, not where it rested.
+    that rest. What is found after such a rest may be the hand leaving the view: a stretch that runs
+    until the hand's last points (within MAX_GAP). The grasp is then where the reach first slows to a
+    step under `tol`: a swing can carry the hand further from where it came into view than the reach
+    did. Either joint is not held to `plane`: the face was looked for around the first rest, which was
+    then where the part had moved to, not where it rested.
 
     Type: a circle always explains a line's stretch too (with a wide radius), so the circle's stretch is
     typed revolute only when it swings at least `min_swing` rad and a line leaves residuals over
@@ -420,11 +423,17 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
     grasp = _grasp(p_w[frames], tol)
     fit = dict(min_swing=min_swing, tol=tol, min_travel=min_travel, seed=seed, plane=plane)
     joint = _joint_in(p_w, frames[grasp], from_start=grasp.start > 0, **fit)
-    if joint is None and grasp.start > 0:
+    # A stretch that runs until the hand's last points is the hand leaving the view after letting go.
+    left = joint is not None and grasp.start > 0 and joint.posed[-1] >= frames[-1] - MAX_GAP
+    if (joint is None or left) and grasp.start > 0:
         reach = p_w[frames[: grasp.start + 1]]
         turn = int(np.argmax(np.linalg.norm(reach - reach[0], axis=1)))
-        joint = _joint_in(p_w, frames[turn: grasp.start + REST_FRAMES + 1], from_start=True,
-                          **dict(fit, plane=None))
+        slow = np.flatnonzero(np.linalg.norm(np.diff(reach, axis=0), axis=1) < tol)
+        if left and len(slow):
+            turn = int(slow[0]) + 1  # a swing may carry the hand further from where it came in than the reach
+        before = _joint_in(p_w, frames[turn: grasp.start + REST_FRAMES + 1], from_start=True,
+                           **dict(fit, plane=None))
+        joint = before if before is not None else joint
     return joint
 
 
@@ -481,4 +490,4 @@ def _joint_in(p_w: np.ndarray, frames: np.ndarray, from_start: bool, min_swing: 
     else:
         origin = centre + axis * np.dot(axis, Q[0] - centre)
         twist = np.concatenate([axis, -np.cross(axis, origin)])
-    return JointEstimate(type=kind, axis=axis, origin=origin, twist=twist, thetas=thetas)
+    return JointEstimate(type=kind, axis=axis, origin=origin, twist=twist, thetas=thetas, posed=frames[run])

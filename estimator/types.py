@@ -75,8 +75,8 @@ class JointEstimate:
     axis_sigma_deg: float = float("nan")  # 1-σ of the axis direction from the marginal covariance
     num_tracks: int = 0
     frame: int = -1  # the stream frame at which this estimate was made
-    # Rows of `thetas` that the part's poses observed (a final estimate from tracks); the others are
-    # interpolated or held. None: not known.
+    # Rows of `thetas` that the part's poses (a final estimate from tracks) or the hand's points (one
+    # from the hand) observed; the others are interpolated or held. None: not known.
     posed: np.ndarray | None = None
 
     @property

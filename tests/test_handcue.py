@@ -84,6 +84,27 @@ def test_a_drawer_pulled_the_moment_the_hand_takes_hold(seed):
     assert np.degrees(axis_angle_error(held.axis, d)) < 3.0
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_a_door_swung_the_moment_the_hand_takes_hold_then_left_in_a_line(seed):
+    """A hand that slows at the handle without resting, swings the door through 70° at once, rests at
+    the release and leaves the view in a straight line: the line from its first rest (the release) to
+    its last point is the hand leaving, and the swing lies before it, from where the reach slowed."""
+    rng = np.random.default_rng(seed)
+    axis, pivot = np.array([0.0, 0.0, 1.0]), np.array([0.4, 1.2, 0.9])
+    th = np.deg2rad(70) * np.linspace(0, 1, 12)  # at once: 5.5 cm a frame from the first
+    swing = pivot + 0.45 * np.column_stack([np.cos(th), np.sin(th), np.zeros_like(th)])
+    handle = swing[0]
+    reach = handle + np.linspace(1, 0, 10)[:, None] * np.array([0.25, -0.30, -0.35])
+    slow = handle + [0.0, 0.0, 0.006]  # the grip settles, one frame
+    leave = swing[-1] + np.linspace(0, 0.35, 9)[1:, None] * np.array([0.6, -0.8, 0.0])
+    path = np.concatenate([reach, [slow], swing[1:], np.repeat(swing[-1:], 6, 0), leave])
+    path = path + rng.normal(0, 0.002, path.shape)
+    est = joint_from_hand(path, np.deg2rad(8))
+    assert est is not None and est.type == REVOLUTE
+    assert np.degrees(axis_angle_error(est.axis, axis)) < 5.0
+    assert np.ptp(est.thetas) == pytest.approx(np.deg2rad(70), abs=np.deg2rad(8))
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_tracks_that_did_not_follow_the_hand_yield_to_its_joint(seed):
     """A door swung through 70° by its handle, 0.45 m from the hinge: tracks whose joint turns it by 4°
