@@ -35,6 +35,16 @@ def _door(axis, pivot, radius, swing_deg, n=30):
     return pivot + radius * (np.cos(th)[:, None] * e1 + np.sin(th)[:, None] * e2), th
 
 
+def _door_points(pivot, theta, n, rng):
+    """(T, n, 3) points on a door turning by theta (T,) about the vertical axis through pivot, 2 mm noise."""
+    p0 = pivot + np.column_stack([rng.uniform(0.05, 0.4, n), np.zeros(n), rng.uniform(-0.3, 0.3, n)])
+    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    q = p0 - pivot
+    p_w = pivot + np.stack([c * q[:, 0] - s * q[:, 1], s * q[:, 0] + c * q[:, 1],
+                            np.broadcast_to(q[:, 2], (len(theta), n))], axis=2)
+    return p_w + rng.normal(0, 0.002, p_w.shape)
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_door_from_the_hand_alone(seed):
     rng = np.random.default_rng(seed)
@@ -145,12 +155,7 @@ def test_a_segment_whose_tracks_did_not_follow_the_hand_gets_the_hands_joint():
     hand = _reach_move_leave(move, rng)
     T, N, start = len(hand), 24, 19
     theta = np.interp(np.arange(T), start + np.arange(len(th)), th) * 5 / 70
-    p0 = pivot + np.column_stack([rng.uniform(0.05, 0.4, N), np.zeros(N), rng.uniform(-0.3, 0.3, N)])
-    c, s_ = np.cos(theta)[:, None], np.sin(theta)[:, None]
-    q = p0 - pivot
-    p_w = pivot + np.stack([c * q[:, 0] - s_ * q[:, 1], s_ * q[:, 0] + c * q[:, 1],
-                            np.broadcast_to(q[:, 2], (T, N))], axis=2)
-    p_w += rng.normal(0, 0.002, p_w.shape)
+    p_w = _door_points(pivot, theta, N, rng)
     tracks = WorldTracks(0, np.arange(T), p_w, np.ones((T, N), bool), np.arange(N), np.ones(N, bool), hand)
     own = SegmentEstimator(GraphConfig(hand_cue=False), 0).finalize(tracks)
     assert own.evidence is Evidence.TRACKS and np.ptp(own.joint.thetas) < np.deg2rad(8)
@@ -236,12 +241,7 @@ def test_a_segment_whose_tracks_are_lost_mid_swing_gets_its_range_from_the_hand(
     hand = _reach_move_leave(move, rng)
     T, N, start = len(hand), 24, 19
     theta = np.interp(np.arange(T), start + np.arange(len(th)), th)
-    p0 = pivot + np.column_stack([rng.uniform(0.05, 0.4, N), np.zeros(N), rng.uniform(-0.3, 0.3, N)])
-    c, s_ = np.cos(theta)[:, None], np.sin(theta)[:, None]
-    q = p0 - pivot
-    p_w = pivot + np.stack([c * q[:, 0] - s_ * q[:, 1], s_ * q[:, 0] + c * q[:, 1],
-                            np.broadcast_to(q[:, 2], (T, N))], axis=2)
-    p_w += rng.normal(0, 0.002, p_w.shape)
+    p_w = _door_points(pivot, theta, N, rng)
     visible = np.ones((T, N), bool)
     visible[theta > np.deg2rad(25)] = False
     p_w[~visible] = np.nan
