@@ -9,7 +9,7 @@ the part's motion is looked for between the hand's first rest that follows a mot
 (the release), as the stretch of the trajectory from the grasp that one line or one circle explains
 (RANSAC), and the joint is fitted to that stretch alone. The same grasp point checks the tracks: a
 joint that barely moves it while the hand carries it along is not the part's (`hand_joint_if_lost`), and
-where the tracks are lost before the motion ends, the hand carries θ on (`carried_by_hand`).
+where the tracks miss part of the motion, the hand carries θ over it (`carried_by_hand`).
 """
 
 from __future__ import annotations
