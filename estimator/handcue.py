@@ -143,7 +143,7 @@ def hand_joint_if_lost(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarra
     return hand if hand is not None and _travel_at(hand, hand_w[grasp], rows) > LOST_RATIO * moved else None
 
 
-def carried_by_hand(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray,
+def carried_by_hand(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray | None,
                     tol: float = CARRY_TOL) -> JointEstimate:
     """The tracks' `joint` with θ carried by the hand over the frames of the grasp that `rows` (where the
     tracks pose the part) leave out: after the last, and before the first. Tracks are often lost before
@@ -158,17 +158,17 @@ def carried_by_hand(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray,
     may now lie before it)."""
     thetas = np.array(joint.thetas, dtype=float)
     ok = np.flatnonzero(np.all(np.isfinite(hand_w), axis=1))
-    if len(rows) == 0 or len(ok) < 5:
+    if rows is None or len(rows) == 0 or len(ok) < 5:
         return joint
     grasp = _grasp(hand_w[ok], TOL)
     first, last = int(np.min(rows)), int(np.max(rows))
-    posed = [(r, float(thetas[r])) for r in range(first, last + 1)]
-    later = _carried(joint, hand_w, thetas, last, ok[(ok > last) & (ok <= ok[grasp.stop - 1])], tol)
-    earlier = _carried(joint, hand_w, thetas, first, ok[(ok < first) & (ok >= ok[grasp.start])][::-1], tol)
+    later = _carried(joint, hand_w, ok, thetas, last, ok[(ok > last) & (ok <= ok[grasp.stop - 1])], tol)
+    earlier = _carried(joint, hand_w, ok, thetas, first, ok[(ok < first) & (ok >= ok[grasp.start])][::-1], tol)
     if not later and not earlier:
         return joint
-    carried = sorted(earlier + posed + later)
-    thetas = np.interp(np.arange(len(thetas)), [r for r, _ in carried], [t for _, t in carried])
+    # earlier runs away from the first posed row, backwards in time
+    known = earlier[::-1] + [(r, thetas[r]) for r in range(first, last + 1)] + later
+    thetas = np.interp(np.arange(len(thetas)), *zip(*known, strict=True))
     out = dataclasses.replace(joint, thetas=thetas)
     moved = thetas - thetas[0]
     if moved[np.argmax(np.abs(moved))] < 0:
@@ -176,14 +176,13 @@ def carried_by_hand(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray,
     return out
 
 
-def _carried(joint: JointEstimate, hand_w: np.ndarray, thetas: np.ndarray, posed: int, beyond: np.ndarray,
-             tol: float) -> list[tuple[int, float]]:
+def _carried(joint: JointEstimate, hand_w: np.ndarray, ok: np.ndarray, thetas: np.ndarray, posed: int,
+             beyond: np.ndarray, tol: float) -> list[tuple[int, float]]:
     """(row, θ) of the hand points in the rows `beyond` the posed row `posed` (in the order they are
     carried, away from it) that stay on the joint's locus through the hand point at `posed` (or the
-    nearest on its side); see `carried_by_hand`."""
+    nearest on its side); `ok`: the rows with a hand point. See `carried_by_hand`."""
     if not len(beyond):
         return []
-    ok = np.flatnonzero(np.all(np.isfinite(hand_w), axis=1))
     inside = ok[ok <= posed][::-1] if beyond[0] > posed else ok[ok >= posed]  # posed's side, nearest first
     if not len(inside) or abs(inside[0] - posed) > MAX_GAP:
         return []  # no hand point where the tracks posed the part: nothing to carry from
@@ -428,9 +427,9 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
     if (joint is None or left) and grasp.start > 0:
         reach = p_w[frames[: grasp.start + 1]]
         turn = int(np.argmax(np.linalg.norm(reach - reach[0], axis=1)))
-        slow = np.flatnonzero(np.linalg.norm(np.diff(reach, axis=0), axis=1) < tol)
-        if left and len(slow):
-            turn = int(slow[0]) + 1  # a swing may carry the hand further from where it came in than the reach
+        if left:  # a swing may carry the hand further from where it came in than the reach did
+            slow = np.flatnonzero(np.linalg.norm(np.diff(reach, axis=0), axis=1) < tol)
+            turn = int(slow[0]) + 1 if len(slow) else turn
         before = _joint_in(p_w, frames[turn: grasp.start + REST_FRAMES + 1], from_start=True,
                            **dict(fit, plane=None))
         joint = before if before is not None else joint

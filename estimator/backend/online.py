@@ -325,7 +325,7 @@ class SegmentEstimator:
                          self.segment_id)
                 joint, evidence = hand, Evidence.HAND
             else:
-                joint = carried_by_hand(joint, tracks.hand_w, posed if joint.posed is None else joint.posed)
+                joint = carried_by_hand(joint, tracks.hand_w, joint.posed)
         if joint is None:
             res.status, res.failure = f"failed: {reason}", failure
             return res
