@@ -157,15 +157,10 @@ def carried_by_hand(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray |
     segment's first frame lies above it (tracks found mid-motion anchor θ = 0 there, so the largest |θ|
     may now lie before it)."""
     thetas = np.array(joint.thetas, dtype=float)
-    ok = np.flatnonzero(np.all(np.isfinite(hand_w), axis=1))
-    if rows is None or len(rows) == 0 or len(ok) < 5:
-        return joint
-    grasp = _grasp(hand_w[ok], TOL)
-    first, last = int(np.min(rows)), int(np.max(rows))
-    later = _carried(joint, hand_w, ok, thetas, last, ok[(ok > last) & (ok <= ok[grasp.stop - 1])], tol)
-    earlier = _carried(joint, hand_w, ok, thetas, first, ok[(ok < first) & (ok >= ok[grasp.start])][::-1], tol)
+    earlier, later = _carry(joint, hand_w, rows, tol)
     if not later and not earlier:
         return joint
+    first, last = int(np.min(rows)), int(np.max(rows))
     # earlier runs away from the first posed row, backwards in time
     known = earlier[::-1] + [(r, thetas[r]) for r in range(first, last + 1)] + later
     thetas = np.interp(np.arange(len(thetas)), *zip(*known, strict=True))
@@ -174,6 +169,37 @@ def carried_by_hand(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray |
     if moved[np.argmax(np.abs(moved))] < 0:
         out.axis, out.twist, out.thetas = -joint.axis, -joint.twist, -thetas
     return out
+
+
+def followed_by_hand(joints: dict[str, JointEstimate], hand_w: np.ndarray) -> str | None:
+    """The type of the joint among `joints` (one per type, each with the rows it posed) whose locus the
+    grasp point keeps to for more than MAX_GAP frames longer past those rows (`carried_by_hand`); None
+    when neither does. Over a small swing both models explain the tracks, and where the tracks are lost
+    early the hand, still holding the part, shows which one it moves on: a drawer's pull leaves a wide
+    circle, a door's swing leaves the line."""
+    kept = {}
+    for kind, joint in joints.items():
+        earlier, later = _carry(joint, hand_w, joint.posed, CARRY_TOL)
+        kept[kind] = len(earlier) + len(later)
+    best = max(kept, key=kept.get, default=None)
+    if best is None or any(kept[best] - n <= MAX_GAP for k, n in kept.items() if k != best):
+        return None
+    return best
+
+
+def _carry(joint: JointEstimate, hand_w: np.ndarray, rows: np.ndarray | None,
+           tol: float) -> tuple[list[tuple[int, float]], list[tuple[int, float]]]:
+    """The (row, θ) that the hand carries before the first and after the last of `rows`, within the
+    grasp (see `carried_by_hand`)."""
+    ok = np.flatnonzero(np.all(np.isfinite(hand_w), axis=1))
+    if rows is None or len(rows) == 0 or len(ok) < 5:
+        return [], []
+    thetas = np.array(joint.thetas, dtype=float)
+    grasp = _grasp(hand_w[ok], TOL)
+    first, last = int(np.min(rows)), int(np.max(rows))
+    later = _carried(joint, hand_w, ok, thetas, last, ok[(ok > last) & (ok <= ok[grasp.stop - 1])], tol)
+    earlier = _carried(joint, hand_w, ok, thetas, first, ok[(ok < first) & (ok >= ok[grasp.start])][::-1], tol)
+    return earlier, later
 
 
 def _carried(joint: JointEstimate, hand_w: np.ndarray, ok: np.ndarray, thetas: np.ndarray, posed: int,

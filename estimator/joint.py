@@ -134,16 +134,19 @@ def revolute_radius(p: JointParams, centre: np.ndarray) -> float:
 
 
 def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0, *, centre: np.ndarray | None = None,
-           swing_radius: float = 0.0, max_radius: float = 0.0) -> str:
+           swing_radius: float = 0.0, max_radius: float = 0.0, hand: str | None = None) -> str:
     """The joint type with the lower BIC; a revolute joint yields to the prismatic fit when its axis lies
     further than `max_radius` from `centre` (the tracked points' centroid; 0: no limit), or when it
-    swings less than `min_swing` rad over the segment, unless its axis lies within `swing_radius` of
-    `centre`. Over a small swing a wide arc is nearly a line, and a few degrees of spurious rotation —
-    odometry error, tracks drifting on the part — then make a drawer "revolute" about an axis metres
-    away (a pull of travel d read as a swing Δθ puts it d/Δθ away). A hinge lies on the part's edge, so
-    a small swing about a near axis is a real one, and the points of a furniture door, lid or flap lie
-    within its width of the hinge: an axis further away than any such part is wide is a drawer's pull
-    read as an arc, whatever the swing."""
+    swings less than `min_swing` rad over the segment, unless it is spared: by `hand`, the type whose
+    locus the hand's grasp point follows further (estimator.handcue.followed_by_hand), where the hand
+    tells, else by its axis lying within `swing_radius` of `centre`. Over a small swing a wide arc is
+    nearly a line, and a few degrees of spurious rotation — odometry error, tracks drifting on the part
+    — then make a drawer "revolute" about an axis metres away (a pull of travel d read as a swing Δθ puts
+    it d/Δθ away). A hinge lies on the part's edge, so a small swing about a near axis is usually a real
+    one; but a drawer's short pull read with a few degrees of rotation also puts the axis within a metre,
+    and the hand, which goes on pulling after the tracks are lost, tells the two apart. The points of a
+    furniture door, lid or flap lie within its width of the hinge: an axis further away than any such
+    part is wide is a drawer's pull read as an arc, whatever the swing."""
     kind = min(fits, key=lambda k: fits[k].bic(n_obs))
     if kind != REVOLUTE or PRISMATIC not in fits:
         return kind
@@ -151,7 +154,10 @@ def select(fits: dict[str, ModelFit], n_obs: float, min_swing: float = 0.0, *, c
     if max_radius > 0 and radius is not None and radius > max_radius:
         return PRISMATIC
     th = np.asarray(fits[kind].params.thetas, dtype=float)
-    near = swing_radius > 0 and radius is not None and radius <= swing_radius
+    if hand is not None:
+        near = hand == REVOLUTE
+    else:
+        near = swing_radius > 0 and radius is not None and radius <= swing_radius
     if min_swing > 0 and len(th) and np.ptp(th) < min_swing and not near:
         return PRISMATIC
     return kind

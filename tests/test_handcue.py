@@ -6,6 +6,7 @@ import pytest
 from estimator.handcue import (
     _hinge_across,
     carried_by_hand,
+    followed_by_hand,
     grasp_face,
     hand_joint_if_lost,
     hand_point,
@@ -226,6 +227,43 @@ def test_tracks_found_once_the_slide_is_under_way_are_carried_back_to_the_grasp(
     assert np.ptp(carried.thetas) == pytest.approx(0.4, abs=0.02)
     # θ stays 0 where the tracks were found (the anchor), and opening positive: it was 0.25 m back.
     assert carried.axis @ d == pytest.approx(1.0) and carried.thetas[0] == pytest.approx(-0.25, abs=0.02)
+
+
+def _both_models(pivot, radius, d, handle, posed_rows, thetas_arc):
+    """A revolute joint about the vertical axis through `pivot` and a prismatic one along `d` from
+    `handle`, both posed on `posed_rows` and moving the handle alike there: the two readings of a short
+    pull with a few degrees of rotation in it."""
+    axis = np.array([0.0, 0.0, 1.0])
+    rev = JointEstimate(REVOLUTE, axis, pivot, np.concatenate([axis, -np.cross(axis, pivot)]), thetas_arc,
+                        posed=posed_rows)
+    pri = JointEstimate(PRISMATIC, d, handle, np.concatenate([np.zeros(3), d]), thetas_arc * radius,
+                        posed=posed_rows)
+    return {REVOLUTE: rev, PRISMATIC: pri}
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_hand_tells_a_drawers_short_pull_from_a_doors_small_swing(seed):
+    """Tracks lost after the first 7° of a door's swing about a hinge 0.5 m away, or after as far along a
+    drawer's pull (5.8 cm): either reads as both. A hand that pulls on 0.5 m in a line keeps to the
+    line and leaves the circle; one that swings on through 60° keeps to the circle; one that stops
+    where the tracks did tells neither."""
+    rng = np.random.default_rng(seed)
+    radius, start, posed = 0.5, 19, 7
+    axis, pivot = np.array([0.0, 0.0, 1.0]), np.array([0.4, 1.2, 0.9])
+    move, th = _door(axis, pivot, radius, 60)
+    d = (move[1] - move[0]) / np.linalg.norm(move[1] - move[0])  # the swing's tangent at the handle
+    rows = start + np.arange(posed)
+    swing = _reach_move_leave(move, rng, noise=0.003)
+    pull = _reach_move_leave(move[0] + radius * th[:, None] * d, rng, noise=0.003)
+    stop = _reach_move_leave(move[:posed], rng, noise=0.003)
+    for hand_w, kind in ((pull, PRISMATIC), (swing, REVOLUTE), (stop, None)):
+        thetas = np.interp(np.arange(len(hand_w)), rows, th[:posed])
+        joints = {REVOLUTE: JointEstimate(REVOLUTE, axis, pivot, np.concatenate([axis, -np.cross(axis, pivot)]),
+                                          thetas, posed=rows),
+                  PRISMATIC: JointEstimate(PRISMATIC, d, move[0], np.concatenate([np.zeros(3), d]),
+                                           radius * thetas, posed=rows)}
+        assert np.degrees(np.ptp(thetas)) < 8.0
+        assert followed_by_hand(joints, hand_w) == kind
 
 
 def test_a_segment_whose_tracks_are_lost_mid_swing_gets_its_range_from_the_hand():

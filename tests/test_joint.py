@@ -242,3 +242,20 @@ def test_an_axis_further_than_any_furniture_part_is_wide_is_a_drawers_pull():
     assert select(fits(1.9, 10.9), n, min_swing, **kw) == REVOLUTE  # no limit: BIC and the swing prior
     assert select(fits(0.9, 60.0), n, min_swing, **kw, max_radius=1.5) == REVOLUTE  # a wide door
     assert select(fits(1.9, 10.9), n, min_swing, max_radius=1.5) == REVOLUTE  # no centre: no radius known
+
+
+def test_the_hand_decides_a_small_swing_where_it_tells():
+    """Under the swing prior the hand's grasp point, where it tells (estimator.handcue.followed_by_hand),
+    decides in place of the axis' distance: a drawer pulled on along its line yields, even with the axis
+    0.6 m away; a door swung on stays revolute, even with the axis 2.5 m away. A real swing is not asked."""
+    from estimator.joint import select
+
+    def fits(radius, swing_deg=6.0):
+        return _arc_and_line(radius, swing_deg, rho2_line=130.0)
+
+    n, centre, min_swing = 3000.0, np.zeros(3), np.radians(8.0)
+    assert select(fits(0.6), n, min_swing, centre=centre, swing_radius=1.0, hand=PRISMATIC) == PRISMATIC
+    assert select(fits(2.5), n, min_swing, centre=centre, swing_radius=1.0, hand=REVOLUTE) == REVOLUTE
+    assert select(fits(0.6), n, min_swing, centre=centre, swing_radius=1.0, hand=None) == REVOLUTE
+    assert select(fits(0.6, swing_deg=30.0), n, min_swing, centre=centre, swing_radius=1.0,
+                  hand=PRISMATIC) == REVOLUTE

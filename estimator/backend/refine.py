@@ -27,6 +27,7 @@ from estimator.backend.rigid import (
 )
 from estimator.config import GraphConfig
 from estimator.graph import GraphNoise
+from estimator.handcue import followed_by_hand
 from estimator.joint import fit_model, select, to_estimate
 from estimator.types import PRISMATIC, REVOLUTE, Failure, JointEstimate, WorldTracks
 
@@ -119,12 +120,15 @@ def refine_segment(
             if warm.rho2 < fits[kind].rho2:
                 fits[kind] = warm
     n_obs = 3.0 * float((W > 0).sum())
+    estimates = {}
+    for kind, fit in fits.items():
+        th = np.interp(np.arange(T), fit.params.frames, fit.params.thetas)
+        estimates[kind] = to_estimate(fit, np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)
+        estimates[kind].posed = np.asarray(fit.params.frames, dtype=int)
+    hand = followed_by_hand(estimates, tracks.hand_w) if cfg.hand_cue and tracks.hand_w is not None else None
     kind = select(fits, n_obs, np.radians(cfg.min_revolute_swing_deg), centre=np.zeros(3),
-                  swing_radius=cfg.swing_prior_radius, max_radius=cfg.max_revolute_radius)
-    th = np.interp(np.arange(T), fits[kind].params.frames, fits[kind].params.thetas)
-    est = to_estimate(fits[kind], np.zeros(3), offset=rig.c, num_tracks=n_tracks, thetas=th)
-    est.posed = np.asarray(fits[kind].params.frames, dtype=int)
-    return est, n_tracks, None, ""
+                  swing_radius=cfg.swing_prior_radius, max_radius=cfg.max_revolute_radius, hand=hand)
+    return estimates[kind], n_tracks, None, ""
 
 
 def _posed_stretch(rows: list[int], anchor: int, min_frames: int) -> tuple[int, int] | None:
