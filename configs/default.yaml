@@ -60,7 +60,7 @@ graph:
   theta_prior_sigma_deg: 25.0   # deg: prior on each frame's theta about its initial value
   huber_k: 1.345                # Huber threshold of the robust point fits
   min_revolute_swing_deg: 8.0   # a revolute fit swinging less is typed prismatic (0: BIC alone)
-  swing_prior_radius: 1.0       # m: ... but not one whose axis is this close to the tracked points (0: none spared)
+  swing_prior_radius: 1.0       # m: ... but not one whose axis is this close to the tracked points, unless the hand's grasp tells (0: none spared)
   max_revolute_radius: 1.5      # m: a revolute fit with its axis further than this from the tracked points is prismatic (0: no limit)
   min_tracks: 4                 # tracks a frame needs for its pose summary (3 fix a pose, 4 leave a residual)
   min_frames: 5                 # frames with a pose summary before a first estimate (and for a final one)
