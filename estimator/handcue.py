@@ -65,28 +65,16 @@ def hand_point(mask: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, T_wc: np.n
 
 def rest_plane(depth_mm: np.ndarray, K: np.ndarray, T_wc: np.ndarray, p_w: np.ndarray, d_min: float,
                d_max: float, seed: int = 0) -> np.ndarray | None:
-    """The face the part rests flush with before it moves, as (n_w, offset) (4,), n_w the unit normal
-    towards the camera, n_w·p + offset = 0: the dominant plane of the valid depth within PLANE_RADII of
-    the grasp point p_w, the nearer radius first. A dark or glass front returns no depth itself; the
-    carcass and the fronts around it do. None when no plane holds PLANE_MIN_POINTS."""
-    T_cw = np.linalg.inv(T_wc)
-    p_c = transform(T_cw, p_w[None])
-    if not np.all(np.isfinite(p_c)) or p_c[0, 2] <= d_min:
-        return None
-    (u0, v0), z0 = project(K, p_c)[0][0], p_c[0, 2]
-    H, W = depth_mm.shape
+    """The face the part rests flush with, as (n_w, offset) (4,), n_w the unit normal towards the
+    camera, n_w·p + offset = 0: the dominant plane of the valid depth within PLANE_RADII of the grasp
+    point p_w, the nearer radius first. A dark or glass front returns no depth itself; the carcass and
+    the fronts around it do. None when no plane holds PLANE_MIN_POINTS."""
     rng = np.random.default_rng(seed)
     for radius in PLANE_RADII:
-        r_px = int(np.ceil(K[0, 0] * radius / z0))
-        u_lo, u_hi = max(int(u0) - r_px, 0), min(int(u0) + r_px + 1, W)
-        v_lo, v_hi = max(int(v0) - r_px, 0), min(int(v0) + r_px + 1, H)
-        if u_lo >= u_hi or v_lo >= v_hi:  # the grasp point is out of this frame's view
+        near = _depth_near(depth_mm, K, T_wc, p_w, radius, d_min, d_max)
+        if near is None:  # the grasp point is out of this frame's view
             return None
-        vv, uu = np.mgrid[v_lo:v_hi:2, u_lo:u_hi:2]
-        z = depth_mm[vv, uu].astype(float).ravel() * 1e-3
-        ok = (z >= d_min) & (z <= d_max)
-        P = backproject(np.stack([uu.ravel()[ok], vv.ravel()[ok]], axis=1).astype(float), z[ok], K)
-        P = P[np.linalg.norm(P - p_c, axis=1) <= radius]
+        P = near[0]
         if len(P) > PLANE_SAMPLES:
             P = P[rng.choice(len(P), PLANE_SAMPLES, replace=False)]
         face = None
@@ -102,22 +90,56 @@ def rest_plane(depth_mm: np.ndarray, K: np.ndarray, T_wc: np.ndarray, p_w: np.nd
     return None
 
 
+def _depth_near(depth_mm: np.ndarray, K: np.ndarray, T_wc: np.ndarray, p_w: np.ndarray, radius: float,
+                d_min: float, d_max: float) -> tuple[np.ndarray, float] | None:
+    """The valid depth within `radius` of p_w, as camera-frame points (every second pixel of the
+    square the sphere projects to), and their share of that square's pixels; None when p_w is behind
+    the camera or the square outside the image."""
+    p_c = transform(np.linalg.inv(T_wc), p_w[None])
+    if not np.all(np.isfinite(p_c)) or p_c[0, 2] <= d_min:
+        return None
+    (u0, v0), z0 = project(K, p_c)[0][0], p_c[0, 2]
+    H, W = depth_mm.shape
+    r_px = int(np.ceil(K[0, 0] * radius / z0))
+    u_lo, u_hi = max(int(u0) - r_px, 0), min(int(u0) + r_px + 1, W)
+    v_lo, v_hi = max(int(v0) - r_px, 0), min(int(v0) + r_px + 1, H)
+    if u_lo >= u_hi or v_lo >= v_hi:
+        return None
+    vv, uu = np.mgrid[v_lo:v_hi:2, u_lo:u_hi:2]
+    z = depth_mm[vv, uu].astype(float).ravel() * 1e-3
+    ok = (z >= d_min) & (z <= d_max)
+    P = backproject(np.stack([uu.ravel()[ok], vv.ravel()[ok]], axis=1).astype(float), z[ok], K)
+    P = P[np.linalg.norm(P - p_c, axis=1) <= radius]
+    return P, len(P) / vv.size
+
+
 def grasp_face(hand_w: np.ndarray, frames: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]],
                d_min: float, d_max: float) -> np.ndarray | None:
-    """The rest plane (`rest_plane`) around where the hand grasps: the grasp point is where the hand
-    first comes to rest (`_grasp`). The face is measured before the part moves, in the frame up to the
-    grasp where the hand is furthest from it (a hand left in view rests near the handle). `frames`
-    holds each frame's (depth_mm, K, T_wc); None without a grasp point."""
-    grasp = _grasp_row(hand_w)
-    if grasp is None:
+    """The rest plane (`rest_plane`) where the part rests flush: at one end of the grasp (`_grasp`),
+    before the hand takes hold (an opening) or after it lets go (a closing). Each end is seen in the
+    frame on its side of the grasp where the hand is furthest from the grasp point (a hand left in
+    view rests near the handle). The flush end is the one where more of the view around the grasp
+    point lies within PLANE_RADII[-1] of it: closed, the part's front and the carcass around it
+    surround the handle; open, the handle stands out in the air, the room far behind it. `frames`
+    holds each frame's (depth_mm, K, T_wc); None without a grasp point or a plane at either end."""
+    ok = np.flatnonzero(np.all(np.isfinite(hand_w), axis=1))
+    if len(ok) < 5:
         return None
-    away = np.linalg.norm(hand_w[: grasp + 1] - hand_w[grasp], axis=1)
-    away = np.where(np.isfinite(away), away, np.inf)  # no hand point: the hand is out of view
-    for m in np.argsort(-away, kind="stable"):
+    grasp = _grasp(hand_w[ok], TOL)
+    ends = []
+    for row, side in ((ok[grasp.start], np.arange(ok[grasp.start] + 1)),
+                      (ok[grasp.stop - 1], np.arange(ok[grasp.stop - 1], len(hand_w)))):
+        away = np.linalg.norm(hand_w[side] - hand_w[row], axis=1)
+        away = np.where(np.isfinite(away), away, np.inf)  # no hand point: the hand is out of view
+        m = next((m for m in side[np.argsort(-away, kind="stable")] if frames[m][2] is not None), None)
+        if m is None:
+            continue
         depth_mm, K, T_wc = frames[m]
-        if T_wc is not None:
-            return rest_plane(depth_mm, K, T_wc, hand_w[grasp], d_min, d_max)
-    return None
+        plane = rest_plane(depth_mm, K, T_wc, hand_w[row], d_min, d_max)
+        near = _depth_near(depth_mm, K, T_wc, hand_w[row], PLANE_RADII[-1], d_min, d_max)
+        if plane is not None:
+            ends.append((near[1], plane))
+    return max(ends, key=lambda end: end[0])[1] if ends else None
 
 
 def _grasp_row(hand_w: np.ndarray) -> int | None:

@@ -378,6 +378,38 @@ def test_the_face_is_found_around_a_front_without_depth():
     assert rest_plane(depth, K, T_wc, p_w + T_wc[:3, :3] @ [3.0, 0, 0], 0.1, 8.0) is None  # out of view
 
 
+def test_a_closing_takes_the_face_from_after_the_release():
+    """A dark door closed by the hand: before the grasp it stands open, its handle in the air with only
+    its edge returning depth; after the release the cabinet's face surrounds the handle. The face is
+    the one seen after the release."""
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    T_wc = np.eye(4)
+    T_wc[:3, :3] = np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])
+    T_wc[:3, 3] = [0.5, 1.0, 1.4]
+    closed_c = np.array([0.0, 0.0, 1.2])  # the handle, flush with the face z = 1.2
+    closed = _face_depth(np.array([0.0, 0, -1]), closed_c, K, (240, 320), hole=(70, 170, 100, 220))
+    # open 60° about a hinge 0.4 m to the left: the door's edge, a strip, is all that returns depth
+    open_c = np.array([-0.4 + 0.4 * np.cos(np.pi / 3), 0.0, 1.2 - 0.4 * np.sin(np.pi / 3)])
+    door = _face_depth(np.array([np.sin(np.pi / 3), 0, np.cos(np.pi / 3)]), open_c, K, (240, 320))
+    u = int(round(K[0, 0] * open_c[0] / open_c[2] + K[0, 2]))
+    opened = np.full_like(closed, 3000)
+    opened[60:180, u - 8:u + 8] = door[60:180, u - 8:u + 8]
+    to_w = lambda p_c: T_wc[:3, :3] @ p_c + T_wc[:3, 3]
+    p_open, p_closed = to_w(open_c), to_w(closed_c)
+    arc = [to_w(np.array([-0.4 + 0.4 * np.cos(a), 0.0, 1.2 - 0.4 * np.sin(a)]))
+           for a in np.linspace(np.pi / 3, 0, 12)]
+    hand = np.concatenate([p_open + np.linspace(1, 0, 10)[:, None] * [0.0, 0.3, 0.2], np.repeat(p_open[None], 8, 0),
+                           arc, np.repeat(p_closed[None], 8, 0),
+                           p_closed + np.linspace(0, 1, 10)[1:, None] * [0.0, 0.3, 0.2]])
+    moved = 10 + 8 + 6  # the door is shut from halfway through the arc on
+    frames = [(opened if m < moved else closed, K, T_wc) for m in range(len(hand))]
+    before = rest_plane(opened, K, T_wc, p_open, 0.1, 8.0)
+    assert before is not None  # the edge alone holds a plane, the door's
+    face = grasp_face(hand, frames, 0.1, 8.0)
+    assert face is not None and np.allclose(face, rest_plane(closed, K, T_wc, p_closed, 0.1, 8.0))
+    assert np.degrees(np.arccos(face[:3] @ (T_wc[:3, :3] @ [0.0, 0, -1]))) < 0.5
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_the_face_holds_a_hand_joint_that_is_close_to_it(seed):
     """The hand's path tilts the joint (its grip slides and turns); the face the part rests flush with
