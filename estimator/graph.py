@@ -212,17 +212,21 @@ class GraphNoise:
 
 
 class _Grow:
-    """An append-only stack of fixed-shape arrays with amortised O(1) appends and a free view."""
+    """An append-only stack of fixed-shape arrays with amortised O(1) extends and a free view."""
 
     def __init__(self, shape):
         self._a = np.zeros((16, *shape))
         self._n = 0
 
-    def append(self, x) -> None:
-        if self._n == len(self._a):
-            self._a = np.concatenate([self._a, np.zeros_like(self._a)])
-        self._a[self._n] = x
-        self._n += 1
+    def extend(self, X) -> None:
+        """Append the arrays of the stack X (K, *shape)."""
+        n = self._n + len(X)
+        if n > len(self._a):
+            grown = np.zeros((max(n, 2 * len(self._a)), *self._a.shape[1:]))
+            grown[: self._n] = self._a[: self._n]
+            self._a = grown
+        self._a[self._n : n] = X
+        self._n = n
 
     def view(self) -> np.ndarray:
         return self._a[: self._n]
@@ -322,6 +326,14 @@ class JointGraph:
             if m in self._slot:
                 raise ValueError(f"frame {m} already in the graph")
         make = _revolute_factor if self.kind == REVOLUTE else _prismatic_factor
+        Z = np.asarray(Z, dtype=float)[: len(frames)]
+        Lam = np.asarray(Lam, dtype=float)[: len(frames)]
+        Zinv = se3_inv(Z)
+        info = 0.5 * (Lam + np.swapaxes(Lam, 1, 2))
+        self._Z.extend(Z)
+        self._Zinv.extend(Zinv)
+        self._Lam.extend(Lam)
+        self.frames.extend(frames)
         for c0 in range(0, len(frames), CHUNK):
             idx = list(range(c0, min(c0 + CHUNK, len(frames))))
             dim = len(idx)
@@ -332,16 +344,11 @@ class JointGraph:
             sig = np.array([_GAUGE_SIGMA if frames[k] == self.anchor_frame else free for k in idx])
             fs = [g.PriorFactorVector(kt, th, g.noiseModel.Diagonal.Sigmas(sig))]
             for i, k in enumerate(idx):
-                m, Zm, Lm = frames[k], np.asarray(Z[k], dtype=float), np.asarray(Lam[k], dtype=float)
-                self._slot[m] = (kt, i)
-                self.frames.append(m)
-                self._Z.append(Zm)
-                self._Zinv.append(se3_inv(Zm))
-                self._Lam.append(Lm)
-                nm = g.noiseModel.Gaussian.Information(0.5 * (Lm + Lm.T))
+                self._slot[frames[k]] = (kt, i)
+                nm = g.noiseModel.Gaussian.Information(info[k])
                 if noise.huber_k:
                     nm = g.noiseModel.Robust.Create(g.noiseModel.mEstimator.Huber.Create(noise.huber_k), nm)
-                fs.append(make(g.Pose3(Zm).inverse(), nm, self.kJ, self.kB, kt, i, dim))
+                fs.append(make(g.Pose3(Zinv[k]), nm, self.kJ, self.kB, kt, i, dim))
             for f in fs:
                 self._graph.add(f)
                 self._new_graph.add(f)
