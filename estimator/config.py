@@ -111,8 +111,8 @@ class GraphConfig:
     min_revolute_swing_deg: float = _f(8.0, min=0.0, help="deg: a revolute fit swinging less is "
                                        "typed prismatic (0: BIC alone)")
     swing_prior_radius: float = _f(1.0, min=0.0, help="m: the swing prior spares a revolute fit whose axis lies "
-                                   "within this distance of the tracked points (a hinge on the part; 0: none), where the "
-                                   "hand's grasp does not tell (hand_cue)")
+                                   "within this distance of the tracked points (a hinge on the part; 0: none), "
+                                   "where the hand's grasp does not tell (hand_cue)")
     max_revolute_radius: float = _f(1.5, min=0.0, help="m: a revolute fit whose axis lies further than this from "
                                     "the tracked points is typed prismatic (a furniture part is narrower; 0: no limit)")
     min_tracks: int = _f(4, min=3, help="tracks a frame needs for its pose summary (3 fix a rigid pose, "

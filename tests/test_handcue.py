@@ -394,7 +394,10 @@ def test_a_closing_takes_the_face_from_after_the_release():
     u = int(round(K[0, 0] * open_c[0] / open_c[2] + K[0, 2]))
     opened = np.full_like(closed, 3000)
     opened[60:180, u - 8:u + 8] = door[60:180, u - 8:u + 8]
-    to_w = lambda p_c: T_wc[:3, :3] @ p_c + T_wc[:3, 3]
+
+    def to_w(p_c):
+        return T_wc[:3, :3] @ p_c + T_wc[:3, 3]
+
     p_open, p_closed = to_w(open_c), to_w(closed_c)
     arc = [to_w(np.array([-0.4 + 0.4 * np.cos(a), 0.0, 1.2 - 0.4 * np.sin(a)]))
            for a in np.linspace(np.pi / 3, 0, 12)]

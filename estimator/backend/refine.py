@@ -3,9 +3,9 @@
 A rigid bundle adjustment by alternation (landmarks ↔ per-frame poses, outlier tracks rejected), then
 Levenberg–Marquardt on both joint models, each from two initialisations of its own (the closed form on
 the whole segment, and the fit of its first half), and the type chosen by BIC (estimator.joint), a
-small swing's by the grasping hand where it tells (estimator.handcue.followed_by_hand). The result is
-a function of the tracks (and the hand's points that come with them) alone: the online pass's state (its warm start, its outlier list)
-does not enter, so a warm start cannot lock in a type.
+small swing's by the grasping hand where it tells (estimator.handcue.followed_by_hand). The result is a
+function of the tracks (and the hand's points that come with them) alone: the online pass's state (its
+warm start, its outlier list) does not enter, so a warm start cannot lock in a type.
 """
 
 from __future__ import annotations
