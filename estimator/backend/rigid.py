@@ -54,10 +54,8 @@ def kabsch_batch(P: np.ndarray, p: np.ndarray, W: np.ndarray, finite: bool = Fal
     Sig = np.matmul((W[..., None] * xd).swapaxes(1, 2), xs)
     U, _, Vt = np.linalg.svd(Sig)
     d = np.sign(np.linalg.det(U @ Vt))
-    d = np.where(d == 0, 1.0, d)
-    D = np.tile(np.eye(3), (len(W), 1, 1))
-    D[:, 2, 2] = d
-    R = U @ D @ Vt
+    U[..., :, 2] *= np.where(d == 0, 1.0, d)[..., None]  # U·diag(1, 1, d): a reflection made a rotation
+    R = U @ Vt
     t = mu_d - np.matmul(R, mu_s[..., None])[..., 0]
     return R, t
 
@@ -91,20 +89,17 @@ def robust_summaries(
     for _ in range(iters):
         R, t = kabsch_batch(Pz, pz, W, finite=True)
         pred = np.matmul(Pz[None], R.swapaxes(1, 2)) + t[:, None]
-        r = np.sqrt(((pz - pred) ** 2).sum(2))
-        r = np.where(M, r, np.nan)
+        r = np.sqrt(((pz - pred) ** 2).sum(2))  # finite: the unused entries are masked by M below
         s_frame = np.maximum(_row_median(r, M) / _NORM_MEDIAN_3D, SIGMA_FLOOR)
         s = s_frame[:, None] if sigma is None else np.maximum(sigma, s_frame[:, None])
-        thr = huber_k * s
-        with np.errstate(divide="ignore", invalid="ignore"):
-            W = np.where(M, np.minimum(1.0, thr / np.maximum(np.nan_to_num(r), 1e-12)), 0.0)
+        W = np.where(M, np.minimum(1.0, huber_k * s / np.maximum(r, 1e-12)), 0.0)
         # Huber keeps a gross outlier's pull bounded but not zero; past HARD_CUTOFF·scale it is
         # dropped from this frame (a redescending tail).
-        W = np.where(np.nan_to_num(r, nan=np.inf) > HARD_CUTOFF * s, 0.0, W)
+        W[r > HARD_CUTOFF * s] = 0.0
     Z = np.tile(np.eye(4), (K, 1, 1))
     Z[:, :3, :3] = R
     Z[:, :3, 3] = t
-    return Z, W, r, s_frame
+    return Z, W, np.where(M, r, np.nan), s_frame
 
 
 def _kabsch_small(A: np.ndarray, B: np.ndarray):
