@@ -136,9 +136,9 @@ def grasp_face(hand_w: np.ndarray, frames: list[tuple[np.ndarray, np.ndarray, np
             continue
         depth_mm, K, T_wc = frames[m]
         plane = rest_plane(depth_mm, K, T_wc, hand_w[row], d_min, d_max)
-        near = _depth_near(depth_mm, K, T_wc, hand_w[row], PLANE_RADII[-1], d_min, d_max)
-        if plane is not None:
-            ends.append((near[1], plane))
+        if plane is not None:  # then the grasp point is in view, and so is the wider square around it
+            share = _depth_near(depth_mm, K, T_wc, hand_w[row], PLANE_RADII[-1], d_min, d_max)[1]
+            ends.append((share, plane))
     return max(ends, key=lambda end: end[0])[1] if ends else None
 
 
