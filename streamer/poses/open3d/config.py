@@ -25,9 +25,9 @@ class Open3dOdometryConfig:
     # Iterations per pyramid level, coarse to fine: 4 levels, the coarsest 40×30 for 640×480 input at
     # downscale 2. Not a config key: the loader takes scalars.
     iterations: tuple[int, ...] = (20, 20, 10, 5)
-    # Tracking first aligns at half that resolution, 3 levels (160×120 to 40×30 for 640×480 input): a
-    # frame falls back to the full alignment when that fails or jumps, and a frame that becomes a keyframe
-    # is refined by it. Empty: every alignment at full resolution.
+    # Tracking first aligns on the coarsest levels of the same pyramid, as many as given here (3: 160×120
+    # to 40×30 for 640×480 input): a frame falls back to the full alignment when that fails or jumps, and
+    # a frame that becomes a keyframe is refined by it. Empty: every alignment at full resolution.
     coarse_iterations: tuple[int, ...] = (20, 10, 5)
     depth_outlier: float = 0.03  # m: depth difference beyond which a pixel pair is no correspondence
     two_starts: bool = True  # also start from "no motion", not only from the constant-velocity prediction
