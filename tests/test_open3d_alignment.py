@@ -109,3 +109,21 @@ def test_a_coarsest_level_without_enough_depth_is_skipped(monkeypatch):
     assert fitness > 0.5 and t < 0.02 and r < 1.0, (fitness, t, r)
     monkeypatch.setattr(alignment, "MIN_CORRESPONDENCES", 1)
     assert aligner.align(b, corner, np.eye(4))[1] == 0.0
+
+
+def test_one_thread_gives_the_same_alignment_every_time(vga, monkeypatch):
+    """Open3D sizes its kernels' thread pool from the machine; with OMP_NUM_THREADS=1 the aligner limits it
+    to one thread, whose sums run in a fixed order: repeated alignments agree bit for bit (with two
+    threads they differ by about 1e-7)."""
+    import open3d as o3d
+
+    before = o3d.utility.get_max_threads()
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    try:
+        aligner = Aligner(Open3dOdometryConfig())
+        assert o3d.utility.get_max_threads() == 1
+        _, a, b, _ = vga
+        first = aligner.align(b, a, np.eye(4), coarse=True)[0]
+        assert all(np.array_equal(aligner.align(b, a, np.eye(4), coarse=True)[0], first) for _ in range(4))
+    finally:
+        o3d.utility.set_max_threads(before)

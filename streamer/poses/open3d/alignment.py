@@ -28,6 +28,7 @@ by their photometric disagreement instead (`score`).
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -104,6 +105,11 @@ class Aligner:
 
     def __init__(self, cfg: Open3dOdometryConfig):
         self.o3d = load_open3d()
+        # Open3D's tensor kernels size their thread pool from the machine, not from OMP_NUM_THREADS: follow
+        # it, so that a process limited to one thread (as `evaluate`'s tests are) sums in a fixed order
+        # and gives the same poses every run.
+        if os.environ.get("OMP_NUM_THREADS", "").isdigit() and int(os.environ["OMP_NUM_THREADS"]) > 0:
+            self.o3d.utility.set_max_threads(int(os.environ["OMP_NUM_THREADS"]))
         self.downscale = int(max(1, cfg.downscale))
         self.min_range, self.max_range = cfg.min_range, cfg.max_range
         self.depth_outlier = cfg.depth_outlier
