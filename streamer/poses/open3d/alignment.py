@@ -37,6 +37,7 @@ import numpy as np
 
 from estimator.frame import Frame
 from estimator.geometry import project_to_so3, so3_log
+from estimator.lifting import backproject, transform
 from streamer.poses.open3d.config import Open3dOdometryConfig
 
 MIN_PIXELS = 500  # valid depth pixels a view needs to be aligned at all
@@ -89,10 +90,19 @@ class View:
     gain: float
     features: tuple | None = None  # (pixels (n, 2), ORB descriptors) once the relocaliser computed them
 
-    @property
-    def n_coarse(self) -> int:
-        """Valid depth pixels at half the view's resolution, where tracking aligns first."""
-        return self.levels[1].n if len(self.levels) > 1 else self.n
+
+def land(p: np.ndarray, T: np.ndarray, K: np.ndarray, shape: tuple[int, int]):
+    """Points p (n, 3) moved by T and projected by K into an image of `shape`: their depth there, their
+    pixel (v, u) (0, 0 where they miss it), and whether they land in it in front of the camera. In p's
+    precision."""
+    q = transform(T.astype(p.dtype), p)
+    front = q[:, 2] > 1e-3  # in front of the camera (and no division by ~0)
+    z = np.where(front, q[:, 2], 1.0)
+    u = np.round(K[0, 0] * q[:, 0] / z + K[0, 2]).astype(int)
+    v = np.round(K[1, 1] * q[:, 1] / z + K[1, 2]).astype(int)
+    h, w = shape
+    inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    return q[:, 2], np.where(inside, v, 0), np.where(inside, u, 0), inside
 
 
 def motion(T: np.ndarray) -> tuple[float, float]:
@@ -221,19 +231,9 @@ class Aligner:
         they land (0 / -1 where outside)."""
         v, u = np.nonzero(cur.depth[::step, ::step] > 0)
         v, u = v * step, u * step
-        z = cur.depth[v, u].astype(np.float64)
-        Ks = self.Ks
-        p_c = np.stack([(u - Ks[0, 2]) / Ks[0, 0] * z, (v - Ks[1, 2]) / Ks[1, 1] * z, z], 1)
-        p_k = p_c @ T_k_c[:3, :3].T + T_k_c[:3, 3]
-        front = p_k[:, 2] > 1e-3  # in front of the keyframe's camera (and no division by ~0)
-        zs = np.where(front, p_k[:, 2], 1.0)
-        uk = np.round(Ks[0, 0] * p_k[:, 0] / zs + Ks[0, 2]).astype(int)
-        vk = np.round(Ks[1, 1] * p_k[:, 1] / zs + Ks[1, 2]).astype(int)
-        h, w = kf.depth.shape
-        inside = front & (uk >= 0) & (uk < w) & (vk >= 0) & (vk < h)
-        uk, vk = np.where(inside, uk, 0), np.where(inside, vk, 0)
-        z_kf = np.where(inside, kf.depth[vk, uk], 0.0)
-        return v, u, p_k[:, 2], z_kf, vk, uk
+        p_c = backproject(np.stack([u, v], 1), cur.depth[v, u].astype(np.float64), self.Ks)
+        z_k, vk, uk, inside = land(p_c, T_k_c, self.Ks, kf.depth.shape)
+        return v, u, z_k, np.where(inside, kf.depth[vk, uk], 0.0), vk, uk
 
     def score(self, cur: View, kf: View, T_k_c: np.ndarray) -> float:
         """Photometric disagreement of an alignment (lower is better): the mean absolute difference of
@@ -304,16 +304,10 @@ class Aligner:
         """Source pixels that, moved by T_t_s, land on a target pixel within the outlier distance of its
         depth: their flat indices in the source and in the target."""
         valid = np.flatnonzero(np.isfinite(source.depth[..., 0]))
-        p = source.vertices.reshape(-1, 3)[valid] @ T_t_s[:3, :3].T.astype(np.float32) + T_t_s[:3, 3].astype(np.float32)
-        front = p[:, 2] > 1e-3
-        valid, p = valid[front], p[front]
-        K = target.K
-        u = np.round(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(np.int64)
-        v = np.round(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(np.int64)
-        h, w = target.depth.shape[:2]
-        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        valid, u, v, z = valid[inside], u[inside], v[inside], p[inside, 2]
-        agree = np.abs(target.depth[v, u, 0] - z) <= self.depth_outlier  # False where the target has none
+        z, v, u, inside = land(source.vertices.reshape(-1, 3)[valid], T_t_s, target.K, target.depth.shape[:2])
+        # NaN (no target depth) compares False.
+        agree = inside & (np.abs(target.depth[v, u, 0] - z) <= self.depth_outlier)
+        w = target.depth.shape[1]
         return valid[agree], v[agree] * w + u[agree]
 
 
