@@ -38,6 +38,9 @@ PLANE_MIN_POINTS = 200  # valid depth pixels on the plane, at least
 PLANE_SAMPLES = 2000  # depth pixels the plane is searched among
 PLANE_MAX_ANGLE = np.radians(30.0)  # a joint this close to the face's normal or plane is held to it
 SLIDE_RATIO = 0.2  # a grasp that leaves its face by less than this share of its travel along it slides
+# A grasp that a hinge in its face would turn off the face's normal by half its swing, but that turns
+# off it by less than this share of that, is pulled straight out (a drawer's path bowed by the hand).
+PULL_SHARE = 0.5
 # The hand moved its grasp point this many times further than the tracks' joint moves it: the tracks are
 # not on the part. Tracks that follow it stay well within this, counted over the frames they pose (they
 # are often lost before the motion ends); docs/pipeline.md gives the measured ratios.
@@ -303,6 +306,18 @@ def _slides_in(P: np.ndarray, n: np.ndarray) -> bool:
     return bool(out.max() < SLIDE_RATIO * along.max())
 
 
+def _pulled_out(P: np.ndarray, n: np.ndarray, swing: float) -> bool:
+    """Whether the grasp P, which a circle explains with a swing of `swing` rad, leaves its face (normal
+    n) straight along the normal instead. A point turning by θ about a hinge in the face moves out of
+    the face by r sin θ and along it by r(1 − cos θ): its path turns off the normal by θ/2 (45° and more
+    past a quarter turn). A drawer's path, bowed by the hand's grip into an arc, keeps to the normal:
+    it is pulled out when it turns off it by less than PULL_SHARE of what a hinge would."""
+    D = P - P[0]
+    out = np.abs(D @ n).max()
+    along = np.linalg.norm(D - np.outer(D @ n, n), axis=1).max()
+    return bool(np.arctan2(along, out) < PULL_SHARE * min(swing, np.pi / 2) / 2)
+
+
 def _hinge_across(P: np.ndarray, n: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """The hinge in the face (normal n) that the grasp P moves across: a point turning about an axis
     moves perpendicular to it, so every displacement P_i − P_0 is perpendicular to the hinge, and the
@@ -460,9 +475,11 @@ def joint_from_hand(p_w: np.ndarray, min_swing: float, tol: float = TOL, min_tra
 
     Type: a circle always explains a line's stretch too (with a wide radius), so the circle's stretch is
     typed revolute only when it swings at least `min_swing` rad and a line leaves residuals over
-    LINE_RATIO times the circle's on it, and, with the face, leaves the face (`_slides_in`): a sliding
-    panel's grasp that the hand bows out of the face fits a circle too. A prismatic grasp whose points
-    spread across the line by more than LINE_SPREAD of their spread along it gives None."""
+    LINE_RATIO times the circle's on it, and, with the face, leaves the face (`_slides_in`: a sliding
+    panel's grasp that the hand bows out of the face fits a circle too) and, unless a line explains it
+    within `tol`, turns off the face's normal as a hinge in the face would (`_pulled_out`: so does a
+    drawer's, bowed across the pull). A prismatic grasp whose points spread across the line by more
+    than LINE_SPREAD of their spread along it gives None."""
     p_w = np.asarray(p_w, dtype=float)
     frames = np.flatnonzero(np.all(np.isfinite(p_w), axis=1))
     if len(frames) < 5:
@@ -507,8 +524,10 @@ def _joint_in(p_w: np.ndarray, frames: np.ndarray, from_start: bool, min_swing: 
             kind = REVOLUTE
         if kind == REVOLUTE and plane is not None and _slides_in(Q, plane[:3]):
             kind, slides = PRISMATIC, True
-            if PRISMATIC not in found:
-                found[PRISMATIC] = (_line(Q), run)
+        elif kind == REVOLUTE and plane is not None and rms_line < tol and _pulled_out(Q, plane[:3], swing):
+            kind = PRISMATIC
+        if kind == PRISMATIC and PRISMATIC not in found:
+            found[PRISMATIC] = (_line(Q), run)
     model, run = found[kind]
     if kind == PRISMATIC and REVOLUTE in found and len(found[REVOLUTE][1]) > len(run):
         run = found[REVOLUTE][1]  # the same grasp, found longer by the circle: its line is the joint

@@ -495,3 +495,25 @@ def test_a_sliding_panels_grasp_bent_out_of_its_face_still_slides(seed):
     lid = joint_from_hand(_reach_move_leave(move, np.random.default_rng(seed + 30)), np.deg2rad(8), plane=face)
     assert lid.type == REVOLUTE
     assert np.degrees(axis_angle_error(lid.axis, [1.0, 0, 0])) < 4.0
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_drawers_grasp_bowed_across_its_pull_is_pulled_out(seed):
+    """The hand's path along a drawer's pull bows sideways (its grip rolls as it pulls), and a circle
+    explains the bow better than a line; but a hinge in the face would turn the grasp off the face's
+    normal by half its swing. A door swung as far, measured on its face, stays revolute."""
+    rng = np.random.default_rng(seed)
+    face = np.array([0.0, -1.0, 0.0, 1.5])  # the cabinet's front at y = 1.5, facing -y
+    s = np.linspace(0, 0.35, 28)
+    bow = 0.025 * (1 - ((s - 0.175) / 0.175) ** 2)  # 2.5 cm across the pull at mid-travel
+    hand = _reach_move_leave(np.column_stack([0.3 + bow, 1.5 - s, np.full_like(s, 0.6)]), rng, noise=0.002)
+    free = joint_from_hand(hand, np.deg2rad(8))
+    held = joint_from_hand(hand, np.deg2rad(8), plane=face)
+    assert free.type == REVOLUTE
+    assert held.type == PRISMATIC and np.degrees(axis_angle_error(held.axis, face[:3])) < 1e-6
+    assert held.axis @ face[:3] > 0 and held.theta_range[1] == pytest.approx(0.35, abs=0.03)
+    pivot = np.array([0.4, 1.2, 0.9])
+    move, _ = _door([0.0, 0, 1], pivot, 0.45, 40)  # its leaf starts along +y, in the face x = 0.4
+    door = joint_from_hand(_reach_move_leave(move, np.random.default_rng(seed + 30)), np.deg2rad(8),
+                           plane=np.array([-1.0, 0, 0, pivot[0]]))
+    assert door.type == REVOLUTE and np.degrees(axis_angle_error(door.axis, [0, 0, 1.0])) < 4.0
