@@ -300,10 +300,8 @@ def _slides_in(P: np.ndarray, n: np.ndarray) -> bool:
     SLIDE_RATIO of its travel along it. A hinge in the face swings the grasp out of the face at least
     as far as along it (r sin θ ≥ r(1 − cos θ) up to 90°), and a hinge in the face beside it (a lid
     measured on its box's front) still leaves it by tan(θ/2) of that; a sliding panel does not."""
-    D = P - P[0]
-    out = np.abs(D @ n)
-    along = np.linalg.norm(D - np.outer(D @ n, n), axis=1)
-    return bool(out.max() < SLIDE_RATIO * along.max())
+    out, along = _out_and_along(P, n)
+    return bool(out < SLIDE_RATIO * along)
 
 
 def _pulled_out(P: np.ndarray, n: np.ndarray, swing: float) -> bool:
@@ -312,10 +310,15 @@ def _pulled_out(P: np.ndarray, n: np.ndarray, swing: float) -> bool:
     the face by r sin θ and along it by r(1 − cos θ): its path turns off the normal by θ/2 (45° and more
     past a quarter turn). A drawer's path, bowed by the hand's grip into an arc, keeps to the normal:
     it is pulled out when it turns off it by less than PULL_SHARE of what a hinge would."""
-    D = P - P[0]
-    out = np.abs(D @ n).max()
-    along = np.linalg.norm(D - np.outer(D @ n, n), axis=1).max()
+    out, along = _out_and_along(P, n)
     return bool(np.arctan2(along, out) < PULL_SHARE * min(swing, np.pi / 2) / 2)
+
+
+def _out_and_along(P: np.ndarray, n: np.ndarray) -> tuple[float, float]:
+    """How far the grasp P moves from its first point at most: out of the face (normal n), and within it."""
+    D = P - P[0]
+    h = D @ n
+    return float(np.abs(h).max()), float(np.linalg.norm(D - np.outer(h, n), axis=1).max())
 
 
 def _hinge_across(P: np.ndarray, n: np.ndarray, axis: np.ndarray) -> np.ndarray:
