@@ -36,7 +36,10 @@ PLANE_RADII = (0.15, 0.3)  # m around the grasp point: the face the part rests f
 PLANE_TOL = 0.01  # m: depth within this of the plane is on it
 PLANE_MIN_POINTS = 200  # valid depth pixels on the plane, at least
 PLANE_SAMPLES = 2000  # depth pixels the plane is searched among
-PLANE_MAX_ANGLE = np.radians(30.0)  # a joint this close to the face's normal or plane is held to it
+# A prismatic joint this close to the face's normal or plane is held to it. The hand's line keeps within
+# about 12° of the part's motion; a face measured on a dark or glass front, through its handle bar and a
+# patch of the front, can be 15-25° off, and then the hand's own line is the better axis.
+PLANE_MAX_ANGLE = np.radians(13.0)
 SLIDE_RATIO = 0.2  # a grasp that leaves its face by less than this share of its travel along it slides
 # A grasp that a hinge in its face would turn off the face's normal by half its swing, but that turns
 # off it by less than this share of that, is pulled straight out (a drawer's path bowed by the hand).

@@ -450,6 +450,23 @@ def test_the_face_holds_a_hand_joint_that_is_close_to_it(seed):
 
 
 @pytest.mark.parametrize("seed", range(3))
+def test_a_face_measured_far_off_the_pull_does_not_hold_it(seed):
+    """A dark or glass front returns depth on its handle and in patches, and the plane through those can
+    tilt 20° off the front, while the hand's own line keeps within a few degrees of the pull: the face
+    holds only a line close to it."""
+    rng = np.random.default_rng(seed)
+    pull = np.array([0.0, -1.0, 0.0])
+    n = np.array([0.0, -np.cos(np.radians(20)), np.sin(np.radians(20))])  # tilted 20° up
+    start = np.array([0.3, 1.5, 0.6])
+    face = np.append(n, 0.05 - n @ start)  # 5 cm behind the grasp point
+    held = joint_from_hand(_reach_move_leave(start + np.linspace(0, 0.3, 28)[:, None] * pull, rng),
+                           np.deg2rad(8), plane=face)
+    assert held.type == PRISMATIC
+    assert np.degrees(axis_angle_error(held.axis, pull)) < 3.0
+    assert held.theta_range[1] == pytest.approx(0.3, abs=0.03)
+
+
+@pytest.mark.parametrize("seed", range(3))
 def test_a_hinge_is_the_direction_in_its_face_that_the_grasp_moves_across(seed):
     """A flap's hinge lies in the cabinet's face; a circle fitted freely to its handle's short, noisy
     arc can tilt far out of it. Every displacement of the grasp is perpendicular to the hinge: within
